@@ -16,9 +16,9 @@ import argparse
 import statistics
 import time
 
-from drivers import cia402 as co
-from drivers.can402 import Can402Driver
-from drivers.can_sim import CanSimDriver
+from hapticd.drivers import cia402 as co
+from hapticd.drivers.can402 import Can402Driver
+from hapticd.drivers.can_sim import CanSimDriver
 from hapticd.config import config_from_dict
 
 

@@ -26,8 +26,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from hapticd.config import load_config  # noqa: E402
-from hapticd.log import read_log  # noqa: E402
-from hapticd.runner import run_wall_hit  # noqa: E402
+from hapticd.logs.reader import read_log  # noqa: E402
+from hapticd.runs.offline import run_wall_hit  # noqa: E402
 
 
 def bare_loop(n: int) -> float:

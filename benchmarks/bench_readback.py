@@ -7,11 +7,11 @@
    the layout a real-time session produces: a chunk flushed every 0.1 s of loop time
    (1000 samples), where the offline run flushes every 0.1 s of *wall* time (~45 000).
    ``--keep DIR`` keeps both files there and reuses them on the next run.
-2. Read-back: ``hapticd.log.read_log`` of every signal into numpy arrays, both layouts.
+2. Read-back: ``hapticd.logs.writer.read_log`` of every signal into numpy arrays, both layouts.
    Bar: >= 1 M samples/s, i.e. the 6 M samples in under 10 s.
    ``--baseline`` also times the reader this replaces (mcap's ``iter_messages`` and a
    protobuf walk per message), on the offline layout.
-3. Replay: ``hapticd.replay.replay_signals`` (estimator + ΔP-PC + wall, bit for bit with
+3. Replay: ``hapticd.logs.replay.replay_signals`` (estimator + ΔP-PC + wall, bit for bit with
    the controller) for Levant and FDM, PC off and on; then ``hapticd replay`` end to end
    (read + replay) as a function. Bar: >= 1 M samples/s.
 
@@ -35,9 +35,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from hapticd.config import load_config  # noqa: E402
-from hapticd.log import LogWriter, decode_batch, read_log  # noqa: E402
-from hapticd.replay import replay, replay_config, replay_signals  # noqa: E402
-from hapticd.runner import run_wall_hit  # noqa: E402
+from hapticd.logs.writer import LogWriter
+from hapticd.logs.format import decode_batch
+from hapticd.logs.reader import read_log  # noqa: E402
+from hapticd.logs.replay import replay, replay_config, replay_signals  # noqa: E402
+from hapticd.runs.offline import run_wall_hit  # noqa: E402
 
 
 def make_logs(minutes: float, where: Path) -> tuple[Path, Path]:

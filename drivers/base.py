@@ -17,7 +17,8 @@ must not allocate, log, wait for other threads or do I/O beyond the device itsel
 report a device fault by raising :class:`DriverFault`; the loop then calls ``safe()``.
 
 A driver's configuration is the ``driver:`` section of the YAML config. The class names
-its keys in ``Params``, a dataclass whose fields are declared with :func:`spec`, and
+its keys in ``Params``, a dataclass whose fields are declared with :func:`spec` (from
+:mod:`hapticd.control.params`, re-exported here for driver authors), and
 ``hapticd.config`` validates the section against it before anything is opened.
 """
 
@@ -29,6 +30,8 @@ import warnings
 from abc import ABC, abstractmethod
 from importlib.metadata import entry_points
 from typing import Any, ClassVar
+
+from hapticd.control.params import Device, spec
 
 __all__ = [
     "Device",
@@ -47,10 +50,10 @@ ENTRY_POINT_GROUP = "hapticd.drivers"
 # Built-in drivers: name -> (module, class). Imported only when asked for, so a missing
 # vendor SDK breaks only its own driver. Others come from the entry-point group.
 BUILTIN_DRIVERS: dict[str, tuple[str, str]] = {
-    "sim": ("drivers.sim", "SimDriver"),
-    "quanser": ("drivers.quanser", "QuanserDriver"),
-    "can": ("drivers.can402", "Can402Driver"),
-    "can_sim": ("drivers.can_sim", "CanSimDriver"),
+    "sim": ("hapticd.drivers.sim", "SimDriver"),
+    "quanser": ("hapticd.drivers.quanser", "QuanserDriver"),
+    "can": ("hapticd.drivers.can402", "Can402Driver"),
+    "can_sim": ("hapticd.drivers.can_sim", "CanSimDriver"),
 }
 
 
@@ -64,34 +67,6 @@ class DriverUnavailable(DriverError):
 
 class DriverFault(DriverError):
     """The device reported a fault during ``read`` or ``write``; the loop goes safe."""
-
-
-def spec(default: Any, *, unit: str = "", doc: str = "", gt: float | None = None,
-         ge: float | None = None, le: float | None = None,
-         choices: tuple | None = None) -> Any:
-    """Declare a config key: its default, unit, one-line doc and allowed values.
-
-    ``gt``/``ge``/``le`` bound numbers, ``choices`` lists the allowed values. Used for the
-    fields of a driver's ``Params`` and of every section of the hapticd config.
-    """
-    meta = {"unit": unit, "doc": doc, "gt": gt, "ge": ge, "le": le, "choices": choices}
-    if isinstance(default, (list, dict)):
-        return dataclasses.field(default_factory=lambda: type(default)(default),
-                                 metadata=meta)
-    return dataclasses.field(default=default, metadata=meta)
-
-
-@dataclasses.dataclass(frozen=True)
-class Device:
-    """The scales between SI units and what the driver speaks (the ``device:`` section)."""
-
-    name: str = spec("sim", doc="device name, used in log file names")
-    counts_per_m: float = spec(1.0e6, unit="counts/m", gt=0.0,
-                               doc="encoder counts per metre of handle travel")
-    force_per_amp: float = spec(1.0, unit="N/A", gt=0.0,
-                                doc="handle force per ampere of motor current")
-    current_limit: float = spec(20.0, unit="A", gt=0.0,
-                                doc="largest current command ever sent")
 
 
 class Driver(ABC):

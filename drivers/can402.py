@@ -31,7 +31,7 @@ The per tick path sends and receives raw frames only, never waits:
   rated torque), then SYNC: the drive applies the torque and samples the position at
   that SYNC and answers with the TPDO that the next ``read`` picks up.
 
-Faults, raised as :class:`~drivers.base.DriverFault` from ``read``/``write`` and latched
+Faults, raised as :class:`~hapticd.drivers.base.DriverFault` from ``read``/``write`` and latched
 in ``fault``: no TPDO for ``silent_cycles`` cycles, an EMCY, the statusword's fault bit
 or any state but OPERATION ENABLED, heartbeat missing or not OPERATIONAL, bus-off (an
 error frame with the bus-off class, ``bus.state`` ERROR, or a send that fails), more
@@ -53,8 +53,8 @@ import struct
 import time
 from typing import Any
 
-from drivers import cia402 as co
-from drivers.base import Driver, DriverError, DriverFault, DriverUnavailable, spec
+from hapticd.drivers import cia402 as co
+from hapticd.drivers.base import Driver, DriverError, DriverFault, DriverUnavailable, spec
 
 __all__ = ["Can402Driver", "ERROR_CLASSES", "bus_kwargs"]
 

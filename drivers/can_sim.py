@@ -3,7 +3,7 @@
 :class:`DriveSimulator` is a CANopen slave: NMT, an expedited SDO server over a small
 object dictionary, PDOs mapped from 0x1600/0x1A00 as a master configures them, SYNC,
 EMCY, heartbeat, and the CiA 402 state machine in cyclic synchronous torque mode. On
-each SYNC it steps the plant of :mod:`drivers.sim` (the same class, so the same exact
+each SYNC it steps the plant of :mod:`hapticd.drivers.sim` (the same class, so the same exact
 ZOH) to the SYNC's time under the torque it held since the previous SYNC, samples the
 position, applies the RPDO received before this SYNC, and answers with the TPDO::
 
@@ -21,7 +21,7 @@ it, then silence), ``error_frame`` (one protocol-violation error frame), and
 ``heartbeat_loss`` (PDOs go on, heartbeats stop).
 
 :class:`CanSimDriver` (``driver: {kind: can_sim}``) is the CAN driver of
-:mod:`drivers.can402`, unchanged, talking over python-can's ``virtual`` interface to a
+:mod:`hapticd.drivers.can402`, unchanged, talking over python-can's ``virtual`` interface to a
 simulator in the same process that is stepped right after each ``write`` — so CI runs
 the wall hit over CAN, deterministically, with no thread.
 """
@@ -34,10 +34,10 @@ import struct
 import time
 from typing import Any, Callable
 
-from drivers import cia402 as co
-from drivers.base import Device, DriverError, spec
-from drivers.can402 import Can402Driver, _import_can, bus_kwargs
-from drivers.sim import SimDriver
+from hapticd.drivers import cia402 as co
+from hapticd.drivers.base import Device, DriverError, spec
+from hapticd.drivers.can402 import Can402Driver, _import_can, bus_kwargs
+from hapticd.drivers.sim import SimDriver
 
 __all__ = ["DriveSimulator", "CanSimDriver", "FAULTS", "open_bus"]
 
@@ -100,7 +100,7 @@ class DriveSimulator:
     """A CiA 402 drive answering on ``bus`` as ``node_id``, the sim plant behind it.
 
     ``poll()`` handles every frame waiting on the bus and returns; ``serve()`` runs until
-    stopped. ``plant`` is a :class:`drivers.sim.SimDriver` whose ``x``/``v`` are the
+    stopped. ``plant`` is a :class:`hapticd.drivers.sim.SimDriver` whose ``x``/``v`` are the
     handle's true position and velocity.
     """
 

@@ -1,7 +1,7 @@
 """CANopen (CiA 301) and the CiA 402 drive profile: the parts hapticd speaks, as data.
 
-Shared by the CAN driver (:mod:`drivers.can402`, the master) and the drive simulator
-(:mod:`drivers.can_sim`, the slave), so both read the same table and neither imports the
+Shared by the CAN driver (:mod:`hapticd.drivers.can402`, the master) and the drive simulator
+(:mod:`hapticd.drivers.can_sim`, the slave), so both read the same table and neither imports the
 other. Nothing here touches a bus.
 
 * **COB-IDs** of the predefined connection set: NMT 0x000, SYNC 0x080, EMCY 0x080+node,

@@ -24,7 +24,7 @@ SDK (not on PyPI) and is imported only when the driver opens.
   immediate reads; the loop's clock paces. The rate is checked against what the board
   supports (the Q8-USB's clock: 1 kHz, 8 kHz with ``card_options: "update_rate=fast;"``).
 * Errors are ``HILError``; in ``read``/``write`` they become
-  :class:`~drivers.base.DriverFault` with Quanser's message; ``safe()`` writes 0 V.
+  :class:`~hapticd.drivers.base.DriverFault` with Quanser's message; ``safe()`` writes 0 V.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ import math
 from array import array
 from typing import Any
 
-from drivers.base import Driver, DriverError, DriverFault, DriverUnavailable, spec
+from hapticd.drivers.base import Driver, DriverError, DriverFault, DriverUnavailable, spec
 
 __all__ = ["QuanserDriver", "BOARD_RATES", "INSTALL_HINT", "hil_api"]
 

@@ -18,7 +18,7 @@ import dataclasses
 import math
 import time
 
-from drivers.base import Driver, DriverFault, spec
+from hapticd.drivers.base import Driver, DriverFault, spec
 
 __all__ = ["SimDriver", "zoh_coefficients"]
 

@@ -1,5 +1,5 @@
 """``python -m hapticd``: the same as the ``hapticd`` command."""
 
-from hapticd.cli import main
+from hapticd.cli.main import main
 
 main()

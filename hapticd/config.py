@@ -8,7 +8,7 @@ allowed, before anything is opened::
     cfg = load_config("configs/sim.yaml", overrides=["estimator.alpha=13"])
 
 Each section is a frozen dataclass whose fields are declared with
-:func:`drivers.base.spec`; the ``driver:`` section is validated against the ``Params``
+:func:`hapticd.control.params.spec`; the ``driver:`` section is validated against the ``Params``
 of the driver it names.
 """
 
@@ -23,8 +23,10 @@ from typing import Any, Iterable
 
 import yaml
 
-from drivers.base import Device, DriverError, load_driver, spec
-from hapticd.safety import SafetySection
+from hapticd.control.params import (Device, EstimatorSection, LoopSection, PassivitySection,
+                                    ProtocolSection, WallSection, spec)
+from hapticd.control.safety import SafetySection
+from hapticd.drivers.base import DriverError, load_driver
 
 __all__ = [
     "Config",
@@ -48,45 +50,6 @@ class ConfigError(ValueError):
 
 # -- sections --------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
-class LoopSection:
-    rate_hz: float = spec(10000.0, unit="Hz", gt=0.0, doc="control loop rate")
-
-
-@dataclasses.dataclass(frozen=True)
-class EstimatorSection:
-    kind: str = spec("levant", choices=("levant", "fdm"),
-                     doc="velocity estimator: Levant's differentiator or finite differences")
-    alpha: float = spec(12.0, unit="m/s²", gt=0.0, doc="Levant gain α (eq. 5)")
-    lam: float = spec(5.0, unit="m^½/s", gt=0.0, doc="Levant gain λ (eq. 4); key 'lambda'")
-    output: str = spec("u1", choices=("u1", "u"),
-                       doc="which Levant signal is v_e: u1 (eq. 5 state) or u (eq. 4)")
-
-
-@dataclasses.dataclass(frozen=True)
-class WallSection:
-    stiffness: float = spec(10000.0, unit="N/m", ge=0.0, doc="virtual wall stiffness K_e")
-    damping: float = spec(10.0, unit="N·s/m", ge=0.0, doc="virtual wall damping B_e")
-
-
-@dataclasses.dataclass(frozen=True)
-class PassivitySection:
-    enabled: bool = spec(True, doc="ΔP-PC on; the observer E runs either way")
-    dv: float = spec(0.1, unit="m/s", ge=0.0, doc="bound δv on the velocity correction (eq. 13)")
-
-
-@dataclasses.dataclass(frozen=True)
-class ProtocolSection:
-    kind: str = spec("wall_hit", choices=("wall_hit",), doc="experiment protocol")
-    force: float = spec(2.0, unit="N", gt=0.0, doc="constant push f_h towards the wall")
-    ramp: float = spec(0.0, unit="s", ge=0.0, doc="time to ramp f_h up from 0 (0 = step)")
-    start_distance: float = spec(0.002, unit="m", ge=0.0,
-                                 doc="gap between the handle at rest and the wall")
-    duration: float = spec(1.0, unit="s", gt=0.0, doc="length of a run")
-    settle_band: float = spec(2.0e-5, unit="m", gt=0.0,
-                              doc="settled: in contact and within this of f_h/K_e deep")
-
-
-@dataclasses.dataclass(frozen=True)
 class LogSection:
     dir: str = spec("hapticd-logs", doc="directory for MCAP logs (relative to the cwd)")
     batch: int = spec(100, unit="samples", ge=1, le=100000,
@@ -99,7 +62,7 @@ class LogSection:
 
 @dataclasses.dataclass(frozen=True)
 class RealtimeSection:
-    """How ``--realtime`` paces the loop and sets up its process (see :mod:`hapticd.rt`).
+    """How ``--realtime`` paces the loop and sets up its process (see :mod:`hapticd.realtime.setup`).
 
     Every set-up step can be turned off; one that fails is a warning, not an error.
     """

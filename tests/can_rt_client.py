@@ -14,15 +14,15 @@ import threading
 
 import numpy as np
 
-from drivers.base import load_driver
+from hapticd.drivers.base import load_driver
 from hapticd.config import load_config
-from hapticd.controller import WallHitController
-from hapticd.loop import BatchSink, RealtimeClock, run_loop
-from hapticd.metrics import wall_hit_metrics
-from hapticd.record import RECORD_DTYPE
-from hapticd.rt import make_sleep_until
-from hapticd.runner import settle_position
-from hapticd.safety import Safety
+from hapticd.control.controller import WallHitController
+from hapticd.realtime.loop import BatchSink, RealtimeClock, run_loop
+from hapticd.control.metrics import wall_hit_metrics
+from hapticd.control.record import RECORD_DTYPE
+from hapticd.realtime.setup import make_sleep_until
+from hapticd.plan import config_settle_position as settle_position
+from hapticd.control.safety import Safety
 
 
 class PacedClock(RealtimeClock):

@@ -12,15 +12,15 @@ import can
 import numpy as np
 import pytest
 
-from drivers import cia402 as co
-from drivers.base import DriverError, DriverFault
-from drivers.can402 import Can402Driver
-from drivers.can_sim import CanSimDriver
-from drivers.sim import SimDriver
+from hapticd.drivers import cia402 as co
+from hapticd.drivers.base import DriverError, DriverFault
+from hapticd.drivers.can402 import Can402Driver
+from hapticd.drivers.can_sim import CanSimDriver
+from hapticd.drivers.sim import SimDriver
 from hapticd.config import ConfigError, config_from_dict
-from hapticd.controller import WallHitController
-from hapticd.loop import BatchSink, VirtualClock, run_loop
-from hapticd.safety import Safety
+from hapticd.control.controller import WallHitController
+from hapticd.realtime.loop import BatchSink, VirtualClock, run_loop
+from hapticd.control.safety import Safety
 
 RATE = 1000.0
 _names = itertools.count()

@@ -13,8 +13,8 @@ import pytest
 from canopen.profiles.p402 import State402
 from canopen.sdo.exceptions import SdoAbortedError
 
-from drivers import cia402 as co
-from drivers.can_sim import DriveSimulator
+from hapticd.drivers import cia402 as co
+from hapticd.drivers.can_sim import DriveSimulator
 
 _names = itertools.count()
 
@@ -150,8 +150,8 @@ def test_the_drivers_sdo_client_against_canopens_sdo_server():
     server of a canopen LocalNode."""
     from canopen.objectdictionary import ODVariable, datatypes
 
-    from drivers.base import Device, DriverError
-    from drivers.can402 import Can402Driver
+    from hapticd.drivers.base import Device, DriverError
+    from hapticd.drivers.can402 import Can402Driver
 
     od = canopen.ObjectDictionary()
     for index, dtype, value in ((0x2001, datatypes.UNSIGNED8, 3),

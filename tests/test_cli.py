@@ -3,7 +3,7 @@
 import numpy as np
 from mcap.reader import make_reader
 
-from hapticd.log import read_log
+from hapticd.logs.reader import read_log
 
 
 def test_run_with_no_arguments_runs_the_paper_wall_hit_twice(cli, tmp_path):

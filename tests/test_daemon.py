@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 
 from conftest import HAPTICD, run_cli
-from hapticd.log import read_log
-from hapticd.record import FAULT
+from hapticd.logs.reader import read_log
+from hapticd.control.record import FAULT
 
 NO_OVERRUN = ["realtime.overrun_lateness_ms=0", "realtime.overrun_late_ticks=0"]
 
@@ -313,7 +313,7 @@ def test_a_second_daemon_on_the_same_device_is_refused(served, tmp_path):
 def as_nobody(sock: Path, cmd: str) -> tuple[str, str]:
     """The CLI's client call, made from a process running as nobody:nogroup (forked,
     not exec'd, so the venv's files need not be readable to nobody)."""
-    from hapticd.control import ControlError, call
+    from hapticd.daemon.protocol import ControlError, call
     r, w = os.pipe()
     pid = os.fork()
     if pid == 0:  # the child: drop to nobody, ask, report through the pipe

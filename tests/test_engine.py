@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from hapticd.config import ConfigError, load_config
-from hapticd.engine import run_realtime_wall_hit
-from hapticd.log import read_log
-from hapticd.record import FAULT, LATE
+from hapticd.runs.realtime import run_realtime_wall_hit
+from hapticd.logs.reader import read_log
+from hapticd.control.record import FAULT, LATE
 
 # The overrun policy off: a noisy CI machine must not end these runs early.
 NO_OVERRUN = ("realtime.overrun_lateness_ms=0", "realtime.overrun_late_ticks=0")
@@ -29,7 +29,7 @@ def test_run_realtime_logs_every_tick_it_ran_and_the_timing_summary(cli, tmp_pat
         assert label in p.stdout
     (path,) = tmp_path.glob("*-pc-on.mcap")
     log = read_log(path)
-    timing = log.metadata["hapticd.timing"]
+    timing = log.metadata["hapticd.realtime.timing"]
     assert log.run["mode"] == "realtime"
     assert int(timing["ticks_covered"]) == 3000
     # every tick of the run was either logged or skipped as a missed period (or dropped)
@@ -92,11 +92,11 @@ def test_sigkill_of_the_real_time_process_leaves_a_finished_log_of_every_sample(
     assert np.all(np.diff(log["tick"]) >= 1)
     (fault,) = [e for e in log.events if e["kind"] == "fault"]
     assert "killed by SIGKILL" in fault["message"]
-    assert log.metadata["hapticd.timing"]["ticks_logged"] == str(len(log))
+    assert log.metadata["hapticd.realtime.timing"]["ticks_logged"] == str(len(log))
 
 
 def test_death_of_the_logger_puts_the_loop_in_the_safe_state_and_stops_it(tmp_path):
-    from hapticd.engine import RealtimeRun
+    from hapticd.realtime.supervisor import RealtimeRun
     config = load_config(None, ["protocol.duration=60", *NO_OVERRUN])
     run = RealtimeRun(config, True, tmp_path / "x.mcap", {"hapticd": {}}, 600_000)
     run.start()
@@ -113,7 +113,7 @@ def test_death_of_the_logger_puts_the_loop_in_the_safe_state_and_stops_it(tmp_pa
 
 
 def test_the_rt_report_says_the_driver_was_left_safe(tmp_path):
-    from hapticd.engine import RealtimeRun
+    from hapticd.realtime.supervisor import RealtimeRun
     config = load_config(None, ["protocol.duration=0.2", *NO_OVERRUN])
     run = RealtimeRun(config, True, tmp_path / "x.mcap", {"hapticd": {}}, 2000)
     run.start()
@@ -124,7 +124,7 @@ def test_the_rt_report_says_the_driver_was_left_safe(tmp_path):
 
 
 def test_a_stop_request_ends_the_run_cleanly(tmp_path):
-    from hapticd.engine import RealtimeRun
+    from hapticd.realtime.supervisor import RealtimeRun
     config = load_config(None, ["protocol.duration=60", *NO_OVERRUN])
     run = RealtimeRun(config, True, tmp_path / "x.mcap", {"hapticd": {}}, 600_000)
     run.start()
@@ -140,7 +140,7 @@ def test_a_stop_request_ends_the_run_cleanly(tmp_path):
 
 @pytest.mark.parametrize("child", ["rt", "logger"])
 def test_sigterm_to_either_child_stops_the_loop_cleanly_and_finishes_the_log(tmp_path, child):
-    from hapticd.engine import RealtimeRun
+    from hapticd.realtime.supervisor import RealtimeRun
     config = load_config(None, ["protocol.duration=60", *NO_OVERRUN])
     run = RealtimeRun(config, True, tmp_path / "x.mcap", {"hapticd": {}}, 600_000)
     run.start()
@@ -155,7 +155,7 @@ def test_sigterm_to_either_child_stops_the_loop_cleanly_and_finishes_the_log(tmp
 SUPERVISOR = """
 import sys, time
 from hapticd.config import load_config
-from hapticd.engine import RealtimeRun
+from hapticd.realtime.supervisor import RealtimeRun
 cfg = load_config(None, ["realtime.overrun_lateness_ms=0", "realtime.overrun_late_ticks=0"])
 run = RealtimeRun(cfg, True, sys.argv[1], {"hapticd": {}}, 600_000)
 run.start()
@@ -185,16 +185,16 @@ def test_when_the_supervisor_is_killed_the_children_stop_cleanly_and_finish_the_
         assert time.monotonic() < t_end, "the children outlived their supervisor"
         time.sleep(0.05)
     log = read_log(path)  # finished by the logger on its own
-    assert len(log) > 0 and log.metadata["hapticd.timing"]["ticks_logged"] == str(len(log))
+    assert len(log) > 0 and log.metadata["hapticd.realtime.timing"]["ticks_logged"] == str(len(log))
     # the loop stopped on SIGTERM, not a fault; only the supervisor's report is missing
     assert [e["kind"] for e in log.events][-2:] == ["report", "stop"]
     assert "the supervisor is gone" in log.events[-2]["message"]
-    assert log.metadata["hapticd.timing"]["source"].startswith("the logged ticks")
+    assert log.metadata["hapticd.realtime.timing"]["source"].startswith("the logged ticks")
 
 
 UNPRIVILEGED = """
 import os, resource
-from hapticd import rt  # imported (and libc loaded) while the files are still readable
+from hapticd.realtime import setup as rt  # imported (and libc loaded) while the files are still readable
 rt._lib()
 if os.geteuid() == 0:
     resource.setrlimit(resource.RLIMIT_MEMLOCK, (65536, 65536))

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from hapticd.estimators import FiniteDifference, Levant, make_estimator
+from hapticd.control.estimators import FiniteDifference, Levant, make_estimator
 
 RATE = 10_000.0
 T = 1.0 / RATE

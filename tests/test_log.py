@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from hapticd.log import (EVENTS_TOPIC, SAMPLE_SCHEMA, SAMPLES_TOPIC, LogWriter,
-                         decode_batch, encode_batch, read_log)
-from hapticd.record import RECORD, RECORD_DTYPE, SIGNALS
+from hapticd.logs.format import (EVENTS_TOPIC, SAMPLE_SCHEMA, SAMPLES_TOPIC, decode_batch, encode_batch)
+from hapticd.logs.writer import LogWriter
+from hapticd.logs.reader import read_log
+from hapticd.control.record import RECORD, RECORD_DTYPE, SIGNALS
 
 
 def some_records(n, seed=1):

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from mcap.writer import Writer
 
-from hapticd.log import LogWriter, read_log
-from hapticd.metrics import wall_hit_metrics
-from hapticd.runner import settle_position
+from hapticd.logs.writer import LogWriter
+from hapticd.logs.reader import read_log
+from hapticd.control.metrics import wall_hit_metrics
+from hapticd.plan import config_settle_position as settle_position
 from test_log import some_records
 
 
@@ -213,7 +214,7 @@ def test_bad_input_gives_a_clear_message_and_exit_status_2(cli, bad_files, tmp_p
 
 
 def test_a_truncated_log_is_read_with_a_warning_by_every_command(cli, run_logs, tmp_path):
-    from hapticd.log import LogWriter as W
+    from hapticd.logs.writer import LogWriter as W
     rec = read_log(run_logs["on"]).records()
     full = tmp_path / "full.mcap"
     with W(full, flush_interval=0.0) as w:

@@ -5,11 +5,11 @@ import os
 
 import numpy as np
 
-from hapticd.child import Child
-from hapticd.log import read_log
-from hapticd.logger import LoggerJob
-from hapticd.record import RECORD
-from hapticd.ring import Ring, RingSink
+from hapticd.realtime.child import Child
+from hapticd.logs.reader import read_log
+from hapticd.realtime.logger import LoggerJob
+from hapticd.control.record import RECORD
+from hapticd.realtime.ring import Ring, RingSink
 
 
 def test_a_full_ring_is_logged_as_a_gap_and_every_other_sample_is_kept(tmp_path):
@@ -18,7 +18,7 @@ def test_a_full_ring_is_logged_as_a_gap_and_every_other_sample_is_kept(tmp_path)
     job = LoggerJob(ring_path=str(ring.path), log_path=str(path), compression="zstd",
                     batch=100, flush_interval=0.1, rate_hz=10000, ticks_planned=4000,
                     late_ns=100_000, wait="test", drain_interval=0.01)
-    logger = Child("hapticd.logger:logger_main", job, "logger")
+    logger = Child("hapticd.realtime.logger:logger_main", job, "logger")
     kind, pid, _setup = logger.conn.recv()
     assert kind == "attached" and ring.consumer_pid == pid
     logger.conn.send(("start", {"hapticd": {"mode": "test"}}, 0, [], {"sched_fifo": "off"}))
@@ -45,7 +45,7 @@ def test_a_full_ring_is_logged_as_a_gap_and_every_other_sample_is_kept(tmp_path)
     first_gap = gaps[0]["tick"]  # the gap starts where the logged ticks jump
     assert first_gap - 1 in log["tick"] and first_gap not in log["tick"]
     assert np.all(np.diff(log["tick"]) >= 1)
-    timing = log.metadata["hapticd.timing"]
+    timing = log.metadata["hapticd.realtime.timing"]
     assert timing["dropped"] == str(dropped) and timing["setup.sched_fifo"] == "off"
     ring.close()
     assert os.listdir(tmp_path) == ["log.mcap"]

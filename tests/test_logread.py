@@ -19,11 +19,10 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from conftest import HAPTICD
-from hapticd.log import (EVENTS_TOPIC, SAMPLE_SCHEMA, SAMPLE_SCHEMA_DATA, SAMPLES_TOPIC,
-                         LogDamagedWarning, LogError, LogFormatError, LogWriter,
-                         NotHapticdLogError, NotMcapError, decode_batch, encode_batch,
-                         read_log)
-from hapticd.record import RECORD_DTYPE
+from hapticd.logs.format import (EVENTS_TOPIC, SAMPLE_SCHEMA, SAMPLE_SCHEMA_DATA, SAMPLES_TOPIC, decode_batch, encode_batch)
+from hapticd.logs.reader import (LogDamagedWarning, LogError, LogFormatError, NotHapticdLogError, NotMcapError, read_log)
+from hapticd.logs.writer import LogWriter
+from hapticd.control.record import RECORD_DTYPE
 from test_log import some_records
 
 

@@ -2,12 +2,12 @@
 
 import numpy as np
 
-from drivers.base import DriverFault
-from drivers.sim import SimDriver
-from hapticd.controller import WallHitController
-from hapticd.loop import BatchSink, VirtualClock, run_loop
-from hapticd.record import FAULT
-from hapticd.safety import Safety
+from hapticd.drivers.base import DriverFault
+from hapticd.drivers.sim import SimDriver
+from hapticd.control.controller import WallHitController
+from hapticd.realtime.loop import BatchSink, VirtualClock, run_loop
+from hapticd.control.record import FAULT
+from hapticd.control.safety import Safety
 
 
 class FaultyPlant(SimDriver):

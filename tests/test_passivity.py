@@ -5,11 +5,11 @@ import random
 import numpy as np
 import pytest
 
-from drivers.sim import SimDriver
-from hapticd.controller import WallHitController
-from hapticd.loop import BatchSink, VirtualClock, run_loop
-from hapticd.passivity import DeltaPPC
-from hapticd.safety import Safety
+from hapticd.drivers.sim import SimDriver
+from hapticd.control.controller import WallHitController
+from hapticd.realtime.loop import BatchSink, VirtualClock, run_loop
+from hapticd.control.passivity import DeltaPPC
+from hapticd.control.safety import Safety
 
 T = 1e-4
 

@@ -5,9 +5,9 @@ import struct
 import numpy as np
 import pytest
 
-from hapticd.logread import read_log
-from hapticd.plot import envelope, plot_logs
-from hapticd.runner import run_wall_hit
+from hapticd.logs.reader import read_log
+from hapticd.logs.plot import envelope, plot_logs
+from hapticd.runs.offline import run_wall_hit
 from hapticd.config import load_config
 
 
@@ -51,7 +51,7 @@ def test_plot_default_name_and_bad_output(cli, pair, tmp_path):
 
 
 def test_faults_and_replays_are_drawn(pair, tmp_path):
-    from hapticd.replay import replay, write_replay
+    from hapticd.logs.replay import replay, write_replay
     log = read_log(pair[1])
     log.signals["flags"][-1] |= 8
     log.events.append({"kind": "fault", "message": "encoder jump"})

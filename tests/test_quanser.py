@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivers.base import Device, DriverError, DriverFault, DriverUnavailable
-from drivers.sim import SimDriver
+from hapticd.drivers.base import Device, DriverError, DriverFault, DriverUnavailable
+from hapticd.drivers.sim import SimDriver
 from hapticd.config import ConfigError, bundled_config, config_from_dict, load_config
-from hapticd.controller import WallHitController
-from hapticd.loop import BatchSink, VirtualClock, run_loop
-from hapticd.safety import Safety
+from hapticd.control.controller import WallHitController
+from hapticd.realtime.loop import BatchSink, VirtualClock, run_loop
+from hapticd.control.safety import Safety
 
 FAKE = Path(__file__).parent / "fake_hil"
 
@@ -55,12 +55,12 @@ class HilPlant:
 
 
 def params(**kw):
-    from drivers.quanser import QuanserDriver
+    from hapticd.drivers.quanser import QuanserDriver
     return QuanserDriver.Params(**kw)
 
 
 def make(hil, rate=10_000.0, device=None, **kw):
-    from drivers.quanser import QuanserDriver
+    from hapticd.drivers.quanser import QuanserDriver
     board = hil.BOARDS.get((kw.get("board", "q4"), kw.get("identifier", "0"))) or \
         hil.install_board(kw.get("board", "q4"), kw.get("identifier", "0"))
     kw.setdefault("amp_gain", 0.5)
@@ -69,7 +69,7 @@ def make(hil, rate=10_000.0, device=None, **kw):
 
 
 def test_missing_library_says_it_ships_with_the_sdk_and_how_to_install(monkeypatch):
-    from drivers.quanser import QuanserDriver
+    from hapticd.drivers.quanser import QuanserDriver
     monkeypatch.setitem(sys.modules, "quanser", None)  # as if not installed
     monkeypatch.delitem(sys.modules, "quanser.hardware", raising=False)
     drv = QuanserDriver(Device(), params(amp_gain=2.0), 1000.0)
@@ -134,7 +134,7 @@ def test_a_current_limit_the_voltage_range_cannot_reach_is_refused(hil):
 
 
 def test_a_missing_board_is_named(hil):
-    from drivers.quanser import QuanserDriver
+    from hapticd.drivers.quanser import QuanserDriver
     drv = QuanserDriver(Device(current_limit=1.0), params(board="q8", identifier="1"), 1e3)
     with pytest.raises(DriverUnavailable, match="q8 board '1': cannot open the board: The "
                                                 "specified board could not be found"):

@@ -7,12 +7,12 @@ import time
 import numpy as np
 import pytest
 
-from drivers.sim import SimDriver
-from hapticd.controller import WallHitController
-from hapticd.loop import (CONSUMER_GONE, STOP, BatchSink, Overrun, RealtimeClock, TickFault,
+from hapticd.drivers.sim import SimDriver
+from hapticd.control.controller import WallHitController
+from hapticd.realtime.loop import (CONSUMER_GONE, STOP, BatchSink, Overrun, RealtimeClock, TickFault,
                           run_loop)
-from hapticd.record import FAULT, LATE
-from hapticd.safety import Safety
+from hapticd.control.record import FAULT, LATE
+from hapticd.control.safety import Safety
 
 P = 100_000  # ns: 10 kHz
 
@@ -221,7 +221,7 @@ class StallingPlant(SimDriver):
 
 
 def test_on_the_real_clock_a_stall_skips_periods_instead_of_bursting(sim_config):
-    from hapticd.rt import make_sleep_until
+    from hapticd.realtime.setup import make_sleep_until
     driver = StallingPlant(sim_config.device, sim_config.driver.params, 10_000)
     driver.open()
     driver.enable()

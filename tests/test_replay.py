@@ -7,11 +7,10 @@ import numpy as np
 import pytest
 
 from hapticd.config import ConfigError, load_config
-from hapticd.log import read_log
-from hapticd.record import CONTACT, FAULT, VC_SATURATED
-from hapticd.replay import (REPLAY_TOPIC, replay, replay_config, replay_reference,
-                            replay_signals, signal_differences)
-from hapticd.runner import run_wall_hit
+from hapticd.logs.reader import read_log
+from hapticd.control.record import CONTACT, FAULT, VC_SATURATED
+from hapticd.logs.replay import (REPLAY_TOPIC, replay, replay_config, replay_reference, replay_signals, signal_differences)
+from hapticd.runs.offline import run_wall_hit
 
 EXACT = ("x", "v_e", "v_c", "v_m", "f_e", "f_c", "f_h", "current", "E", "dE")
 
@@ -79,7 +78,7 @@ def test_the_fast_path_equals_stepping_the_controller_under_other_gains(logs, na
 @pytest.mark.parametrize("pc", [False, True], ids=["pc-off", "pc-on"])
 def test_replay_in_blocks_is_the_same_as_in_one_go(logs, monkeypatch, name, pc):
     """The state carried from block to block (the loops' and the numpy part's)."""
-    import hapticd.replay as rp
+    import hapticd.logs.replay as rp
     log = read_log(logs[name, pc])
     monkeypatch.setattr(rp, "_BLOCK", 1 << 20)
     whole = replay(log).signals
@@ -112,8 +111,8 @@ def test_changed_gains_differ_and_the_new_file_holds_both(cli, logs, tmp_path):
     expect = replay(log, ["estimator.alpha=30"], pc=True).signals
     for signal in EXACT:
         assert bits(replayed[signal]) == bits(expect[signal])
-    assert new.metadata["hapticd.replay"]["changed"] == "estimator.alpha=30.0 pc=on"
-    assert new.metadata["hapticd.replay.config"]["estimator.alpha"] == "30.0"
+    assert new.metadata["hapticd.logs.replay"]["changed"] == "estimator.alpha=30.0 pc=on"
+    assert new.metadata["hapticd.logs.replay.config"]["estimator.alpha"] == "30.0"
     assert [e["kind"] for e in new.events] == [e["kind"] for e in log.events]
     assert hashlib.sha256(src.read_bytes()).hexdigest() == before
     # the replay file replays again, from its recording

@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from hapticd.record import RECORD, RECORD_DTYPE
-from hapticd.ring import DONE, RUNNING, Ring, RingError, RingReader, RingSink, ring_geometry
+from hapticd.control.record import RECORD, RECORD_DTYPE
+from hapticd.realtime.ring import DONE, RUNNING, Ring, RingError, RingReader, RingSink, ring_geometry
 
 
 def values(tick):
@@ -111,8 +111,8 @@ def test_the_consumer_sees_what_another_process_wrote(ring):
     """A real second process attaches by path, writes 3 slots, and exits."""
     code = f"""
 import sys
-from hapticd.ring import Ring, RingSink
-from hapticd.record import RECORD
+from hapticd.realtime.ring import Ring, RingSink
+from hapticd.control.record import RECORD
 ring = Ring.attach({str(ring.path)!r})
 sink = RingSink(ring)
 buf, base = sink.begin()
@@ -132,7 +132,7 @@ sink.close()
 
 def test_the_producer_notices_when_the_consumer_process_is_gone(ring):
     child = subprocess.Popen([sys.executable, "-c", f"""
-from hapticd.ring import Ring, RingReader
+from hapticd.realtime.ring import Ring, RingReader
 RingReader(Ring.attach({str(ring.path)!r}))
 """])
     child.wait(timeout=60)

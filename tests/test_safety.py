@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
-from drivers.base import Device
-from drivers.sim import SimDriver
+from hapticd.drivers.base import Device
+from hapticd.drivers.sim import SimDriver
 from hapticd.config import ConfigError, load_config
-from hapticd.controller import WallHitController
-from hapticd.loop import BatchSink, VirtualClock, run_loop
-from hapticd.record import CURRENT_SATURATED, FAULT
-from hapticd.safety import Safety, SafetyFault, SafetySection
+from hapticd.control.controller import WallHitController
+from hapticd.realtime.loop import BatchSink, VirtualClock, run_loop
+from hapticd.control.record import CURRENT_SATURATED, FAULT
+from hapticd.control.safety import Safety, SafetyFault, SafetySection
 
 DEVICE = Device(counts_per_m=1e6, force_per_amp=1.0, current_limit=5.0)
 LIMITS = SafetySection(workspace_min=-0.01, workspace_max=0.02, velocity_limit=1.0,

@@ -5,8 +5,8 @@ from decimal import Decimal, getcontext
 
 import pytest
 
-from drivers.base import Device, DriverError, available_drivers, load_driver
-from drivers.sim import SimDriver, zoh_coefficients
+from hapticd.drivers.base import Device, DriverError, available_drivers, load_driver
+from hapticd.drivers.sim import SimDriver, zoh_coefficients
 
 RATE = 10_000.0
 P_NS = 100_000

@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
-from hapticd.log import read_log
-from hapticd.metrics import wall_hit_metrics
-from hapticd.record import CONTACT, PC_ON
-from hapticd.runner import run_wall_hit, settle_position
+from hapticd.logs.reader import read_log
+from hapticd.control.metrics import wall_hit_metrics
+from hapticd.control.record import CONTACT, PC_ON
+from hapticd.runs.offline import run_wall_hit
+from hapticd.plan import config_settle_position as settle_position
 
 
 @pytest.fixture(scope="module")

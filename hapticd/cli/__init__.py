@@ -1,0 +1,1 @@
+"""The ``hapticd`` command line (click): thin commands that parse, call and print."""

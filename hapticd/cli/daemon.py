@@ -1,0 +1,214 @@
+"""The ``hapticd`` commands of the daemon: ``serve``, and the clients that talk to it over
+its control socket (``session start|stop``, ``status``, ``estop``, ``fault clear``,
+``shutdown``).
+
+A client finds the daemon's socket from ``--socket``, ``$HAPTICD_SOCKET``, or the one
+socket in ``/run/hapticd/``. Exit status: 0 done, 1 the daemon refused (a fault is
+latched, a session is running, ...), 2 bad input, 3 no daemon to talk to.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import sys
+from pathlib import Path
+
+import click
+
+from hapticd.cli.common import fail, load
+from hapticd.daemon.protocol import ControlError, call
+
+RUN_DIR = Path("/run/hapticd")
+SOCKET_OPT = click.option("--socket", "socket_path", metavar="PATH", envvar="HAPTICD_SOCKET",
+                          help="The daemon's control socket (default: $HAPTICD_SOCKET, or "
+                               "the one socket in /run/hapticd).")
+
+
+def _socket(path: str | None) -> str:
+    if path:
+        return path
+    found = sorted(RUN_DIR.glob("*.sock")) if RUN_DIR.is_dir() else []
+    if len(found) == 1:
+        return str(found[0])
+    if not found:
+        fail(f"no hapticd daemon socket in {RUN_DIR} (is `hapticd serve` running? "
+              f"else pass --socket PATH)", 3)
+    fail(f"several daemons run here ({', '.join(p.name for p in found)}): pick one with "
+          f"--socket PATH", 2)
+    raise AssertionError
+
+
+def _call(socket_path: str | None, cmd: str, args: dict | None = None) -> dict:
+    path = _socket(socket_path)
+    try:
+        return call(path, cmd, args)
+    except ControlError as exc:
+        code = {"not_running": 3, "forbidden": 1, "invalid_config": 2, "bad_request": 2,
+                "timeout": 3, "disconnected": 3}.get(exc.code, 1)
+        fail(exc.message + ("\nnothing was started" if cmd == "session.start" else ""), code)
+    raise AssertionError
+
+
+@click.command()
+@click.argument("config", required=False, metavar="[CONFIG]")
+@click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
+              help="Override a config value (repeatable).")
+@click.option("--socket", "socket_path", metavar="PATH",
+              help="Control socket (default: daemon.socket of the config).")
+def serve(config: str | None, overrides: tuple[str, ...], socket_path: str | None) -> None:
+    """Serve one device: open it, hold it safe, run sessions asked for over the socket.
+
+    Runs until SIGTERM/SIGINT or `hapticd shutdown`: the session in progress is stopped,
+    the current zeroed, the log finished; then exit 0. Under systemd (Type=notify) it
+    reports READY=1 once the device is open and safe, and WATCHDOG=1 while healthy.
+    """
+    from hapticd.daemon.server import Daemon, DaemonError
+
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                        format="hapticd: %(levelname)s %(name)s: %(message)s")
+    if socket_path:
+        overrides = overrides + (f"daemon.socket={socket_path}",)
+    cfg = load(config, overrides)
+    say = lambda text: click.echo(f"hapticd: {text}", err=True)  # noqa: E731
+    try:
+        code = Daemon(cfg, say).serve()
+    except DaemonError as exc:
+        fail(str(exc), 1)
+    sys.exit(code)
+
+
+@click.group()
+def session() -> None:
+    """Start or stop a session on a running daemon."""
+
+
+@session.command("start")
+@click.option("--protocol", type=click.Choice(["wall-hit"]), default="wall-hit",
+              show_default=True, help="The experiment.")
+@click.option("--pc", type=click.Choice(["on", "off"]),
+              help="Passivity controller on or off (default: the daemon's config).")
+@click.option("--duration", type=float, metavar="SECONDS", help="Length of the session.")
+@click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
+              help="Change the session's gains (estimator, wall, passivity, protocol).")
+@SOCKET_OPT
+def session_start(protocol: str, pc: str | None, duration: float | None,
+                  overrides: tuple[str, ...], socket_path: str | None) -> None:
+    """Start a session; print its id and log path."""
+    r = _call(socket_path, "session.start", {"protocol": protocol, "pc": pc,
+                                             "duration": duration, "set": list(overrides)})
+    click.echo(f"session {r['session']} started: PC {r['pc']}, {r['duration_s']:g} s "
+               f"({r['ticks']} ticks)")
+    click.echo(f"log: {r['log']}")
+
+
+@session.command("stop")
+@SOCKET_OPT
+def session_stop(socket_path: str | None) -> None:
+    """Stop the running session after its current tick; its log is finished."""
+    r = _call(socket_path, "session.stop")
+    click.echo(f"session {r['session']} stopping; log: {r['log']}")
+
+
+@click.command()
+@click.option("--json", "as_json", is_flag=True, help="Print the daemon's answer as JSON.")
+@SOCKET_OPT
+def status(as_json: bool, socket_path: str | None) -> None:
+    """Show the daemon's state, session, energy, timing and last fault."""
+    r = _call(socket_path, "status")
+    if as_json:
+        click.echo(json.dumps(r, indent=2))
+        return
+    click.echo(format_status(r))
+
+
+@click.command()
+@click.option("--reason", default=None, help="Why (goes in the log).")
+@SOCKET_OPT
+def estop(reason: str | None, socket_path: str | None) -> None:
+    """Emergency stop: zero current at the next tick, fault latched."""
+    r = _call(socket_path, "estop", {"reason": reason or f"hapticd estop by {_user()}"})
+    click.echo(f"e-stop: device safe, fault latched ({r['fault']['message']}); "
+               f"`hapticd fault clear` to go on")
+
+
+@click.group()
+def fault() -> None:
+    """The daemon's latched fault."""
+
+
+@fault.command("clear")
+@SOCKET_OPT
+def fault_clear(socket_path: str | None) -> None:
+    """Unlatch the fault (between sessions); the daemon is idle again."""
+    r = _call(socket_path, "fault.clear")
+    cleared = r.get("cleared")
+    click.echo(f"cleared: {cleared['message']}" if cleared else "no fault was latched")
+
+
+@click.command()
+@SOCKET_OPT
+def shutdown(socket_path: str | None) -> None:
+    """Stop the daemon: the session ends, the device goes safe, the log is finished."""
+    _call(socket_path, "shutdown")
+    click.echo("daemon stopping")
+
+
+def _user() -> str:
+    import pwd
+    try:
+        return pwd.getpwuid(os.getuid()).pw_name
+    except KeyError:
+        return str(os.getuid())
+
+
+def _ms(v: str | None, none: str = "—") -> str:
+    return f"{float(v) * 1e3:.1f} ms" if v else none
+
+
+def _ns(v: float | int | None) -> str:
+    return "—" if v is None else f"{float(v) / 1e3:.1f} µs"
+
+
+def format_status(r: dict) -> str:
+    """``hapticd status`` for people."""
+    lines = [f"state        {r['state']}",
+             f"device       {r['device']} (driver {r['driver']}, {r['rate_hz']:g} Hz), daemon "
+             f"pid {r['pid']}, up {r['uptime_s']:.0f} s, hapticd {r['version']}",
+             f"socket       {r['socket']}; logs in {r['log_dir']}"]
+    s = r.get("session")
+    if s:
+        p = s.get("progress") or {}
+        lines.append(f"session      {s['id']} (by {s['user']}): PC {s['pc']}, "
+                     f"{s['elapsed_s']:.1f} of {s['duration_s']:g} s")
+        if p:
+            lines.append(f"  now        tick {p['tick']}, x {p['x'] * 1e3:.3f} mm, "
+                         f"f_e {p['f_e']:.3f} N, E {p['E'] * 1e3:.3f} mJ")
+            lines.append(f"  lateness   p50 {_ns(p['lateness_p50_ns'])}, p99 "
+                         f"{_ns(p['lateness_p99_ns'])}, max {_ns(p['lateness_max_ns'])}; "
+                         f"{p['late']} late of {p['ticks_logged']}")
+        lines.append(f"  log        {s['log']}")
+    else:
+        lines.append("session      none")
+    last = r.get("last_session")
+    if last:
+        lines.append(f"last session {last['id']}: {last['end']}; log {last['log']}")
+        m, t = last.get("metrics") or {}, last.get("timing") or {}
+        if m:
+            settled = (f"settled {_ms(m['settling_time'])} after contact"
+                       if m.get("settling_time") else "not settled")
+            lines.append(f"  wall hit   first contact {_ms(m.get('first_contact'))}, "
+                         f"{m.get('contact_exits')} contact exits, {settled}, "
+                         f"E final {float(m['E_final']) * 1e3:.3f} mJ")
+        if t:
+            lines.append(f"  timing     lateness p50 {_ns(t['lateness_p50_ns'])}, p99 "
+                         f"{_ns(t['lateness_p99_ns'])}, max {_ns(t['lateness_max_ns'])}; "
+                         f"{t['late']} late, {t['missed']} missed, {t['dropped']} dropped")
+    f = r.get("fault")
+    lines.append(f"fault        {f['reason']}: {f['message']} ({f['time_utc']})" if f
+                 else "fault        none")
+    return "\n".join(lines)
+
+
+DAEMON_COMMANDS = (serve, session, status, estop, fault, shutdown)

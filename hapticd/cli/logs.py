@@ -1,0 +1,246 @@
+"""The ``hapticd`` commands that work on logs: replay, resim, plot, info, export, recover.
+
+Thin, like :mod:`hapticd.cli.main`: each parses, calls its module, prints. Exit status: 0 when
+done (a damaged log that could be read in part gives warnings, not an error), 1 when a
+re-simulated run ended in a fault, 2 for bad input (a file that is not a readable hapticd
+log, a bad ``--set``, an ``--out`` that would overwrite an input); nothing is written then.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import warnings
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+import click
+
+from hapticd.cli.common import fail
+from hapticd.config import ConfigError
+
+LOG_ARG = click.argument("log", metavar="LOG.mcap", type=click.Path(dir_okay=False))
+SET_OPT = click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
+                       help="Change a setting of the logged run (repeatable), e.g. "
+                            "--set estimator.alpha=20.")
+# Bars only where someone watches and the work takes a while.
+_BAR_BYTES = 20 << 20
+_BAR_TICKS = 1_000_000
+
+
+@contextmanager
+def bar(length: int, label: str, threshold: int) -> Iterator:
+    show = sys.stderr.isatty() and length >= threshold
+    with click.progressbar(length=length, label=label, file=sys.stderr,
+                           hidden=not show) as b:
+        yield b.update
+
+
+@contextmanager
+def input_errors() -> Iterator[None]:
+    """LogError and ConfigError become 'hapticd: error: ...' and exit status 2."""
+    from hapticd.logs.reader import LogError
+    try:
+        yield
+    except (LogError, ConfigError) as exc:
+        fail(str(exc))
+
+
+def read(path: str, **kwargs):
+    """read_log with a bar, damage warnings on stderr and errors as exit status 2."""
+    from hapticd.logs.reader import LogDamagedWarning, read_log
+    try:
+        size = os.path.getsize(path)
+    except OSError:
+        size = 0
+    with input_errors(), warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", LogDamagedWarning)
+        with bar(size, f"reading {Path(path).name}", _BAR_BYTES) as update:
+            log = read_log(path, progress=update, **kwargs)
+    for w in caught:
+        click.echo(f"hapticd: warning: {w.message}", err=True)
+    return log
+
+
+def default_out(log_path: str | Path, suffix: str) -> Path:
+    p = Path(log_path)
+    return p.with_name(p.stem + suffix)
+
+
+@click.command()
+@LOG_ARG
+@click.option("--estimator", type=click.Choice(["levant", "fdm"]),
+              help="Replay with this estimator (sets estimator.kind).")
+@click.option("--pc", type=click.Choice(["on", "off"]),
+              help="Replay with the passivity controller on or off (default: as logged).")
+@SET_OPT
+@click.option("--out", type=click.Path(dir_okay=False), metavar="NEW.mcap",
+              help="Where to write the recording and the replay side by side "
+                   "(default: LOG-replay.mcap beside LOG).")
+def replay(log: str, estimator: str | None, pc: str | None, overrides: tuple[str, ...],
+           out: str | None) -> None:
+    """Run the estimator and ΔP-PC again, open loop, on LOG's recorded encoder counts.
+
+    Prints how v_e, v_m, f_e, E, ... differ from the recording (with LOG's own settings:
+    not at all, bit for bit) and writes both, side by side, to a new MCAP file:
+    the recording on /hapticd/samples, the replay on /hapticd/replay. Settings that may
+    change: estimator.*, passivity.*, wall.*, device.force_per_amp, device.current_limit.
+    """
+    from hapticd.logs import replay as rp
+    from hapticd.logs.recover import same_file
+
+    target = Path(out) if out else default_out(log, "-replay.mcap")
+    if same_file(log, target):
+        fail(f"{target}: is the input log; hapticd never writes over its input "
+             f"(choose another --out)")
+    recorded = read(log)
+    with input_errors():
+        with bar(len(recorded), "replaying", _BAR_TICKS) as update:
+            result = rp.replay(recorded, overrides, estimator,
+                               None if pc is None else pc == "on", progress=update)
+        with bar(len(recorded), "writing", _BAR_TICKS) as update:
+            path = rp.write_replay(result, target, progress=update)
+    click.echo(rp.replay_summary(result))
+    click.echo(f"wrote {path}: recording on /hapticd/samples, replay on {rp.REPLAY_TOPIC}")
+
+
+@click.command()
+@LOG_ARG
+@click.option("--pc", type=click.Choice(["on", "off"]),
+              help="Run with the passivity controller on or off (default: as logged).")
+@SET_OPT
+@click.option("--out", type=click.Path(dir_okay=False), metavar="NEW.mcap",
+              help="Log of the new run (default: LOG-resim.mcap beside LOG).")
+def resim(log: str, pc: str | None, overrides: tuple[str, ...], out: str | None) -> None:
+    """Run LOG's wall hit again, closed loop on the simulated plant, from the config
+    stored in LOG with any --set changes; print its figures beside the logged run's.
+
+    Exit status 1 when the new run ended in a fault.
+    """
+    from hapticd.drivers.base import DriverError
+    from hapticd.logs.recover import same_file
+    from hapticd.plan import tick_count
+    from hapticd.logs import replay as rp
+    from hapticd.runs import resim as rs
+
+    target = Path(out) if out else default_out(log, "-resim.mcap")
+    if same_file(log, target):
+        fail(f"{target}: is the input log; hapticd never writes over its input "
+             f"(choose another --out)")
+    recorded = read(log)
+    with input_errors():
+        config, on, notes = rs.resim_config(recorded, overrides,
+                                            None if pc is None else pc == "on")
+        n = tick_count(config)
+        try:
+            with bar(n, "re-simulating", _BAR_TICKS // 5) as update:
+                result = rs.resim(recorded, overrides, None if pc is None else pc == "on",
+                                  target, progress=update)
+        except DriverError as exc:
+            fail(str(exc), code=1)
+    for note in notes:
+        click.echo(f"note: {note}")
+    click.echo(f"re-simulation of {recorded.path} on the sim plant: "
+               f"{rp.settings_line(result.config, result.pc)}")
+    changes = rp.config_changes(recorded, result.config, result.pc, driver=not notes)
+    before = recorded.metadata.get("hapticd.config", {})
+    click.echo("changed: " + (", ".join(
+        f"PC → {v}" if k == "pc" else f"{k} {before.get(k, '?')} → {v}" for k, v in changes)
+        if changes else "nothing (the run's own config)"))
+    click.echo(rs.resim_table(result))
+    click.echo(f"log: {result.report.log_path}")
+    if result.report.fault:
+        sys.exit(1)
+
+
+@click.command()
+@LOG_ARG
+def info(log: str) -> None:
+    """What is inside LOG: device, driver, gains, rate, duration, samples, timing, faults,
+    events, session id, and what could not be read if the file is damaged."""
+    from hapticd.logs.info import log_info
+
+    recorded = read(log)
+    click.echo(log_info(recorded))
+
+
+@click.command()
+@LOG_ARG
+@click.option("--format", "fmt", type=click.Choice(["csv", "npz"]), required=True,
+              help="csv: a header of signal names, one line per tick (lossless text); "
+                   "npz: one numpy array per signal.")
+@click.option("-o", "--out", type=click.Path(dir_okay=False), metavar="PATH",
+              help="Output file (default: LOG with .csv or .npz beside it).")
+@click.option("--signals", metavar="NAME,NAME,...",
+              help="Only these signals, in this order (default: all).")
+def export(log: str, fmt: str, out: str | None, signals: str | None) -> None:
+    """Write LOG's signals as columns: CSV for MATLAB, pandas and spreadsheets, npz for
+    numpy."""
+    from hapticd.logs import export as ex
+    from hapticd.logs.recover import same_file
+
+    target = Path(out) if out else Path(log).with_suffix("." + fmt)
+    if same_file(log, target):
+        fail(f"{target}: is the input log; hapticd never writes over its input "
+             f"(choose another -o)")
+    names = [n.strip() for n in signals.split(",") if n.strip()] if signals else None
+    recorded = read(log)
+    with input_errors():
+        if fmt == "csv":
+            with bar(len(recorded), "writing CSV", _BAR_TICKS // 10) as update:
+                path = ex.export_csv(recorded, target, names, progress=update)
+        else:
+            path = ex.export_npz(recorded, target, names)
+    click.echo(f"wrote {path}: {len(recorded)} rows × "
+               f"{len(names) if names else len(recorded.signals)} signals")
+
+
+@click.command()
+@click.argument("logs", metavar="LOG.mcap [MORE.mcap ...]", nargs=-1, required=True,
+                type=click.Path(dir_okay=False))
+@click.option("-o", "--out", type=click.Path(dir_okay=False), metavar="FIGURE",
+              help="Figure file: .png, .svg or .pdf (default: the first LOG with .png).")
+@click.option("--title", help="Figure title (default: the device and what is shown).")
+def plot(logs: tuple[str, ...], out: str | None, title: str | None) -> None:
+    """The paper's figures from logs: handle position and ΔP-PC energy vs time, the runs
+    overlaid (e.g. PC off and on), contact and faults marked."""
+    from hapticd.logs.plot import plot_logs
+    from hapticd.logs.recover import same_file
+
+    target = Path(out) if out else Path(logs[0]).with_suffix(".png")
+    for src in logs:
+        if same_file(src, target):
+            fail(f"{target}: is an input log; hapticd never writes over its input "
+                 f"(choose another -o)")
+    read_logs = [read(path, signals=["t", "x", "E", "flags"]) for path in logs]
+    with input_errors():
+        path = plot_logs(read_logs, target, title)
+    click.echo(f"wrote {path}")
+
+
+@click.command()
+@LOG_ARG
+@click.option("-o", "--out", type=click.Path(dir_okay=False), metavar="OUT.mcap",
+              help="The finished copy (default: LOG-recovered.mcap beside LOG).")
+def recover(log: str, out: str | None) -> None:
+    """Write a finished copy of a log whose writer was killed or crashed: every complete
+    chunk (samples, events, metadata), with a summary section and footer, so that every
+    MCAP tool (Foxglove included) opens it. LOG itself is left as it is."""
+    from hapticd.logs import recover as rc
+
+    with input_errors():
+        read_log, path = rc.recover(log, out)
+    for problem in read_log.problems:
+        click.echo(f"hapticd: warning: {problem}", err=True)
+    if path is None:
+        click.echo(f"{log}: complete and finished; nothing to recover")
+        return
+    t = read_log.signals.get("t")
+    span = f" (t = {t[0]:.6g} … {t[-1]:.6g} s)" if t is not None and len(t) else ""
+    click.echo(f"wrote {path}: {len(read_log)} samples{span}, {len(read_log.events)} "
+               f"events, from the first {read_log.bytes_read} of {read_log.file_size} bytes "
+               f"of {log}")
+
+
+LOG_COMMANDS = [replay, resim, info, export, plot, recover]

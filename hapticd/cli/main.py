@@ -1,0 +1,44 @@
+"""The ``hapticd`` command line. Thin: parses, calls the modules, prints.
+
+This module only gathers the commands; each group of them lives in its own module
+(:mod:`hapticd.cli.run`, :mod:`hapticd.cli.logs`, :mod:`hapticd.cli.daemon`), and each
+command imports the heavy parts (numpy, matplotlib, a driver) only when it runs, so
+that ``hapticd --help``, ``status`` and the other clients of the daemon start fast.
+"""
+
+from __future__ import annotations
+
+import os
+
+# One BLAS thread: numpy's worker threads would otherwise compete with the loop on a
+# 2-core machine. Must be set before numpy is imported.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import click  # noqa: E402
+
+from hapticd import __version__  # noqa: E402
+from hapticd.cli.daemon import DAEMON_COMMANDS  # noqa: E402
+from hapticd.cli.logs import LOG_COMMANDS  # noqa: E402
+from hapticd.cli.run import RUN_COMMANDS  # noqa: E402
+
+__all__ = ["main"]
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="hapticd")
+def main() -> None:
+    """hapticd: Levant's differentiator + ΔP passivity control for a 1-DOF haptic device.
+
+    CONFIG is a YAML file or the name of a bundled config (default: sim, the paper's
+    simulation).
+    """
+
+
+# run, config, sim-drive; replay, resim, plot, info, export, recover: the commands that
+# work on logs; serve, and the clients of a running daemon: session, status, estop,
+# fault, shutdown.
+for _command in (*RUN_COMMANDS, *LOG_COMMANDS, *DAEMON_COMMANDS):
+    main.add_command(_command)
+
+if __name__ == "__main__":
+    main()

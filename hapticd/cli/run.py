@@ -1,0 +1,175 @@
+"""``hapticd run`` (the wall hit, offline or in real time), ``config`` (a config as
+resolved) and ``sim-drive`` (a simulated CiA 402 drive on a CAN bus)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from hapticd import __version__
+from hapticd.cli.common import CONFIG_ARG, SET_OPT, fail, load
+from hapticd.config import Config
+from hapticd.drivers.base import DriverError
+from hapticd.plan import tick_count
+
+__all__ = ["RUN_COMMANDS"]
+
+
+@click.command()
+@CONFIG_ARG
+@click.option("--pc", type=click.Choice(["on", "off", "both"]), default="both",
+              show_default=True, help="Run with the passivity controller off, on, or both "
+                                      "(off first).")
+@click.option("--duration", type=float, metavar="SECONDS",
+              help="Length of each run (sets protocol.duration).")
+@SET_OPT
+@click.option("--out", type=click.Path(file_okay=False), metavar="DIR",
+              help="Directory for the MCAP logs (default: log.dir of the config).")
+@click.option("--realtime", is_flag=True,
+              help="Pace the loop by the real-time clock in its own process, logging "
+                   "through shared memory (see the realtime: config section).")
+def run(config: str | None, pc: str, duration: float | None, overrides: tuple[str, ...],
+        out: str | None, realtime: bool) -> None:
+    """Run the automated wall hit on CONFIG's driver, log it, print a summary.
+
+    Without --realtime the loop runs on a virtual clock, as fast as the machine allows;
+    with it, at the configured rate on the wall clock, and the summary adds the loop's
+    timing. Exit status: 0 when every run finished, 1 when a run ended in a fault,
+    2 for bad input.
+    """
+    from hapticd.runs.offline import run_wall_hit
+    from hapticd.runs.report import summary_table
+
+    if duration is not None:
+        overrides = overrides + (f"protocol.duration={duration!r}",)
+    cfg = load(config, overrides)
+    out_dir = Path(out if out is not None else cfg.log.dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        fail(f"{out_dir}: cannot create the log directory: {exc.strerror}")
+    modes = {"off": [False], "on": [True], "both": [False, True]}[pc]
+    n_ticks = tick_count(cfg)
+    click.echo(f"hapticd {__version__}: wall hit on {cfg.device.name} "
+               f"(driver {cfg.driver.kind}, {cfg.loop.rate_hz:g} Hz, "
+               f"{cfg.protocol.duration:g} s, estimator {cfg.estimator.kind}"
+               f"{', real time' if realtime else ''}) from {cfg.source}")
+    if realtime:
+        _run_realtime(cfg, modes, out_dir)
+        return
+    reports = []
+    for on in modes:
+        # A bar only where someone watches and the run takes a while (~2 s and more).
+        show = sys.stderr.isatty() and n_ticks >= 200_000
+        with click.progressbar(length=n_ticks, label=f"PC {'on ' if on else 'off'}",
+                               file=sys.stderr, hidden=not show) as bar:
+            try:
+                reports.append(run_wall_hit(cfg, on, out_dir, progress=bar.update))
+            except DriverError as exc:
+                fail(str(exc), code=1)
+    click.echo(summary_table(reports))
+    if any(r.fault for r in reports):
+        sys.exit(1)
+
+
+def _run_realtime(cfg: Config, modes: list[bool], out_dir: Path) -> None:
+    from hapticd.realtime.supervisor import EngineError
+    from hapticd.runs.realtime import run_realtime_wall_hit
+    from hapticd.runs.report import summary_table
+
+    reports = []
+    for on in modes:
+        try:
+            reports.append(run_realtime_wall_hit(
+                cfg, on, out_dir,
+                on_warning=lambda w: click.echo(f"hapticd: warning: {w}", err=True)))
+        except (DriverError, EngineError) as exc:
+            fail(str(exc), code=1)
+    click.echo(summary_table(reports))
+    for r in reports:
+        if r.timing is not None:
+            click.echo(r.timing.table(f"timing, PC {'on' if r.pc else 'off'} "
+                                      f"({r.timing.rate_hz:g} Hz, period "
+                                      f"{1e6 / r.timing.rate_hz:g} µs)"))
+        if r.failure:
+            click.echo(f"hapticd: error: PC {'on' if r.pc else 'off'}: {r.failure}", err=True)
+    if any(r.fault for r in reports):
+        sys.exit(1)
+
+
+@click.command("sim-drive")
+@CONFIG_ARG
+@SET_OPT
+@click.option("--duration", type=float, metavar="SECONDS",
+              help="Stop after this long (default: run until interrupted).")
+@click.option("--clock", type=click.Choice(["wall", "sync"]), default="wall",
+              show_default=True, help="Plant time: the monotonic clock, or the SYNC count "
+                                      "times the cycle period 0x1006.")
+@click.option("--fault", default="none", show_default=True,
+              type=click.Choice(["none", "silent", "emcy", "fault_bit", "bus_off",
+                                 "error_frame", "heartbeat_loss"]),
+              help="A fault for the drive to inject.")
+@click.option("--fault-at", type=float, default=0.5, show_default=True, metavar="SECONDS",
+              help="When to inject it, in plant time from the first SYNC.")
+@click.option("--mass", type=float, default=0.1, show_default=True, help="Plant mass (kg).")
+@click.option("--damping", type=float, default=0.5, show_default=True,
+              help="Plant viscous friction (N·s/m).")
+@click.option("--max-current", type=float, default=20.0, show_default=True,
+              help="Current the simulated drive saturates at (A).")
+def sim_drive(config: str | None, overrides: tuple[str, ...], duration: float | None,
+              clock: str, fault: str, fault_at: float, mass: float, damping: float,
+              max_current: float) -> None:
+    """Run a simulated CiA 402 drive on CONFIG's CAN bus, the sim plant behind it.
+
+    CONFIG's driver section (kind can) gives the bus (interface, channel, bitrate) and
+    the node-id; its device section the encoder and force scales. A master in another
+    process must run in real time: `hapticd run`'s offline virtual clock outruns any
+    drive on a real bus and ends in a 'drive silent' fault.
+    """
+    import signal
+
+    from hapticd.drivers.can_sim import DriveSimulator, open_bus
+    from hapticd.drivers.sim import SimDriver
+
+    cfg = load(config, overrides)
+    if cfg.driver.kind != "can":
+        fail(f"{cfg.source}: driver.kind: sim-drive needs a 'can' driver section (the bus "
+              f"to answer on), got {cfg.driver.kind!r}")
+    p = cfg.driver.params
+    try:
+        plant = SimDriver.Params(mass, damping, max_current)
+        bus = open_bus(p)
+    except DriverError as exc:
+        fail(str(exc), code=1)
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
+    sim = DriveSimulator(bus, p.node_id, cfg.device, plant, clock=clock,
+                         rate_hz=cfg.loop.rate_hz, fault=fault, fault_at=fault_at)
+    click.echo(f"hapticd sim-drive: CiA 402 drive, node {p.node_id}, on {p.interface} "
+               f"{p.channel!r} ({p.bitrate} bit/s); plant M = {mass:g} kg, "
+               f"B = {damping:g} N·s/m; clock {clock}; fault {fault}"
+               + (f" at {fault_at:g} s" if fault != "none" else "") + "; ready")
+    try:
+        sim.serve(duration, stop=lambda: bool(stop))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        bus.shutdown()
+    click.echo(f"stopped: {sim.sync_count} SYNCs, {sim.frames_in} frames in, "
+               f"{sim.frames_out} out; drive {sim.state}, NMT "
+               f"{ {5: 'OPERATIONAL', 4: 'STOPPED', 127: 'PRE-OPERATIONAL'}[sim.nmt] }")
+
+
+@click.command("config")
+@CONFIG_ARG
+@SET_OPT
+def show_config(config: str | None, overrides: tuple[str, ...]) -> None:
+    """Print CONFIG as hapticd resolves it: defaults filled in, overrides applied."""
+    cfg = load(config, overrides)
+    click.echo(f"# {cfg.source}" + (f" with {' '.join(overrides)}" if overrides else ""))
+    click.echo(cfg.to_yaml(), nl=False)
+
+
+RUN_COMMANDS = (run, sim_drive, show_config)

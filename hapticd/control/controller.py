@@ -1,0 +1,80 @@
+"""One tick of the paper's Fig. 2: encoder counts in, current command out.
+
+    counts ─► x ─► estimator ─► v_e ─► ΔP-PC ─► v_m ─► wall ─► f_e ─► ΔP-PC ─► f_c
+    current = (f_h - f_c) / force_per_amp          (f_h: the wall-hit protocol's push)
+
+Plain floats throughout; the values of the last tick stay readable as attributes for
+the logger. Signs are stated in :mod:`hapticd`.
+"""
+
+from __future__ import annotations
+
+from hapticd.control.estimators import make_estimator
+from hapticd.control.passivity import DeltaPPC
+from hapticd.control.protocol import ConstantForce
+from hapticd.control.flags import CONTACT, PC_ON, VC_SATURATED
+from hapticd.control.params import ControlSettings
+from hapticd.control.wall import VirtualWall
+
+__all__ = ["WallHitController"]
+
+
+class WallHitController:
+    """Estimator + ΔP-PC + virtual wall + constant-force protocol, as configured.
+
+    ``pc`` overrides ``config.passivity.enabled``; the energy observer runs either way.
+    """
+
+    def __init__(self, config: ControlSettings, pc: bool | None = None):
+        self.config = config
+        period = config.period
+        est = config.estimator
+        self.estimator = make_estimator(est.kind, period, est.alpha, est.lam, est.output)
+        enabled = config.passivity.enabled if pc is None else bool(pc)
+        self.pc = DeltaPPC(period, config.passivity.dv, enabled)
+        proto = config.protocol
+        self.protocol = ConstantForce(proto.force, proto.start_distance, proto.ramp)
+        self.wall = VirtualWall(config.wall.stiffness, config.wall.damping,
+                                self.protocol.wall_position)
+        self._m_per_count = 1.0 / config.device.counts_per_m
+        self._amp_per_newton = 1.0 / config.device.force_per_amp
+        self._x_wall = self.wall.position
+        self._flags_pc = PC_ON if enabled else 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the state before the first tick."""
+        self.estimator.reset()
+        self.pc.reset()
+        self.x = self.v_e = self.v_m = self.f_e = self.f_c = self.f_h = 0.0
+        self.current = 0.0
+        self.flags = 0
+
+    @property
+    def pc_enabled(self) -> bool:
+        return self.pc.enabled
+
+    def step(self, counts: int, t: float) -> float:
+        """Advance one tick with the encoder reading at time ``t`` (s); return amperes."""
+        pc = self.pc
+        x = counts * self._m_per_count
+        v_e = self.estimator.update(x)  # eq. 3-5 (or FDM)
+        v_m = pc.velocity(x, v_e)  # eq. 8-10, 12, 13
+        f_e = self.wall.force(x, v_m)
+        f_c = pc.force(f_e)  # eq. 11
+        f_h = self.protocol.force_at(t)
+        current = (f_h - f_c) * self._amp_per_newton
+        flags = self._flags_pc
+        if pc.saturated:
+            flags |= VC_SATURATED
+        if x > self._x_wall:
+            flags |= CONTACT
+        self.x = x
+        self.v_e = v_e
+        self.v_m = v_m
+        self.f_e = f_e
+        self.f_c = f_c
+        self.f_h = f_h
+        self.current = current
+        self.flags = flags
+        return current

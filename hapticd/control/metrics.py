@@ -1,0 +1,120 @@
+"""Wall-hit figures of merit, measured batch by batch from the logged signals (numpy).
+
+:class:`WallHitMeter` takes batches of records while a run goes (or a whole log at once
+afterwards) and keeps only a few numbers, so a run of any length costs no memory.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Mapping
+
+import numpy as np
+
+from hapticd.control.record import CONTACT
+
+__all__ = ["WallHitMetrics", "WallHitMeter", "wall_hit_metrics"]
+
+
+@dataclass(frozen=True)
+class WallHitMetrics:
+    ticks: int
+    duration: float  # s of loop time covered
+    first_contact: float | None  # s since start; None: the handle never reached the wall
+    contact_exits: int  # times the handle left the wall after touching it (bounces)
+    settling_time: float | None  # s after first contact; None: not settled by the end
+    E_final: float  # J
+    E_min: float  # J (0 if E never went negative)
+    E_drift: float  # J/s over the last quarter of the run: ~0 once E has levelled off
+    peak_wall_force: float  # N, largest f_e
+
+    def as_strings(self) -> dict[str, str]:
+        return {k: ("" if v is None else repr(v)) for k, v in asdict(self).items()}
+
+
+class WallHitMeter:
+    """Measure a wall hit of ``n_ticks`` ticks at ``period`` s.
+
+    Settled means in contact and within ``settle_band`` of ``settle_position`` (the
+    static equilibrium x_w + f_h/K_e) from some tick to the end of the run; the settling
+    time counts from the first contact to that tick.
+    """
+
+    def __init__(self, n_ticks: int, period: float, settle_position: float,
+                 settle_band: float):
+        self.period = float(period)
+        self.settle_position = float(settle_position)
+        self.settle_band = float(settle_band)
+        self._quarter = max(n_ticks - n_ticks // 4 - 1, 0)  # tick where the drift window starts
+        self.ticks = 0
+        self._first_t = self._last_t = None
+        self._first_contact = None
+        self._in_contact = False
+        self._exits = 0
+        self._last_bad_t = None  # time of the last tick that was not settled
+        self._last_ok = False
+        self._E_q = self._t_q = None
+        self._E_final = 0.0
+        self._E_min = 0.0
+        self._f_peak = -np.inf
+
+    def update(self, records: Mapping[str, np.ndarray]) -> None:
+        """Take the next batch (consecutive ticks; record array or dict of columns)."""
+        t_ns = records["t_ns"]
+        n = len(t_ns)
+        if not n:
+            return
+        t = t_ns * 1e-9
+        contact = (records["flags"] & CONTACT) != 0
+        if self._first_t is None:
+            self._first_t = float(t[0])
+        if self._first_contact is None and contact.any():
+            self._first_contact = float(t[np.argmax(contact)])
+        prev = np.concatenate(([self._in_contact], contact[:-1]))
+        self._exits += int(np.count_nonzero(prev & ~contact))
+        self._in_contact = bool(contact[-1])
+        ok = contact & (np.abs(records["x"] - self.settle_position) <= self.settle_band)
+        bad = np.flatnonzero(~ok)
+        if len(bad):
+            self._last_bad_t = float(t[bad[-1]])
+        self._last_ok = bool(ok[-1])
+        E = records["E"]
+        ticks = records["tick"]
+        if self._E_q is None and ticks[-1] >= self._quarter:
+            i = int(np.searchsorted(ticks, self._quarter))
+            self._E_q, self._t_q = float(E[i]), float(t[i])
+        self._E_final = float(E[-1])
+        self._E_min = min(self._E_min, float(E.min()))
+        self._f_peak = max(self._f_peak, float(records["f_e"].max()))
+        self._last_t = float(t[-1])
+        self.ticks += n
+
+    def result(self) -> WallHitMetrics:
+        if not self.ticks:
+            return WallHitMetrics(0, 0.0, None, 0, None, 0.0, 0.0, 0.0, 0.0)
+        settling = None
+        if self._first_contact is not None and self._last_ok:
+            since = self._first_t if self._last_bad_t is None \
+                else self._last_bad_t + self.period
+            settling = max(since - self._first_contact, 0.0)
+        span = (self._last_t - self._t_q) if self._t_q is not None else 0.0
+        drift = (self._E_final - self._E_q) / span if span > 0 else 0.0
+        return WallHitMetrics(
+            ticks=self.ticks,
+            duration=self._last_t - self._first_t + self.period,
+            first_contact=self._first_contact,
+            contact_exits=self._exits,
+            settling_time=settling,
+            E_final=self._E_final,
+            E_min=self._E_min,
+            E_drift=drift,
+            peak_wall_force=max(self._f_peak, 0.0),
+        )
+
+
+def wall_hit_metrics(signals: Mapping[str, np.ndarray], period: float,
+                     settle_position: float, settle_band: float) -> WallHitMetrics:
+    """Measure a whole log's signals at once."""
+    meter = WallHitMeter(len(signals["t_ns"]), period, settle_position, settle_band)
+    meter.update(signals)
+    return meter.result()

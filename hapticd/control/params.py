@@ -1,0 +1,96 @@
+"""The parameters of the control boxes and of the device, as config sections.
+
+Each section is a frozen dataclass whose fields are declared with :func:`spec`: default,
+unit, one-line doc and allowed values. :mod:`hapticd.config` reads them from YAML and
+validates them; the control classes take them as they are. Drivers declare their own
+``Params`` with :func:`spec` too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Protocol
+
+__all__ = ["spec", "Device", "LoopSection", "EstimatorSection", "WallSection",
+           "PassivitySection", "ProtocolSection", "ControlSettings"]
+
+
+def spec(default: Any, *, unit: str = "", doc: str = "", gt: float | None = None,
+         ge: float | None = None, le: float | None = None,
+         choices: tuple | None = None) -> Any:
+    """Declare a config key: its default, unit, one-line doc and allowed values.
+
+    ``gt``/``ge``/``le`` bound numbers, ``choices`` lists the allowed values. Used for the
+    fields of a driver's ``Params`` and of every section of the hapticd config.
+    """
+    meta = {"unit": unit, "doc": doc, "gt": gt, "ge": ge, "le": le, "choices": choices}
+    if isinstance(default, (list, dict)):
+        return dataclasses.field(default_factory=lambda: type(default)(default),
+                                 metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+@dataclasses.dataclass(frozen=True)
+class Device:
+    """The scales between SI units and what the driver speaks (the ``device:`` section)."""
+
+    name: str = spec("sim", doc="device name, used in log file names")
+    counts_per_m: float = spec(1.0e6, unit="counts/m", gt=0.0,
+                               doc="encoder counts per metre of handle travel")
+    force_per_amp: float = spec(1.0, unit="N/A", gt=0.0,
+                                doc="handle force per ampere of motor current")
+    current_limit: float = spec(20.0, unit="A", gt=0.0,
+                                doc="largest current command ever sent")
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopSection:
+    rate_hz: float = spec(10000.0, unit="Hz", gt=0.0, doc="control loop rate")
+
+
+@dataclasses.dataclass(frozen=True)
+class EstimatorSection:
+    kind: str = spec("levant", choices=("levant", "fdm"),
+                     doc="velocity estimator: Levant's differentiator or finite differences")
+    alpha: float = spec(12.0, unit="m/s²", gt=0.0, doc="Levant gain α (eq. 5)")
+    lam: float = spec(5.0, unit="m^½/s", gt=0.0, doc="Levant gain λ (eq. 4); key 'lambda'")
+    output: str = spec("u1", choices=("u1", "u"),
+                       doc="which Levant signal is v_e: u1 (eq. 5 state) or u (eq. 4)")
+
+
+@dataclasses.dataclass(frozen=True)
+class WallSection:
+    stiffness: float = spec(10000.0, unit="N/m", ge=0.0, doc="virtual wall stiffness K_e")
+    damping: float = spec(10.0, unit="N·s/m", ge=0.0, doc="virtual wall damping B_e")
+
+
+@dataclasses.dataclass(frozen=True)
+class PassivitySection:
+    enabled: bool = spec(True, doc="ΔP-PC on; the observer E runs either way")
+    dv: float = spec(0.1, unit="m/s", ge=0.0, doc="bound δv on the velocity correction (eq. 13)")
+
+
+@dataclasses.dataclass(frozen=True)
+class ProtocolSection:
+    kind: str = spec("wall_hit", choices=("wall_hit",), doc="experiment protocol")
+    force: float = spec(2.0, unit="N", gt=0.0, doc="constant push f_h towards the wall")
+    ramp: float = spec(0.0, unit="s", ge=0.0, doc="time to ramp f_h up from 0 (0 = step)")
+    start_distance: float = spec(0.002, unit="m", ge=0.0,
+                                 doc="gap between the handle at rest and the wall")
+    duration: float = spec(1.0, unit="s", gt=0.0, doc="length of a run")
+    settle_band: float = spec(2.0e-5, unit="m", gt=0.0,
+                              doc="settled: in contact and within this of f_h/K_e deep")
+
+
+class ControlSettings(Protocol):
+    """What the controller reads of a config (:class:`hapticd.config.Config` has it)."""
+
+    device: Device
+    loop: LoopSection
+    estimator: EstimatorSection
+    wall: WallSection
+    passivity: PassivitySection
+    protocol: ProtocolSection
+
+    @property
+    def period(self) -> float: ...

@@ -1,0 +1,174 @@
+"""The safety layer between the controller and the driver: always on, the sim included.
+
+Every tick the loop passes the encoder reading, the controller's current request and the
+tick's deadline through :meth:`Safety.limit`. It returns the current that may go to the
+device — the request clipped to the device's ``current_limit`` — or, when a limit is
+broken, latches a :class:`Fault` and raises :class:`SafetyFault`; the loop then puts the
+driver in the safe state (zero current, amplifier disabled) in the same tick. The fault
+stays latched, refusing every later tick, until :meth:`clear`.
+
+Checks, in this order: e-stop, encoder jump (a change no handle can make in one tick),
+workspace, velocity (from the change in counts, independent of the estimator under test).
+A stalled loop is the real-time clock's overrun policy (``realtime:`` section), and a
+stalled real-time process the daemon's watchdog (``daemon.watchdog``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+from hapticd.control.flags import CURRENT_SATURATED
+from hapticd.control.params import Device, spec
+
+__all__ = ["Safety", "SafetySection", "Fault", "SafetyFault"]
+
+
+@dataclasses.dataclass(frozen=True)
+class SafetySection:
+    """The ``safety:`` config section: the device's limits."""
+
+    workspace_min: float = spec(-0.05, unit="m", doc="lowest position allowed, from the "
+                                                     "start position (x = 0)")
+    workspace_max: float = spec(0.10, unit="m", doc="highest position allowed")
+    velocity_limit: float = spec(2.0, unit="m/s", gt=0.0,
+                                 doc="fastest handle motion allowed (from encoder counts)")
+    max_jump: float = spec(0.002, unit="m", gt=0.0,
+                           doc="an encoder change larger than this in one tick is a fault")
+
+    def problems(self) -> list[tuple[str, str]]:
+        """(key, why) for limits that contradict each other."""
+        out = []
+        if not self.workspace_min < 0.0 < self.workspace_max:
+            out.append(("workspace_min", f"the workspace [{self.workspace_min:g}, "
+                        f"{self.workspace_max:g}] m must contain the start position 0"))
+        return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Fault:
+    """Why the device was put in the safe state, and when."""
+
+    reason: str  # short kind: estop, encoder_jump, workspace, velocity, stall, driver, ...
+    message: str  # one line for people
+    tick: int | None = None
+    values: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+class SafetyFault(Exception):
+    """Raised from the tick path when a limit is broken; carries the latched Fault."""
+
+    def __init__(self, fault: Fault):
+        self.fault = fault
+        super().__init__(fault.message)
+
+
+class Safety:
+    """Limits applied to every command, whatever the controller asked for."""
+
+    def __init__(self, device: Device, limits: SafetySection, rate_hz: float):
+        self.device = device
+        self.limits = limits
+        self.current_limit = float(device.current_limit)
+        cpm = device.counts_per_m
+        self._m_per_count = 1.0 / cpm
+        self._rate_hz = float(rate_hz)
+        # Thresholds in counts and ns, so the tick compares integers.
+        self._x_min = math.floor(limits.workspace_min * cpm)
+        self._x_max = math.ceil(limits.workspace_max * cpm)
+        self._jump = limits.max_jump * cpm
+        self._dmax = limits.velocity_limit * cpm / rate_hz
+        self._dfast = min(self._jump, self._dmax)  # one test covers both on the fast path
+        self._period_ns = 1e9 / rate_hz
+        self.flags = 0
+        self.fault: Fault | None = None
+        self._estop: str | None = None
+        self._stop = False  # a fault is latched or an e-stop is pending
+        self._prev = 0  # the encoder is zeroed where the handle rests at the start
+        self._t_read = 0  # when the last reading was taken (ns of loop time)
+
+    @classmethod
+    def for_config(cls, config: Any) -> "Safety":
+        """The safety layer of a :class:`hapticd.config.Config`: its device, limits, rate."""
+        return cls(config.device, config.safety, config.loop.rate_hz)
+
+    def reset(self, counts: int = 0) -> None:
+        """A new run starts from ``counts``; a latched fault stays latched."""
+        self._prev = counts
+        self._t_read = 0
+        self.flags = 0
+
+    def estop(self, why: str = "e-stop") -> None:
+        """Trip on the next tick (from the command path, between ticks)."""
+        self._estop = why
+        self._stop = True
+
+    def clear(self) -> Fault | None:
+        """Unlatch the fault; returns the one that was latched."""
+        fault, self.fault, self._estop, self._stop = self.fault, None, None, False
+        return fault
+
+    def latch(self, reason: str, message: str, **values: Any) -> Fault:
+        """Latch a fault found outside the tick (a driver fault, an overrun, an e-stop
+        while idle); the first fault latched stays until :meth:`clear`."""
+        if self.fault is None:
+            self.fault = Fault(reason, message, None, values)
+        self._stop = True
+        return self.fault
+
+    def trip(self, reason: str, message: str, **values: Any) -> None:
+        """Latch a fault and raise SafetyFault (also for faults found outside the tick)."""
+        self.fault = Fault(reason, message, None, values)
+        self._stop = True
+        raise SafetyFault(self.fault)
+
+    def limit(self, counts: int, current: float, t_ns: int = 0) -> float:
+        """The command that may go to the device for this reading and request (A).
+
+        ``t_ns`` is the tick's deadline: after skipped periods, the jump and velocity
+        limits are judged over the periods since the last reading (as the driver's
+        reading covers them; the sim plant is stepped deadline to deadline).
+        """
+        d = counts - self._prev
+        self._prev = counts
+        dt_ns = t_ns - self._t_read
+        self._t_read = t_ns
+        if self._stop or not self._x_min <= counts <= self._x_max or \
+                not -self._dfast <= d <= self._dfast:
+            self._explain(counts, d, dt_ns)
+        limit = self.current_limit
+        if current > limit:
+            self.flags = CURRENT_SATURATED
+            return limit
+        if current < -limit:
+            self.flags = CURRENT_SATURATED
+            return -limit
+        self.flags = 0
+        return current
+
+    def _explain(self, counts: int, d: int, dt_ns: int) -> None:
+        """Off the fast path: say which limit broke, latch it, raise."""
+        lim, m = self.limits, self._m_per_count
+        x, dx = counts * m, d * m
+        # The fast path allows one period's motion; after skipped periods the reading
+        # covers more of them, and the handle may have moved that much more.
+        periods = max(1.0, dt_ns / self._period_ns)
+        if self.fault is not None:
+            raise SafetyFault(self.fault)  # still latched: refuse every tick
+        if self._estop is not None:
+            self.trip("estop", f"e-stop: {self._estop}", x=x)
+        if abs(d) > self._jump * periods:
+            self.trip("encoder_jump", f"encoder jumped {dx * 1e3:+.3f} mm in one tick "
+                      f"(limit {lim.max_jump * 1e3:g} mm)", x=x, jump=dx, counts=counts)
+        if not self._x_min <= counts <= self._x_max:
+            self.trip("workspace", f"position {x * 1e3:.3f} mm outside the workspace "
+                      f"[{lim.workspace_min * 1e3:g}, {lim.workspace_max * 1e3:g}] mm", x=x)
+        if abs(d) > self._dmax * periods:
+            v = dx * self._rate_hz / periods
+            self.trip("velocity", f"velocity {v:+.3f} m/s over the limit "
+                      f"{lim.velocity_limit:g} m/s", x=x, v=v)
+        # more than one period's worth, but not for the time the reading covers: no fault

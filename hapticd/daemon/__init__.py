@@ -1,0 +1,1 @@
+"""``hapticd serve``: the daemon, its control socket protocol and systemd's notify."""

@@ -1,0 +1,1 @@
+"""MCAP logs: format, writer, reader, recovery, replay, export, info and plots."""

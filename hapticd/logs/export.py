@@ -1,0 +1,67 @@
+"""Signals as columns for other tools: CSV (MATLAB, pandas, spreadsheets) and npz (numpy).
+
+CSV: a header line of signal names, then one line per tick. Floats are written as
+Python's ``repr`` (the shortest text that reads back to the same double), integers as
+integers, so a CSV round trip is lossless. npz: one array per signal under its name, plus
+``metadata_json`` (the log's metadata as a JSON string, loadable without pickle).
+Both are written to a temporary file beside the target and renamed into place.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+
+from hapticd.logs.reader import Log, LogError
+from hapticd.logs.recover import write_atomically
+
+__all__ = ["export_csv", "export_npz", "FORMATS"]
+
+FORMATS = ("csv", "npz")
+_ROWS = 50_000  # rows formatted per block
+
+
+def _select(log: Log, signals: Iterable[str] | None) -> dict[str, np.ndarray]:
+    if signals is None:
+        return dict(log.signals)
+    names = list(signals)
+    unknown = [n for n in names if n not in log.signals]
+    if unknown:
+        raise LogError(f"{log.path}: no signal(s) {', '.join(unknown)}; signals: "
+                       f"{', '.join(log.signals)}")
+    return {n: log.signals[n] for n in names}
+
+
+def export_csv(log: Log, path: str | Path, signals: Iterable[str] | None = None,
+               progress: Callable[[int], None] | None = None) -> Path:
+    """Write the signals of ``log`` as CSV columns; ``progress(n)`` per block of rows."""
+    cols = _select(log, signals)
+    n = len(log)
+
+    def write(tmp: str) -> None:
+        with open(tmp, "w", encoding="ascii", newline="") as f:
+            f.write(",".join(cols) + "\n")
+            for i in range(0, n, _ROWS):
+                text = [map(repr if c.dtype.kind == "f" else str, c[i:i + _ROWS].tolist())
+                        for c in cols.values()]
+                f.write("\n".join(map(",".join, zip(*text))))
+                f.write("\n")
+                if progress is not None:
+                    progress(min(_ROWS, n - i))
+
+    return write_atomically(Path(path), write)
+
+
+def export_npz(log: Log, path: str | Path, signals: Iterable[str] | None = None) -> Path:
+    """Write the signals of ``log`` as an (uncompressed) ``.npz`` of named arrays."""
+    cols = _select(log, signals)
+    meta = json.dumps(log.metadata, sort_keys=True)
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as f:
+            np.savez(f, **cols, metadata_json=np.array(meta))
+
+    return write_atomically(Path(path), write)

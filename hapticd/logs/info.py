@@ -1,0 +1,145 @@
+"""What is inside a log, for ``hapticd info``: the run, its settings, its samples, timing,
+faults and events, from the log alone (no config validation, so a log from a driver
+that is not installed here is described too)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hapticd.logs.reader import Log
+from hapticd.control.record import CONTACT, CURRENT_SATURATED, FAULT, LATE, VC_SATURATED
+from hapticd.units import si
+
+__all__ = ["log_info"]
+
+
+def _size(n: int) -> str:
+    for unit, f in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= f:
+            return f"{n / f:.3g} {unit}"
+    return f"{n} B"
+
+
+def _f(text: str | None, unit: str = "", scale: float = 1.0) -> str:
+    """A metadata number with its unit (SI-prefixed for s, m, J, W, N)."""
+    if text is None or text == "":
+        return "?"
+    try:
+        value = float(text) * scale
+    except ValueError:
+        return text
+    if unit in ("s", "m", "J", "W", "N"):
+        return si(value, unit)
+    return f"{value:g} {unit}".rstrip()
+
+
+def _ns(values: np.ndarray) -> str:
+    p50, p99 = np.percentile(values, [50, 99])
+    return (f"median {si(p50 * 1e-9, 's')}, p99 {si(p99 * 1e-9, 's')}, "
+            f"max {si(float(values.max()) * 1e-9, 's')}")
+
+
+def log_info(log: Log) -> str:
+    """A readable description of ``log``, one item per line."""
+    run, cfg = log.run, log.metadata.get("hapticd.config", {})
+    rows: list[tuple[str, str]] = []
+
+    def row(label: str, text: str) -> None:
+        rows.append((label, text))
+
+    state = "finished" if log.finished else "NOT finished (the writer did not close it)"
+    row("file", f"{log.path} ({_size(log.file_size)}, {log.chunks} chunks, {state})")
+    who = f"hapticd {run.get('version', '?')} (log format {run.get('log_format', '1')})"
+    if run.get("host"):
+        who += f" on {run['host']}"
+    if run.get("python"):
+        who += f", Python {run['python']}"
+    row("written by", who)
+    row("session", log.session_id or "— (not from a daemon session)")
+    if run.get("start_utc"):
+        row("started", run["start_utc"])
+    if run.get("command"):
+        row("command", run["command"])
+    row("device", f"{run.get('device', cfg.get('device.name', '?'))}: "
+                  f"{_f(cfg.get('device.counts_per_m'), 'counts/m')}, "
+                  f"{_f(cfg.get('device.force_per_amp'), 'N/A')}, current limit "
+                  f"{_f(cfg.get('device.current_limit'), 'A')}")
+    driver = {k[7:]: v for k, v in cfg.items() if k.startswith("driver.") and k != "driver.kind"}
+    row("driver", f"{run.get('driver', cfg.get('driver.kind', '?'))}" +
+        (f" ({', '.join(f'{k} {v}' for k, v in driver.items())})" if driver else ""))
+    row("loop", f"{_f(run.get('rate_hz') or cfg.get('loop.rate_hz'), 'Hz')}"
+                f"{', ' + run['mode'] if run.get('mode') else ''}"
+                f"{', clock ' + run['clock'] if run.get('clock') else ''}")
+    kind = cfg.get("estimator.kind", "?")
+    row("estimator", f"{kind}: α {_f(cfg.get('estimator.alpha'), 'm/s²')}, λ "
+                     f"{_f(cfg.get('estimator.lambda'))}, output "
+                     f"{cfg.get('estimator.output', '?')}" if kind == "levant" else kind)
+    row("wall", f"K_e {_f(cfg.get('wall.stiffness'), 'N/m')}, B_e "
+                f"{_f(cfg.get('wall.damping'), 'N·s/m')}")
+    pc = run.get("pc") or ("on" if cfg.get("passivity.enabled") == "true" else "off")
+    row("passivity", f"PC {pc}, δv {_f(cfg.get('passivity.dv'), 'm/s')}")
+    row("protocol", f"{cfg.get('protocol.kind', run.get('protocol', '?'))}: f_h "
+                    f"{_f(cfg.get('protocol.force'), 'N')}, ramp "
+                    f"{_f(cfg.get('protocol.ramp'), 's')}, start distance "
+                    f"{_f(cfg.get('protocol.start_distance'), 'm')}, duration "
+                    f"{_f(cfg.get('protocol.duration'), 's')}")
+    rep = log.metadata.get("hapticd.logs.replay")
+    if rep:
+        row("replay", f"of {rep.get('source', '?')} on {rep.get('topic', '?')}: PC "
+                      f"{rep.get('pc', '?')}, changed {rep.get('changed') or 'nothing'}")
+    row("channels", ", ".join(f"{t} ({s})" for t, s in sorted(log.channels.items())))
+    s = log.signals
+    n = len(log)
+    if n:
+        tick, t_ns = s.get("tick"), s.get("t_ns")
+        text = f"{n} ticks"
+        if tick is not None:
+            text += f", {int(tick[0])} … {int(tick[-1])}"
+            missing = int(tick[-1] - tick[0] + 1 - n)
+            text += ", none missing" if missing == 0 else \
+                f", {missing} missing (skipped deadlines or lost records)"
+        if t_ns is not None:
+            rate = log.rate_hz
+            span = (t_ns[-1] - t_ns[0]) * 1e-9 + (1.0 / rate if rate else 0.0)
+            text += f"; {si(span, 's')} of loop time"
+        row("samples", text)
+        if "lateness_ns" in s:
+            late = int(np.count_nonzero(s["flags"] & LATE)) if "flags" in s else 0
+            row("lateness", f"{_ns(s['lateness_ns'])}; {late} late ticks")
+        if "compute_ns" in s:
+            row("compute", _ns(s["compute_ns"]))
+        if "flags" in s:
+            f = s["flags"]
+            row("flags", f"in contact {int(np.count_nonzero(f & CONTACT))} ticks, v_c "
+                         f"saturated {int(np.count_nonzero(f & VC_SATURATED))}, current "
+                         f"saturated {int(np.count_nonzero(f & CURRENT_SATURATED))}")
+            faults = np.flatnonzero(f & FAULT)
+            fault_events = [e for e in log.events if e.get("kind") == "fault"]
+            if len(faults) or fault_events:
+                where = (f"{len(faults)} tick(s) with the FAULT flag, first at tick "
+                         f"{int(tick[faults[0]]) if tick is not None else faults[0]}"
+                         if len(faults) else "no FAULT flag")
+                msgs = "; ".join(e.get("message", "") for e in fault_events)
+                row("faults", where + (f": {msgs}" if msgs else ""))
+            else:
+                row("faults", "none")
+        if "E" in s:
+            row("energy", f"E final {si(float(s['E'][-1]), 'J')}, E min "
+                          f"{si(min(float(s['E'].min()), 0.0), 'J')}")
+    else:
+        row("samples", "none")
+    kinds: dict[str, int] = {}
+    for e in log.events:
+        kinds[e.get("kind", "?")] = kinds.get(e.get("kind", "?"), 0) + 1
+    row("events", f"{len(log.events)}" + (f" ({', '.join(f'{k} ×{v}' if v > 1 else k for k, v in kinds.items())})" if kinds else ""))
+    summ = log.summary
+    if summ:
+        row("figures", ", ".join(
+            f"{label} {_f(summ.get(key), unit)}" for label, key, unit in (
+                ("first contact", "first_contact", "s"), ("bounces", "contact_exits", ""),
+                ("settling", "settling_time", "s"), ("E final", "E_final", "J"),
+                ("peak f_e", "peak_wall_force", "N")) if summ.get(key)))
+    for problem in log.problems:
+        row("problem", problem)
+    width = max(len(label) for label, _ in rows)
+    return "\n".join(f"{label:<{width}}  {text}" for label, text in rows)

@@ -1,0 +1,124 @@
+"""The MCAP log writer: every tick, losslessly, in the layout of :mod:`hapticd.logs.format`.
+
+The writer mirrors mcap's own lifecycle: ``start()`` -> ``add_batch()`` / ``add_event()``
+-> ``finish()``; times are integer nanoseconds. Chunks are flushed to disk at least every
+``flush_interval`` seconds of wall time, so a crash loses at most that much.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from hapticd import __version__
+from hapticd.logs.format import (EVENTS_TOPIC, LOG_FORMAT, LOG_LEVELS, LOG_SCHEMA, SAMPLE_SCHEMA,
+                                 SAMPLE_SCHEMA_DATA, SAMPLES_TOPIC, columns, encode_parts)
+
+__all__ = ["LogWriter"]
+
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE}
+
+
+class LogWriter:
+    """Writes one hapticd MCAP log, ``batch`` samples per message.
+
+    ``start_ns`` (given to :meth:`start`) is the epoch time of tick 0; message log times
+    are ``start_ns + t_ns`` of their first sample.
+    """
+
+    def __init__(self, path: str | Path, compression: str = "zstd", batch: int = 100,
+                 flush_interval: float = 0.1, chunk_size: int = 4 << 20):
+        self.path = Path(path)
+        self._file = open(self.path, "wb")
+        self._writer = Writer(self._file, chunk_size=chunk_size,
+                              compression=_COMPRESSION[compression])
+        self.batch = int(batch)  # samples per message
+        self.flush_interval = float(flush_interval)
+        self.start_ns = 0
+        self.samples = 0
+        self.events = 0
+        self._sequence = 0
+        self._last_flush = 0.0
+        self._finished = False
+
+    def start(self, metadata: dict[str, dict[str, str]], start_ns: int | None = None) -> None:
+        """Write the header, schemas and metadata (name -> {key: value} strings).
+
+        Metadata ``hapticd`` gets ``log_format`` (:data:`LOG_FORMAT`) unless given."""
+        metadata = dict(metadata)
+        metadata["hapticd"] = {"log_format": LOG_FORMAT, **metadata.get("hapticd", {})}
+        self.start_ns = time.time_ns() if start_ns is None else int(start_ns)
+        w = self._writer
+        w.start(profile="", library=f"hapticd {__version__}")
+        sid = self._sample_schema_id = w.register_schema(SAMPLE_SCHEMA, "protobuf",
+                                                         SAMPLE_SCHEMA_DATA)
+        self._samples_id = w.register_channel(SAMPLES_TOPIC, "protobuf", sid)
+        lid = w.register_schema("foxglove.Log", "jsonschema", LOG_SCHEMA)
+        self._events_id = w.register_channel(EVENTS_TOPIC, "json", lid)
+        for name, data in metadata.items():
+            w.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        self._last_flush = time.monotonic()
+
+    def add_samples_channel(self, topic: str) -> int:
+        """Register another SampleBatch channel (e.g. a replay beside the recording);
+        returns its id for :meth:`add_batch`."""
+        return self._writer.register_channel(topic, "protobuf", self._sample_schema_id)
+
+    def add_batch(self, records: np.ndarray, channel: int | None = None) -> None:
+        """Log consecutive ticks (records of :data:`RECORD_DTYPE`), ``batch`` per message,
+        on ``/hapticd/samples`` or the channel of :meth:`add_samples_channel`."""
+        n = len(records)
+        if not n:
+            return
+        cols = columns(records)
+        t_ns = cols["t_ns"]
+        add, start = self._writer.add_message, self.start_ns
+        cid = self._samples_id if channel is None else channel
+        for i in range(0, n, self.batch):
+            t = start + int(t_ns[i])
+            add(cid, t, b"".join(encode_parts(cols, i, i + self.batch)), t, self._sequence)
+            self._sequence += 1
+        self.samples += n
+        now = time.monotonic()
+        if now - self._last_flush >= self.flush_interval:
+            self._writer.flush()
+            self._last_flush = now
+
+    def add_event(self, t_ns: int, level: str, kind: str, message: str,
+                  tick: int | None = None) -> None:
+        """Log an event at loop time ``t_ns`` (ns since start): ``level`` of LOG_LEVELS."""
+        t = self.start_ns + int(t_ns)
+        doc: dict[str, Any] = {
+            "timestamp": {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000},
+            "level": LOG_LEVELS[level], "message": message, "name": "hapticd",
+            "file": "", "line": 0, "kind": kind}
+        if tick is not None:
+            doc["tick"] = int(tick)
+        self._writer.add_message(self._events_id, t, json.dumps(doc).encode(), t,
+                                 self.events)
+        self.events += 1
+
+    def add_metadata(self, name: str, data: dict[str, Any]) -> None:
+        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
+    def finish(self) -> None:
+        """Write the summary section and close the file. Safe to repeat."""
+        if self._finished:
+            return
+        self._finished = True
+        try:
+            self._writer.finish()
+        finally:
+            self._file.close()
+
+    def __enter__(self) -> "LogWriter":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.finish()

@@ -1,0 +1,123 @@
+"""One run plan, built once from a config: what ``hapticd run``, ``run --realtime`` and a
+daemon session each need before the first tick, computed in one place.
+
+:class:`RunPlan` holds the tick count, the period, the log's path, the log's metadata,
+the start event and a fresh wall-hit meter. The three ways of running differ only in
+``mode`` (``offline``, ``realtime``, ``daemon``) and the clock named in the metadata.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hapticd import __version__
+from hapticd.config import Config
+from hapticd.control.metrics import WallHitMeter
+from hapticd.control.protocol import settle_position
+from hapticd.units import utc_iso
+
+__all__ = ["RunPlan", "tick_count", "period_ns", "log_name", "config_settle_position"]
+
+_CLOCKS = {"offline": "virtual", "realtime": "CLOCK_MONOTONIC", "daemon": "CLOCK_MONOTONIC"}
+
+
+def tick_count(config: Config) -> int:
+    """Ticks in a run of ``protocol.duration`` at ``loop.rate_hz`` (at least one)."""
+    return max(round(config.protocol.duration * config.loop.rate_hz), 1)
+
+
+def period_ns(rate_hz: float) -> int:
+    """The loop period in whole nanoseconds, as every clock and log uses it."""
+    return round(1e9 / rate_hz)
+
+
+def log_name(config: Config, pc: bool, stamp: str) -> str:
+    return f"{config.device.name}-{stamp}-pc-{'on' if pc else 'off'}.mcap"
+
+
+def config_settle_position(config: Config) -> float:
+    """The wall hit's static equilibrium for this config (m)."""
+    return settle_position(config.wall.stiffness, config.protocol.start_distance,
+                           config.protocol.force)
+
+
+@dataclass
+class RunPlan:
+    """Everything a run of ``config`` with the PC ``pc`` needs before tick 0."""
+
+    config: Config
+    pc: bool
+    mode: str
+    n_ticks: int
+    period_ns: int
+    log_path: Path
+    metadata: dict[str, dict[str, Any]] = field(default_factory=dict)
+    events: list[tuple[str, str, str]] = field(default_factory=list)
+
+    @classmethod
+    def build(cls, config: Config, pc: bool, out_dir: str | Path, mode: str = "offline",
+              stamp: str | None = None, who: str | None = None) -> "RunPlan":
+        """The plan of one run logged into ``out_dir``; ``stamp`` names the log (default:
+        the local time), ``who`` is the user a daemon session runs for."""
+        if mode not in _CLOCKS:
+            raise ValueError(f"mode must be one of {', '.join(_CLOCKS)}, got {mode!r}")
+        stamp = stamp or time.strftime("%Y%m%d-%H%M%S")
+        n_ticks = tick_count(config)
+        rate = config.loop.rate_hz
+        plan = cls(config=config, pc=pc, mode=mode, n_ticks=n_ticks,
+                   period_ns=period_ns(rate),
+                   log_path=Path(out_dir) / log_name(config, pc, stamp))
+        start_ns = time.time_ns()
+        plan.metadata = {
+            "hapticd": {
+                "version": __version__,
+                "python": platform.python_version(),
+                "host": socket.gethostname(),
+                "pid": os.getpid(),
+                "command": " ".join(sys.argv),
+                "start_utc": utc_iso(start_ns),
+                "start_ns": start_ns,
+                "mode": mode,
+                "clock": _CLOCKS[mode],
+                "config_source": config.source,
+                "device": config.device.name,
+                "driver": config.driver.kind,
+                "protocol": config.protocol.kind,
+                "pc": "on" if pc else "off",
+                "rate_hz": repr(rate),
+                "duration_s": repr(config.protocol.duration),
+                "ticks_planned": n_ticks,
+            },
+            "hapticd.config": config.flat(),
+        }
+        what = {"offline": "", "realtime": " in real time", "daemon": ""}[mode]
+        by = f"session {stamp} by {who}: " if mode == "daemon" else ""
+        plan.events = [("info", "start",
+                        f"{by}wall hit, PC {'on' if pc else 'off'}, {n_ticks} ticks at "
+                        f"{rate:g} Hz{what}, driver {config.driver.kind}")]
+        return plan
+
+    @property
+    def rate_hz(self) -> float:
+        return self.config.loop.rate_hz
+
+    @property
+    def settle_position(self) -> float:
+        return config_settle_position(self.config)
+
+    def meter(self) -> WallHitMeter:
+        """A fresh meter of this run's wall-hit figures."""
+        return WallHitMeter(self.n_ticks, self.config.period, self.settle_position,
+                            self.config.protocol.settle_band)
+
+    def started(self, wall_start_ns: int) -> None:
+        """Record in the metadata when tick 0 really was (epoch ns)."""
+        self.metadata["hapticd"].update(start_ns=wall_start_ns,
+                                        start_utc=utc_iso(wall_start_ns))

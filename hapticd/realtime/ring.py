@@ -1,0 +1,418 @@
+"""A single-producer single-consumer ring of per-tick records in shared memory.
+
+The real-time process writes; the logger process reads. The producer side,
+:class:`RingSink`, is a sink for :func:`hapticd.realtime.loop.run_loop`: the loop packs its records
+(``RECORD.pack_into``) straight into the next free slot of the ring, and ``commit()``
+publishes the slot. The producer never waits: when the ring is full the loop's records go
+to a scratch buffer instead, are counted as dropped, and the next slot that is published
+carries the count and the first dropped tick, so the consumer logs the gap exactly.
+
+Layout of the shared file (little-endian, 8-byte words)::
+
+    header (4096 B)   magic, version, geometry, pids, write/read sequence numbers,
+                      drop count, high-water mark, producer state, control words
+    slot table        per slot: seq, records in it, records dropped before it, first
+                      dropped tick (-1: none)
+    records           slots × batch × RECORD.size
+
+``write_seq`` (slots published) is written only by the producer and ``read_seq`` (slots
+consumed) only by the consumer, each with one aligned 8-byte store through a ``'q'``
+memoryview; the producer fills a slot before it stores ``write_seq``, and the consumer
+copies a slot out before it stores ``read_seq``. On x86-64 stores are seen in program
+order, so that is all the ordering needed; :mod:`hapticd.realtime.setup` warns on other CPUs.
+
+The ring lives in a file under ``/dev/shm`` (RAM). The creator unlinks it once both
+processes have mapped it, so nothing is left behind whoever dies.
+
+The control words (``Ring.control``) carry requests to the real-time loop, which polls
+word 0 once per tick (see :class:`hapticd.realtime.loop.RealtimeClock`).
+"""
+
+from __future__ import annotations
+
+import mmap
+import os
+import select
+import struct
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from hapticd.control.record import RECORD, RECORD_DTYPE
+
+__all__ = ["Ring", "RingSink", "RingReader", "Chunk", "RingError", "ring_geometry",
+           "IDLE", "RUNNING", "DONE"]
+
+MAGIC = 0x676E6972_64697068  # "hpidring"
+VERSION = 1
+HEADER_BYTES = 4096
+SLOT_HEADER = struct.Struct("<qqqq")  # seq, n, dropped before, first dropped tick
+
+# header word indices (int64); the producer's and the consumer's words on separate lines
+_MAGIC, _VERSION, _RECORD_SIZE, _BATCH, _SLOTS, _PRODUCER_PID, _CONSUMER_PID, _STATE = range(8)
+_WRITE = 8  # byte 64: slots published (producer)
+_READ = 16  # byte 128: slots consumed (consumer)
+_DROPPED, _HIGH_WATER, _TAIL_FIRST = 24, 25, 26  # byte 192: producer statistics (records)
+_CONTROL = 32  # byte 256: control words, written by anyone, polled by the loop
+CONTROL_WORDS = 8
+
+# producer state
+IDLE, RUNNING, DONE = 0, 1, 2
+
+
+class RingError(RuntimeError):
+    """The ring file is not a hapticd ring, or its contents are inconsistent."""
+
+
+def ring_geometry(rate_hz: float, seconds: float, batch: int) -> tuple[int, int]:
+    """(records per slot, slots) for a ring holding ``seconds`` of ticks at ``rate_hz``."""
+    batch = max(int(batch), 1)
+    slots = max(-(-round(rate_hz * seconds) // batch), 2)
+    return batch, slots
+
+
+class Ring:
+    """The shared ring: create it in one process, ``attach`` to it by path in the others."""
+
+    def __init__(self, path: Path, fd: int, mm: mmap.mmap, owner: bool):
+        self.path = path
+        self._fd = fd
+        self._mm = mm
+        self.owner = owner
+        self.buf = memoryview(mm)
+        self.words = self.buf[:HEADER_BYTES].cast("q")
+        if self.words[_MAGIC] != MAGIC:
+            self._release()
+            raise RingError(f"{path}: not a hapticd ring (bad magic number)")
+        if self.words[_VERSION] != VERSION or self.words[_RECORD_SIZE] != RECORD.size:
+            version, size = self.words[_VERSION], self.words[_RECORD_SIZE]
+            self._release()
+            raise RingError(f"{path}: ring version {version} with {size}-byte records; "
+                            f"this hapticd reads version {VERSION}, {RECORD.size}-byte records")
+        self.batch = self.words[_BATCH]
+        self.slots = self.words[_SLOTS]
+        self.slot_bytes = self.batch * RECORD.size
+        self.table_offset = HEADER_BYTES
+        self.records_offset = _align(HEADER_BYTES + self.slots * SLOT_HEADER.size, 64)
+        self.control = self.words[_CONTROL:_CONTROL + CONTROL_WORDS]
+        self._unlinked = not owner
+
+    # -- life cycle ----------------------------------------------------------------------
+    @classmethod
+    def create(cls, batch: int, slots: int, directory: str | Path | None = None) -> "Ring":
+        """A new, empty ring of ``slots`` slots of ``batch`` records, in RAM."""
+        if batch < 1 or slots < 2:
+            raise ValueError(f"ring: need batch >= 1 and slots >= 2, got {batch}, {slots}")
+        directory = Path(directory) if directory else _shm_dir()
+        fd, name = tempfile.mkstemp(prefix="hapticd-ring-", dir=directory)
+        path = Path(name)
+        size = _align(HEADER_BYTES + slots * SLOT_HEADER.size, 64) + slots * batch * RECORD.size
+        try:
+            os.ftruncate(fd, size)
+            mm = mmap.mmap(fd, size)
+        except OSError:
+            os.close(fd)
+            path.unlink(missing_ok=True)
+            raise
+        words = memoryview(mm)[:HEADER_BYTES].cast("q")
+        words[_VERSION], words[_RECORD_SIZE] = VERSION, RECORD.size
+        words[_BATCH], words[_SLOTS] = batch, slots
+        words[_MAGIC] = MAGIC
+        words.release()
+        return cls(path, fd, mm, owner=True)
+
+    @classmethod
+    def attach(cls, path: str | Path) -> "Ring":
+        path = Path(path)
+        try:
+            fd = os.open(path, os.O_RDWR)
+        except OSError as exc:
+            raise RingError(f"{path}: cannot open the ring: {exc.strerror}") from None
+        size = os.fstat(fd).st_size
+        if size < HEADER_BYTES:
+            os.close(fd)
+            raise RingError(f"{path}: not a hapticd ring ({size} bytes)")
+        return cls(path, fd, mmap.mmap(fd, size), owner=False)
+
+    def unlink(self) -> None:
+        """Remove the file; the processes that mapped it keep their mapping."""
+        if not self._unlinked:
+            self._unlinked = True
+            self.path.unlink(missing_ok=True)
+
+    def close(self) -> None:
+        """Unmap (and, for the creator, remove the file). Safe to repeat."""
+        if self.owner:
+            self.unlink()
+        self._release()
+
+    def _release(self) -> None:
+        if self._mm is None:
+            return
+        try:
+            for view in ("control", "words", "buf"):
+                v = getattr(self, view, None)
+                if v is not None:
+                    v.release()
+            self._mm.close()
+        except BufferError:  # a numpy view still points into it: the GC unmaps it later
+            pass
+        os.close(self._fd)
+        self._mm = None
+
+    def __enter__(self) -> "Ring":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- state, readable from either side -------------------------------------------------
+    @property
+    def capacity(self) -> int:
+        """Records the ring holds."""
+        return self.batch * self.slots
+
+    @property
+    def write_seq(self) -> int:
+        return self.words[_WRITE]
+
+    @property
+    def read_seq(self) -> int:
+        return self.words[_READ]
+
+    @property
+    def dropped(self) -> int:
+        """Records dropped because the ring was full."""
+        return self.words[_DROPPED]
+
+    @property
+    def high_water(self) -> int:
+        """Most records ever waiting in the ring (counted in whole slots)."""
+        return self.words[_HIGH_WATER] * self.batch
+
+    @property
+    def state(self) -> int:
+        """The producer's state: IDLE, RUNNING or DONE (it finished and published all)."""
+        return self.words[_STATE]
+
+    @property
+    def producer_pid(self) -> int:
+        return self.words[_PRODUCER_PID]
+
+    @property
+    def consumer_pid(self) -> int:
+        return self.words[_CONSUMER_PID]
+
+
+def _align(n: int, to: int) -> int:
+    return -(-n // to) * to
+
+
+def _shm_dir() -> Path:
+    shm = Path("/dev/shm")
+    return shm if shm.is_dir() and os.access(shm, os.W_OK) else Path(tempfile.gettempdir())
+
+
+class _ProcessWatch:
+    """Tells whether a process (not necessarily our child) has ended, without blocking."""
+
+    def __init__(self, pid: int):
+        self.pid = pid
+        self._fd = None
+        self._poll = None
+        if pid <= 0:
+            return
+        try:
+            self._fd = os.pidfd_open(pid)
+        except (AttributeError, OSError):  # no pidfd (old kernel): fall back to kill(0)
+            return
+        self._poll = select.poll()
+        self._poll.register(self._fd, select.POLLIN)
+
+    def gone(self) -> bool:
+        if self._poll is not None:
+            return bool(self._poll.poll(0))  # a pidfd turns readable when the process ends
+        if self.pid <= 0:
+            return False
+        try:
+            os.kill(self.pid, 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:
+            return False
+        return False
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+            self._poll = None
+
+
+class RingSink:
+    """The producer side of a ring, as a :class:`hapticd.realtime.loop.Sink`; never blocks.
+
+    ``on_consumer_gone`` is called (once) when the consumer process, whose pid the reader
+    put in the ring, has ended; it is checked on every ``check_every``-th commit.
+    """
+
+    def __init__(self, ring: Ring, on_consumer_gone: Callable[[], None] | None = None,
+                 check_every: int = 1):
+        self.ring = ring
+        self.batch = ring.batch
+        self._buf = ring.buf
+        self._words = ring.words
+        self._slots = ring.slots
+        self._slot_bytes = ring.slot_bytes
+        self._table = ring.table_offset
+        self._records = ring.records_offset
+        self._scratch = bytearray(ring.slot_bytes)
+        self._seq = ring.write_seq
+        self._dropping = False
+        self._pending = 0  # records dropped since the last published slot
+        self._first_dropped = -1
+        self._dropped = ring.dropped
+        self._high = 0
+        self._on_gone = on_consumer_gone
+        self._watch = _ProcessWatch(ring.consumer_pid) if on_consumer_gone else None
+        self._check_every = max(int(check_every), 1)
+        self._countdown = self._check_every
+        ring.words[_PRODUCER_PID] = os.getpid()
+
+    def begin(self) -> tuple[memoryview | bytearray, int]:
+        self.ring.words[_STATE] = RUNNING
+        return self._place()
+
+    def _place(self) -> tuple[memoryview | bytearray, int]:
+        used = self._seq - self._words[_READ]
+        if used > self._high:
+            self._high = used
+            self._words[_HIGH_WATER] = used
+        if used < self._slots:
+            self._dropping = False
+            return self._buf, self._records + (self._seq % self._slots) * self._slot_bytes
+        self._dropping = True
+        return self._scratch, 0
+
+    def commit(self, n: int) -> tuple[memoryview | bytearray, int]:
+        if self._dropping and self._seq - self._words[_READ] < self._slots:
+            # the consumer made room meanwhile: the batch goes in after all
+            start = self._records + (self._seq % self._slots) * self._slot_bytes
+            size = n * RECORD.size
+            self._buf[start:start + size] = self._scratch[:size]
+            self._dropping = False
+        if self._dropping:
+            if self._first_dropped < 0:
+                self._first_dropped = RECORD.unpack_from(self._scratch, 0)[0]
+            self._pending += n
+            self._dropped += n
+            self._words[_DROPPED] = self._dropped
+        else:
+            seq = self._seq
+            SLOT_HEADER.pack_into(self._buf, self._table + (seq % self._slots) * SLOT_HEADER.size,
+                                  seq, n, self._pending, self._first_dropped)
+            self._pending = 0
+            self._first_dropped = -1
+            self._seq = seq + 1
+            self._words[_WRITE] = seq + 1  # publish: one aligned 8-byte store
+        if self._watch is not None:
+            self._countdown -= 1
+            if not self._countdown:
+                self._countdown = self._check_every
+                if self._watch.gone():
+                    self._watch.close()
+                    self._watch = None
+                    self._on_gone()
+        return self._place()
+
+    def close(self) -> None:
+        """Everything is committed: tell the consumer the producer is done (and where the
+        drops no published slot reported began)."""
+        self._words[_TAIL_FIRST] = self._first_dropped
+        self._words[_STATE] = DONE
+        if self._watch is not None:
+            self._watch.close()
+            self._watch = None
+
+
+@dataclass
+class Chunk:
+    """Records read from the ring, in tick order, and the gaps the producer reported.
+
+    ``gaps``: (index in ``records`` where the gap is, first dropped tick, records dropped).
+    """
+
+    records: np.ndarray
+    gaps: list[tuple[int, int, int]] = field(default_factory=list)
+
+
+class RingReader:
+    """The consumer side of a ring. Registers the calling process as the consumer."""
+
+    def __init__(self, ring: Ring):
+        self.ring = ring
+        self._seq = ring.read_seq
+        self._records = np.frombuffer(ring.buf, RECORD_DTYPE, ring.capacity,
+                                      ring.records_offset)
+        self.received = 0  # records read
+        self.reported_dropped = 0  # records dropped that published slots accounted for
+        ring.words[_CONSUMER_PID] = os.getpid()
+        self._producer: _ProcessWatch | None = None
+
+    def read(self, max_slots: int | None = None) -> Chunk | None:
+        """Copy out every published slot (at most ``max_slots``); None if there is none."""
+        ring = self.ring
+        end = ring.write_seq
+        if max_slots is not None:
+            end = min(end, self._seq + max_slots)
+        if end <= self._seq:
+            return None
+        parts, gaps, count = [], [], 0
+        batch, slots, table = ring.batch, ring.slots, ring.table_offset
+        for seq in range(self._seq, end):
+            i = seq % slots
+            got, n, dropped, first = SLOT_HEADER.unpack_from(ring.buf, table + i * SLOT_HEADER.size)
+            if got != seq or not 0 <= n <= batch:
+                raise RingError(f"{ring.path}: slot {i} holds sequence {got} with {n} records, "
+                                f"expected sequence {seq}: the ring is corrupted")
+            if dropped:
+                gaps.append((count, first, dropped))
+                self.reported_dropped += dropped
+            parts.append(self._records[i * batch:i * batch + n])
+            count += n
+        records = np.concatenate(parts)  # a copy: the slots may be reused from here on
+        self._seq = end
+        ring.words[_READ] = end
+        self.received += count
+        return Chunk(records, gaps)
+
+    @property
+    def drained(self) -> bool:
+        """Whether every published slot has been read."""
+        return self.ring.write_seq == self._seq
+
+    @property
+    def unreported_dropped(self) -> int:
+        """Records dropped after the last published slot (the ring was full at the end)."""
+        return self.ring.dropped - self.reported_dropped
+
+    @property
+    def unreported_first_tick(self) -> int:
+        """The first of those, once the producer is done (-1: unknown or none)."""
+        return self.ring.words[_TAIL_FIRST] if self.ring.state == DONE else -1
+
+    def producer_gone(self) -> bool:
+        """Whether the producer process has ended (finished or died)."""
+        if self._producer is None or self._producer.pid != self.ring.producer_pid:
+            if self._producer is not None:
+                self._producer.close()
+            self._producer = _ProcessWatch(self.ring.producer_pid)
+        return self._producer.gone()
+
+    def close(self) -> None:
+        if self._producer is not None:
+            self._producer.close()
+        self._records = None

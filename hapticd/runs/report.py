@@ -1,0 +1,53 @@
+"""What a run reports when it ends, and the summary table ``hapticd run`` prints."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from hapticd.control.metrics import WallHitMetrics
+from hapticd.units import si
+
+__all__ = ["RunReport", "summary_table"]
+
+
+@dataclass
+class RunReport:
+    pc: bool
+    log_path: Path
+    metrics: WallHitMetrics
+    ticks: int
+    wall_time: float  # s
+    fault: str | None
+
+    @property
+    def speed(self) -> float:
+        """Simulated seconds per wall second."""
+        return self.metrics.duration / self.wall_time if self.wall_time > 0 else float("inf")
+
+
+def summary_table(reports: list[RunReport]) -> str:
+    """The per-run summary, one column per run, then where the logs are."""
+    rows = [("", [f"PC {'on' if r.pc else 'off'}" for r in reports])]
+
+    def row(label: str, cells) -> None:
+        rows.append((label, [cells(r) for r in reports]))
+
+    row("first contact", lambda r: si(r.metrics.first_contact, "s", "no contact"))
+    row("contact exits (bounces)", lambda r: str(r.metrics.contact_exits))
+    row("settling time after contact",
+        lambda r: si(r.metrics.settling_time, "s",
+                      "not settled" if r.metrics.first_contact is not None else "—"))
+    row("E final", lambda r: si(r.metrics.E_final, "J"))
+    row("E min", lambda r: si(r.metrics.E_min, "J"))
+    row("E drift, last quarter", lambda r: si(r.metrics.E_drift, "W"))
+    row("peak wall force", lambda r: si(r.metrics.peak_wall_force, "N"))
+    row("ticks simulated", lambda r: f"{r.ticks} ({r.metrics.duration:g} s)")
+    row("wall time", lambda r: f"{r.wall_time:.3f} s ({r.speed:.0f}x real time)")
+    row("fault", lambda r: r.fault or "none")
+    width = max(len(label) for label, _ in rows)
+    col = max(len(c) for _, cells in rows for c in cells) + 2
+    lines = [f"{label:<{width}}  " + "".join(f"{c:<{col}}" for c in cells).rstrip()
+             for label, cells in rows]
+    lines += [f"log ({'PC on' if r.pc else 'PC off'}): {r.log_path}" for r in reports]
+    return "\n".join(lines)
