@@ -28,7 +28,6 @@ import dataclasses
 import importlib
 import warnings
 from abc import ABC, abstractmethod
-from importlib.metadata import entry_points
 from typing import Any, ClassVar
 
 from hapticd.control.params import Device, spec
@@ -168,6 +167,8 @@ class Driver(ABC):
 
 def available_drivers() -> dict[str, tuple[str, str]]:
     """Every driver name known here: built-ins, then the ``hapticd.drivers`` entry points."""
+    from importlib.metadata import entry_points  # stdlib, but slow to import: only here
+
     table = dict(BUILTIN_DRIVERS)
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         module, _, attr = ep.value.partition(":")

@@ -1,6 +1,10 @@
 """``hapticd run`` and ``hapticd config`` as a user runs them: a real process, a temp dir."""
 
+import subprocess
+import sys
+
 import numpy as np
+import pytest
 from mcap.reader import make_reader
 
 from hapticd.logs.reader import read_log
@@ -56,3 +60,18 @@ def test_config_prints_the_resolved_config(cli, tmp_path):
     p = cli("config", "--set", "passivity.dv=0.2", cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     assert "dv: 0.2" in p.stdout and "kind: levant" in p.stdout
+
+
+@pytest.mark.parametrize("args", [["--help"], ["status"], ["session", "stop"], ["estop"],
+                                  ["fault", "clear"], ["shutdown"]])
+def test_light_commands_import_neither_numpy_nor_matplotlib(args, tmp_path):
+    """The clients of a daemon start fast: nothing heavy is imported on their way."""
+    sock = str(tmp_path / "none.sock")
+    full = args + ([] if args == ["--help"] else ["--socket", sock])
+    p = subprocess.run([sys.executable, "-X", "importtime", "-m", "hapticd.cli.main", *full],
+                       capture_output=True, text=True, timeout=60)
+    imported = {line.rsplit("|", 1)[-1].strip() for line in p.stderr.splitlines()
+                if line.startswith("import time:")}
+    assert "click" in imported  # the import log was read
+    assert not imported & {"numpy", "matplotlib", "mcap", "yaml"}, sorted(
+        imported & {"numpy", "matplotlib", "mcap", "yaml"})

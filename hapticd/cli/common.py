@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
-from hapticd.config import Config, ConfigError, bundled_configs, load_config
+if TYPE_CHECKING:  # the config (yaml, the driver table) loads only for commands that need it
+    from hapticd.config import Config
 
 __all__ = ["fail", "load", "CONFIG_ARG", "SET_OPT"]
 
@@ -20,6 +22,8 @@ def fail(message: str, code: int = 2) -> None:
 
 def load(config: str | None, overrides: tuple[str, ...]) -> Config:
     """A config by path, or by the name of a bundled one (``sim``); validated."""
+    from hapticd.config import ConfigError, bundled_configs, load_config
+
     path = config
     if config is not None and not Path(config).exists():
         bundled = bundled_configs()

@@ -18,7 +18,6 @@ from typing import Iterator
 import click
 
 from hapticd.cli.common import fail
-from hapticd.config import ConfigError
 
 LOG_ARG = click.argument("log", metavar="LOG.mcap", type=click.Path(dir_okay=False))
 SET_OPT = click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
@@ -40,7 +39,9 @@ def bar(length: int, label: str, threshold: int) -> Iterator:
 @contextmanager
 def input_errors() -> Iterator[None]:
     """LogError and ConfigError become 'hapticd: error: ...' and exit status 2."""
+    from hapticd.config import ConfigError
     from hapticd.logs.reader import LogError
+
     try:
         yield
     except (LogError, ConfigError) as exc:

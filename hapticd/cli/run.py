@@ -5,14 +5,16 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from hapticd import __version__
 from hapticd.cli.common import CONFIG_ARG, SET_OPT, fail, load
-from hapticd.config import Config
 from hapticd.drivers.base import DriverError
-from hapticd.plan import tick_count
+
+if TYPE_CHECKING:
+    from hapticd.config import Config
 
 __all__ = ["RUN_COMMANDS"]
 
@@ -39,6 +41,7 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
     timing. Exit status: 0 when every run finished, 1 when a run ended in a fault,
     2 for bad input.
     """
+    from hapticd.plan import tick_count
     from hapticd.runs.offline import run_wall_hit
     from hapticd.runs.report import summary_table
 
