@@ -7,7 +7,7 @@
    the layout a real-time session produces: a chunk flushed every 0.1 s of loop time
    (1000 samples), where the offline run flushes every 0.1 s of *wall* time (~45 000).
    ``--keep DIR`` keeps both files there and reuses them on the next run.
-2. Read-back: ``hapticd.logs.writer.read_log`` of every signal into numpy arrays, both layouts.
+2. Read-back: ``hapticd.logs.reader.read_log`` of every signal into numpy arrays, both layouts.
    Bar: >= 1 M samples/s, i.e. the 6 M samples in under 10 s.
    ``--baseline`` also times the reader this replaces (mcap's ``iter_messages`` and a
    protobuf walk per message), on the offline layout.
@@ -35,9 +35,9 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from hapticd.config import load_config  # noqa: E402
-from hapticd.logs.writer import LogWriter
-from hapticd.logs.format import decode_batch
+from hapticd.logs.format import decode_batch  # noqa: E402
 from hapticd.logs.reader import read_log  # noqa: E402
+from hapticd.logs.writer import LogWriter  # noqa: E402
 from hapticd.logs.replay import replay, replay_config, replay_signals  # noqa: E402
 from hapticd.runs.offline import run_wall_hit  # noqa: E402
 
