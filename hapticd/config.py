@@ -15,9 +15,6 @@ of the driver it names.
 from __future__ import annotations
 
 import dataclasses
-import math
-import re
-import typing
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -27,6 +24,7 @@ from hapticd.control.params import (Device, EstimatorSection, LoopSection, Passi
                                     ProtocolSection, WallSection, spec)
 from hapticd.control.safety import SafetySection
 from hapticd.drivers.base import DriverError, load_driver
+from hapticd.schema import build_section, section_to_dict, yaml_scalar
 
 __all__ = [
     "Config",
@@ -150,9 +148,9 @@ class Config:
         out: dict[str, dict[str, Any]] = {}
         for name, cls in _SECTIONS.items():
             if name == "driver":
-                out[name] = {"kind": self.driver.kind, **_section_to_dict(self.driver.params)}
+                out[name] = {"kind": self.driver.kind, **section_to_dict(self.driver.params)}
             else:
-                out[name] = _section_to_dict(getattr(self, name))
+                out[name] = section_to_dict(getattr(self, name))
         return out
 
     def to_yaml(self) -> str:
@@ -160,7 +158,7 @@ class Config:
 
     def flat(self) -> dict[str, str]:
         """``section.key`` -> value as YAML text; ``load_config(overrides=...)`` reads it back."""
-        return {f"{s}.{k}": _yaml_scalar(v)
+        return {f"{s}.{k}": yaml_scalar(v)
                 for s, keys in self.to_dict().items() for k, v in keys.items()}
 
 
@@ -177,118 +175,6 @@ _SECTIONS: dict[str, Any] = {
     "realtime": RealtimeSection,
     "daemon": DaemonSection,
 }
-
-# YAML keys that are Python keywords.
-_KEY_ALIASES = {"lam": "lambda"}
-_FLOAT_TEXT = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
-
-
-def _yaml_scalar(value: Any) -> str:
-    text = yaml.safe_dump(value, default_flow_style=True).strip()
-    return text[:-4].rstrip() if text.endswith("\n...") or text.endswith(" ...") else text
-
-
-def _keys(cls: Any) -> dict[str, dataclasses.Field]:
-    return {_KEY_ALIASES.get(f.name, f.name): f for f in dataclasses.fields(cls)}
-
-
-def _section_to_dict(obj: Any) -> dict[str, Any]:
-    return {_KEY_ALIASES.get(f.name, f.name): _plain(getattr(obj, f.name))
-            for f in dataclasses.fields(obj)}
-
-
-def _plain(value: Any) -> Any:
-    return list(value) if isinstance(value, tuple) else value
-
-
-def _describe(f: dataclasses.Field, typ: type) -> str:
-    m = f.metadata
-    if m.get("choices"):
-        return "one of " + ", ".join(repr(c) for c in m["choices"])
-    parts = [{float: "a number", int: "an integer", bool: "true or false",
-              str: "a string"}.get(typ, "a list of names" if _is_names(typ) else str(typ))]
-    if m.get("gt") is not None:
-        parts.append(f"> {m['gt']:g}")
-    if m.get("ge") is not None:
-        parts.append(f">= {m['ge']:g}")
-    if m.get("le") is not None:
-        parts.append(f"<= {m['le']:g}")
-    if m.get("unit"):
-        parts.append(f"({m['unit']})")
-    return " ".join(parts)
-
-
-def _is_names(typ: Any) -> bool:
-    return typing.get_origin(typ) is tuple and typing.get_args(typ) == (str, ...)
-
-
-def _coerce(value: Any, f: dataclasses.Field, typ: type) -> Any:
-    """The value as the field's type, or raise ValueError saying what is allowed."""
-    allowed = _describe(f, typ)
-    if typ is float:
-        if isinstance(value, str) and _FLOAT_TEXT.match(value.strip()):
-            value = float(value)  # YAML 1.1 reads "1e4" as a string; take it as meant
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"must be {allowed}, got {value!r}")
-        value = float(value)
-        if not math.isfinite(value):
-            raise ValueError(f"must be {allowed}, got {value!r}")
-    elif typ is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ValueError(f"must be {allowed}, got {value!r}")
-    elif typ is bool:
-        if not isinstance(value, bool):
-            raise ValueError(f"must be {allowed}, got {value!r}")
-    elif typ is str:
-        if not isinstance(value, str):
-            raise ValueError(f"must be {allowed}, got {value!r}")
-    elif _is_names(typ):
-        if isinstance(value, str):
-            value = [value]
-        if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
-            raise ValueError(f"must be {allowed}, e.g. [alice, bob], got {value!r}")
-        value = tuple(value)
-    m = f.metadata
-    if m.get("choices") and value not in m["choices"]:
-        raise ValueError(f"must be {allowed}, got {value!r}")
-    if (m.get("gt") is not None and not value > m["gt"]) or \
-            (m.get("ge") is not None and not value >= m["ge"]) or \
-            (m.get("le") is not None and not value <= m["le"]):
-        raise ValueError(f"must be {allowed}, got {value!r}")
-    return value
-
-
-def _build_section(cls: Any, raw: Any, where: str, origins: dict[str, str],
-                   problems: list[str], skip: tuple = ()) -> Any:
-    if raw is None:
-        raw = {}
-    if not isinstance(raw, dict):
-        problems.append(f"{origins.get(where, origins['@file'])}: {where}: must be a "
-                        f"mapping of keys, got {type(raw).__name__}")
-        return None
-    keys = _keys(cls)
-    hints = typing.get_type_hints(cls)
-    values: dict[str, Any] = {}
-    for key, value in raw.items():
-        path = f"{where}.{key}"
-        if key in skip:
-            continue
-        if key not in keys:
-            known = ", ".join(sorted(set(keys) | set(skip)))
-            problems.append(f"{origins.get(path, origins['@file'])}: {path}: unknown key "
-                            f"(known keys: {known})")
-            continue
-        f = keys[key]
-        try:
-            values[f.name] = _coerce(value, f, hints[f.name])
-        except ValueError as exc:
-            problems.append(f"{origins.get(path, origins['@file'])}: {path}: {exc}")
-    try:
-        return cls(**values)
-    except TypeError as exc:  # a field without a default left out
-        problems.append(f"{origins['@file']}: {where}: {exc}")
-        return None
-
 
 def parse_override(text: str) -> tuple[list[str], Any]:
     """``"section.key=value"`` -> (["section", "key"], value parsed as a YAML scalar)."""
@@ -337,7 +223,7 @@ def config_from_dict(raw: Any, source: str = "<dict>",
     built: dict[str, Any] = {}
     for name, cls in _SECTIONS.items():
         if name != "driver":
-            built[name] = _build_section(cls, raw.get(name), name, origins, problems)
+            built[name] = build_section(cls, raw.get(name), name, origins, problems)
     built["driver"] = _build_driver(raw.get("driver"), origins, problems)
     if built["safety"] is not None:
         for key, why in built["safety"].problems():
@@ -381,7 +267,7 @@ def _build_driver(raw: Any, origins: dict[str, str], problems: list[str]) -> Any
     except DriverError as exc:
         problems.append(f"{where}: driver.kind: {exc}")
         return None
-    params = _build_section(cls.Params, raw, "driver", origins, problems, skip=("kind",))
+    params = build_section(cls.Params, raw, "driver", origins, problems, skip=("kind",))
     return DriverSection(kind=kind, params=params)
 
 

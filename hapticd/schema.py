@@ -1,0 +1,126 @@
+"""Config sections as data: reading a section's keys from plain YAML data into its frozen
+dataclass, checking each value against what its :func:`hapticd.control.params.spec`
+declares (type, range, choices), and back to plain data."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import typing
+from typing import Any
+
+import yaml
+
+__all__ = ["build_section", "section_to_dict", "yaml_scalar", "section_keys", "KEY_ALIASES"]
+
+# YAML keys that are Python keywords.
+KEY_ALIASES = {"lam": "lambda"}
+_FLOAT_TEXT = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+
+
+def yaml_scalar(value: Any) -> str:
+    text = yaml.safe_dump(value, default_flow_style=True).strip()
+    return text[:-4].rstrip() if text.endswith("\n...") or text.endswith(" ...") else text
+
+
+def section_keys(cls: Any) -> dict[str, dataclasses.Field]:
+    return {KEY_ALIASES.get(f.name, f.name): f for f in dataclasses.fields(cls)}
+
+
+def section_to_dict(obj: Any) -> dict[str, Any]:
+    return {KEY_ALIASES.get(f.name, f.name): _plain(getattr(obj, f.name))
+            for f in dataclasses.fields(obj)}
+
+
+def _plain(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value
+
+
+def _describe(f: dataclasses.Field, typ: type) -> str:
+    m = f.metadata
+    if m.get("choices"):
+        return "one of " + ", ".join(repr(c) for c in m["choices"])
+    parts = [{float: "a number", int: "an integer", bool: "true or false",
+              str: "a string"}.get(typ, "a list of names" if _is_names(typ) else str(typ))]
+    if m.get("gt") is not None:
+        parts.append(f"> {m['gt']:g}")
+    if m.get("ge") is not None:
+        parts.append(f">= {m['ge']:g}")
+    if m.get("le") is not None:
+        parts.append(f"<= {m['le']:g}")
+    if m.get("unit"):
+        parts.append(f"({m['unit']})")
+    return " ".join(parts)
+
+
+def _is_names(typ: Any) -> bool:
+    return typing.get_origin(typ) is tuple and typing.get_args(typ) == (str, ...)
+
+
+def _coerce(value: Any, f: dataclasses.Field, typ: type) -> Any:
+    """The value as the field's type, or raise ValueError saying what is allowed."""
+    allowed = _describe(f, typ)
+    if typ is float:
+        if isinstance(value, str) and _FLOAT_TEXT.match(value.strip()):
+            value = float(value)  # YAML 1.1 reads "1e4" as a string; take it as meant
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"must be {allowed}, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ValueError(f"must be {allowed}, got {value!r}")
+    elif typ is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"must be {allowed}, got {value!r}")
+    elif typ is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"must be {allowed}, got {value!r}")
+    elif typ is str:
+        if not isinstance(value, str):
+            raise ValueError(f"must be {allowed}, got {value!r}")
+    elif _is_names(typ):
+        if isinstance(value, str):
+            value = [value]
+        if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
+            raise ValueError(f"must be {allowed}, e.g. [alice, bob], got {value!r}")
+        value = tuple(value)
+    m = f.metadata
+    if m.get("choices") and value not in m["choices"]:
+        raise ValueError(f"must be {allowed}, got {value!r}")
+    if (m.get("gt") is not None and not value > m["gt"]) or \
+            (m.get("ge") is not None and not value >= m["ge"]) or \
+            (m.get("le") is not None and not value <= m["le"]):
+        raise ValueError(f"must be {allowed}, got {value!r}")
+    return value
+
+
+def build_section(cls: Any, raw: Any, where: str, origins: dict[str, str],
+                   problems: list[str], skip: tuple = ()) -> Any:
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, dict):
+        problems.append(f"{origins.get(where, origins['@file'])}: {where}: must be a "
+                        f"mapping of keys, got {type(raw).__name__}")
+        return None
+    keys = section_keys(cls)
+    hints = typing.get_type_hints(cls)
+    values: dict[str, Any] = {}
+    for key, value in raw.items():
+        path = f"{where}.{key}"
+        if key in skip:
+            continue
+        if key not in keys:
+            known = ", ".join(sorted(set(keys) | set(skip)))
+            problems.append(f"{origins.get(path, origins['@file'])}: {path}: unknown key "
+                            f"(known keys: {known})")
+            continue
+        f = keys[key]
+        try:
+            values[f.name] = _coerce(value, f, hints[f.name])
+        except ValueError as exc:
+            problems.append(f"{origins.get(path, origins['@file'])}: {path}: {exc}")
+    try:
+        return cls(**values)
+    except TypeError as exc:  # a field without a default left out
+        problems.append(f"{origins['@file']}: {where}: {exc}")
+        return None
