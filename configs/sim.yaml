@@ -51,6 +51,8 @@ log:
   batch: 100                 # samples per MCAP message
   compression: zstd          # zstd | lz4 | none
   flush_interval: 0.1        # s of wall time between chunk flushes (crash safety)
+  state_rate: 1000           # Hz on /hapticd/state: one message per sample, scalar fields
+                             # (Foxglove's Plot, State Transitions); /hapticd/samples has every tick
 
 # Only with `hapticd run --realtime`: how the loop is paced and its process set up. Each
 # set-up step is optional; one that is not allowed (not root, no limits) is a warning.
@@ -77,3 +79,9 @@ daemon:                      # `hapticd serve` only
   allowed_groups: []         # e.g. [hapticd]
   socket_group: ""           # group owning the socket file ("" = the daemon's group)
   watchdog: 0.5              # s: the loop must report this often or it counts as stalled
+
+live:                        # the live view in Foxglove (WebSocket), served by the logger process
+  enabled: true              # in `hapticd serve` sessions; `hapticd run --realtime` only with --live
+  host: 127.0.0.1            # loopback; 0.0.0.0 lets other machines watch (no authentication)
+  port: 8765                 # Foxglove's default; 0: any free port
+  rate: 200                  # Hz of /hapticd/state sent live

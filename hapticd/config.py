@@ -30,6 +30,7 @@ __all__ = [
     "Config",
     "ConfigError",
     "DriverSection",
+    "LiveSection",
     "RealtimeSection",
     "load_config",
     "bundled_config",
@@ -56,6 +57,10 @@ class LogSection:
                             doc="MCAP chunk compression")
     flush_interval: float = spec(0.1, unit="s", gt=0.0,
                                  doc="longest wall time between chunk flushes to disk")
+    state_rate: float = spec(1000.0, unit="Hz", gt=0.0, le=1e6,
+                             doc="samples per second on /hapticd/state, one message each "
+                                 "with scalar fields (Foxglove's Plot, State Transitions); "
+                                 "at or above loop.rate_hz: every tick")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,6 +118,20 @@ class DaemonSection:
 
 
 @dataclasses.dataclass(frozen=True)
+class LiveSection:
+    """The live view: a Foxglove WebSocket server in the logger process (never in the
+    real-time one) while a run or session logs. See :mod:`hapticd.realtime.live`."""
+
+    enabled: bool = spec(True, doc="serve the live view during `hapticd serve` sessions "
+                                   "(`hapticd run --realtime` serves it only with --live)")
+    host: str = spec("127.0.0.1", doc="address to listen on: loopback by default; "
+                                      "0.0.0.0 lets other machines watch (no authentication)")
+    port: int = spec(8765, ge=0, le=65535, doc="TCP port (Foxglove's default); 0: any free one")
+    rate: float = spec(200.0, unit="Hz", gt=0.0, le=1e6,
+                       doc="state messages per second sent live (at most loop.rate_hz)")
+
+
+@dataclasses.dataclass(frozen=True)
 class DriverSection:
     """``driver.kind`` and the validated ``Params`` of that driver."""
 
@@ -133,6 +152,7 @@ class Config:
     log: LogSection
     realtime: RealtimeSection = dataclasses.field(default_factory=RealtimeSection)
     daemon: DaemonSection = dataclasses.field(default_factory=DaemonSection)
+    live: LiveSection = dataclasses.field(default_factory=LiveSection)
     source: str = "<defaults>"  # where it came from, for messages
 
     @property
@@ -174,6 +194,7 @@ _SECTIONS: dict[str, Any] = {
     "log": LogSection,
     "realtime": RealtimeSection,
     "daemon": DaemonSection,
+    "live": LiveSection,
 }
 
 def parse_override(text: str) -> tuple[list[str], Any]:

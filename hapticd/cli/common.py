@@ -1,18 +1,22 @@
-"""What every ``hapticd`` command shares: the error line and its exit status, and loading
-a config by path or by the name of a bundled one."""
+"""What every ``hapticd`` command shares: the error line and its exit status, loading
+a config by path or by the name of a bundled one, ``--json`` output, and the shell
+completion of config names and ``--set`` keys."""
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import math
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import click
 
 if TYPE_CHECKING:  # the config (yaml, the driver table) loads only for commands that need it
     from hapticd.config import Config
 
-__all__ = ["fail", "load", "CONFIG_ARG", "SET_OPT"]
+__all__ = ["fail", "load", "CONFIG_ARG", "SET_OPT", "JSON_OPT", "plain", "emit_json"]
 
 
 def fail(message: str, code: int = 2) -> None:
@@ -39,7 +43,74 @@ def load(config: str | None, overrides: tuple[str, ...]) -> Config:
     raise AssertionError  # unreachable
 
 
-CONFIG_ARG = click.argument("config", required=False, metavar="[CONFIG]")
+# -- shell completion (see the README): config names, --set keys ----------------------
+def complete_config(ctx: click.Context, param: click.Parameter, incomplete: str) -> list:
+    """The bundled config names, and files (the shell completes those itself)."""
+    from click.shell_completion import CompletionItem
+
+    from hapticd.config import bundled_configs
+
+    names = [CompletionItem(n, help=f"bundled config ({p.name})")
+             for n, p in bundled_configs().items() if n.startswith(incomplete)]
+    return names + [CompletionItem(incomplete, type="file")]
+
+
+def complete_set(ctx: click.Context, param: click.Parameter, incomplete: str) -> list:
+    """``section.key=`` for every key of the config on the command line (default: the
+    bundled sim config), with its value there once the ``=`` is typed."""
+    from click.shell_completion import CompletionItem
+
+    from hapticd.config import ConfigError, bundled_configs, load_config
+
+    config = ctx.params.get("config")
+    try:
+        path = bundled_configs().get(config, config) if config else None
+        flat = load_config(path).flat()
+    except (ConfigError, OSError):
+        from hapticd.config import config_from_dict
+        flat = config_from_dict({}).flat()
+    key, eq, _ = incomplete.partition("=")
+    if eq:
+        return [CompletionItem(f"{key}={flat[key]}")] if key in flat else []
+    return [CompletionItem(f"{k}=", help=f"now {v}") for k, v in flat.items()
+            if k.startswith(incomplete)]
+
+
+CONFIG_ARG = click.argument("config", required=False, metavar="[CONFIG]",
+                            shell_complete=complete_config)
 SET_OPT = click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
+                       shell_complete=complete_set,
                        help="Override a config value (repeatable), e.g. "
                             "--set estimator.alpha=13.")
+
+
+# -- --json: one JSON document on stdout, for scripts --------------------------------
+JSON_OPT = click.option("--json", "as_json", is_flag=True,
+                        help="Print the result as one JSON document on stdout (for "
+                             "scripts); messages and warnings still go to stderr.")
+
+
+def plain(value: Any) -> Any:
+    """``value`` as JSON-able data: dataclasses as dicts, paths as strings, numpy
+    scalars and arrays as numbers and lists, non-finite floats as null. numpy is never
+    imported here: its values are recognised by their ``item``/``tolist`` methods."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, dict):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, set, frozenset)):
+        return [plain(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, (str, int, bool)) or value is None:
+        return value
+    if hasattr(value, "tolist"):  # a numpy array or scalar
+        return plain(value.tolist())
+    return str(value)
+
+
+def emit_json(doc: Any) -> None:
+    """Print ``doc`` (see :func:`plain`) as one indented JSON document."""
+    click.echo(json.dumps(plain(doc), indent=2, allow_nan=False))

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 import click
 
 from hapticd import __version__
-from hapticd.cli.common import CONFIG_ARG, SET_OPT, fail, load
+from hapticd.cli.common import CONFIG_ARG, JSON_OPT, SET_OPT, emit_json, fail, load
 from hapticd.drivers.base import DriverError
 
 if TYPE_CHECKING:
@@ -32,8 +32,13 @@ __all__ = ["RUN_COMMANDS"]
 @click.option("--realtime", is_flag=True,
               help="Pace the loop by the real-time clock in its own process, logging "
                    "through shared memory (see the realtime: config section).")
+@click.option("--live", type=int, is_flag=False, flag_value=-1,
+              default=None, metavar="[PORT]",
+              help="With --realtime: serve the live view to Foxglove on live.host, port "
+                   "PORT (default: live.port, 8765; 0: any free port).")
+@JSON_OPT
 def run(config: str | None, pc: str, duration: float | None, overrides: tuple[str, ...],
-        out: str | None, realtime: bool) -> None:
+        out: str | None, realtime: bool, live: int | None, as_json: bool) -> None:
     """Run the automated wall hit on CONFIG's driver, log it, print a summary.
 
     Without --realtime the loop runs on a virtual clock, as fast as the machine allows;
@@ -47,6 +52,14 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
 
     if duration is not None:
         overrides = overrides + (f"protocol.duration={duration!r}",)
+    if live is not None and not -1 <= live <= 65535:
+        fail(f"--live {live}: a TCP port is 0 to 65535 (0: any free one)")
+    if live is not None and not realtime:
+        fail("--live needs --realtime: an offline run outruns the clock (nothing was run)")
+    if realtime:  # the live view only when asked for (live.enabled is for `hapticd serve`)
+        overrides = overrides + (f"live.enabled={'true' if live is not None else 'false'}",)
+        if live is not None and live >= 0:
+            overrides = overrides + (f"live.port={live}",)
     cfg = load(config, overrides)
     out_dir = Path(out if out is not None else cfg.log.dir)
     try:
@@ -58,9 +71,10 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
     click.echo(f"hapticd {__version__}: wall hit on {cfg.device.name} "
                f"(driver {cfg.driver.kind}, {cfg.loop.rate_hz:g} Hz, "
                f"{cfg.protocol.duration:g} s, estimator {cfg.estimator.kind}"
-               f"{', real time' if realtime else ''}) from {cfg.source}")
+               f"{', real time' if realtime else ''}) from {cfg.source}",
+               err=as_json)
     if realtime:
-        _run_realtime(cfg, modes, out_dir)
+        _run_realtime(cfg, modes, out_dir, as_json)
         return
     reports = []
     for on in modes:
@@ -72,12 +86,15 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
                 reports.append(run_wall_hit(cfg, on, out_dir, progress=bar.update))
             except DriverError as exc:
                 fail(str(exc), code=1)
-    click.echo(summary_table(reports))
+    if as_json:
+        emit_json({"runs": reports})
+    else:
+        click.echo(summary_table(reports))
     if any(r.fault for r in reports):
         sys.exit(1)
 
 
-def _run_realtime(cfg: Config, modes: list[bool], out_dir: Path) -> None:
+def _run_realtime(cfg: Config, modes: list[bool], out_dir: Path, as_json: bool) -> None:
     from hapticd.realtime.supervisor import EngineError
     from hapticd.runs.realtime import run_realtime_wall_hit
     from hapticd.runs.report import summary_table
@@ -90,6 +107,11 @@ def _run_realtime(cfg: Config, modes: list[bool], out_dir: Path) -> None:
                 on_warning=lambda w: click.echo(f"hapticd: warning: {w}", err=True)))
         except (DriverError, EngineError) as exc:
             fail(str(exc), code=1)
+    if as_json:
+        emit_json({"runs": reports})
+        if any(r.fault for r in reports):
+            sys.exit(1)
+        return
     click.echo(summary_table(reports))
     for r in reports:
         if r.timing is not None:

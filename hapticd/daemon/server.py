@@ -417,7 +417,9 @@ class Daemon:
                         compression=config.log.compression, batch=config.log.batch,
                         flush_interval=config.log.flush_interval, rate_hz=rate,
                         ticks_planned=n_ticks, late_ns=round(rt.late_periods * plan.period_ns),
-                        wait=describe_wait(rt), cpus=self._logger_cpus, meter=meter)
+                        wait=describe_wait(rt), cpus=self._logger_cpus, meter=meter,
+                        state_rate=config.log.state_rate,
+                        live=config.live if config.live.enabled else None)
         logger = None
         try:
             logger = Child("hapticd.realtime.logger:logger_main", job, "logger")

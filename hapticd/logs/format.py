@@ -24,7 +24,7 @@ from hapticd.control.record import RECORD_DTYPE, SIGNALS
 
 __all__ = ["encode_batch", "decode_batch", "columns", "encode_parts", "read_varint",
            "SAMPLE_SCHEMA", "SAMPLE_SCHEMA_DATA", "SAMPLES_TOPIC", "EVENTS_TOPIC",
-           "LOG_SCHEMA", "LOG_LEVELS", "LOG_FORMAT", "DTYPE_BY_FIELD"]
+           "LOG_SCHEMA", "LOG_LEVELS", "LOG_FORMAT", "DTYPE_BY_FIELD", "event_message"]
 
 SAMPLES_TOPIC = "/hapticd/samples"
 EVENTS_TOPIC = "/hapticd/events"
@@ -134,6 +134,19 @@ def read_varint(data: bytes, pos: int) -> tuple[int, int]:
         if byte < 0x80:
             return result, pos
         shift += 7
+
+
+def event_message(t: int, level: str, kind: str, message: str, tick: int | None = None
+                  ) -> bytes:
+    """A ``/hapticd/events`` message (``foxglove.Log`` JSON) at epoch time ``t`` (ns);
+    ``level`` of :data:`LOG_LEVELS`."""
+    doc: dict[str, object] = {
+        "timestamp": {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000},
+        "level": LOG_LEVELS[level], "message": message, "name": "hapticd",
+        "file": "", "line": 0, "kind": kind}
+    if tick is not None:
+        doc["tick"] = int(tick)
+    return json.dumps(doc).encode()
 
 
 LOG_SCHEMA = json.dumps({

@@ -20,6 +20,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from hapticd.logs.format import LOG_LEVELS, SAMPLES_TOPIC
+from hapticd.logs.state import state_every
 from hapticd.logs.writer import LogWriter
 from hapticd.logs.reader import Log, LogError, read_log
 from hapticd.control.record import RECORD_DTYPE
@@ -91,12 +92,17 @@ def write_log_copy(log: Log, out: str | Path, metadata: Mapping[str, Mapping[str
         start_ns = int(log.run.get("start_ns", 0))
     except ValueError:
         start_ns = 0
+    cfg = log.metadata.get("hapticd.config", {})
     try:
-        batch = int(log.metadata.get("hapticd.config", {}).get("log.batch", 100))
+        batch = int(cfg.get("log.batch", 100))
     except ValueError:
         batch = 100
+    try:
+        every = state_every(log.rate_hz or 10000.0, float(cfg.get("log.state_rate", 1000.0)))
+    except ValueError:
+        every = 10
     def write(tmp: str) -> None:
-        with LogWriter(tmp, batch=max(batch, 1), flush_interval=1e9) as w:
+        with LogWriter(tmp, batch=max(batch, 1), flush_interval=1e9, state_every=every) as w:
             w.start({k: dict(v) for k, v in metadata.items()}, start_ns)
             ids = {topic: w.add_samples_channel(topic) for topic in streams
                    if topic != SAMPLES_TOPIC}

@@ -7,7 +7,6 @@ The writer mirrors mcap's own lifecycle: ``start()`` -> ``add_batch()`` / ``add_
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -16,8 +15,12 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from hapticd import __version__
-from hapticd.logs.format import (EVENTS_TOPIC, LOG_FORMAT, LOG_LEVELS, LOG_SCHEMA, SAMPLE_SCHEMA,
-                                 SAMPLE_SCHEMA_DATA, SAMPLES_TOPIC, columns, encode_parts)
+from hapticd.logs.bulk import add_fixed_messages
+from hapticd.logs.format import (EVENTS_TOPIC, LOG_FORMAT, LOG_SCHEMA, SAMPLE_SCHEMA,
+                                 SAMPLE_SCHEMA_DATA, SAMPLES_TOPIC, columns, encode_parts,
+                                 event_message)
+from hapticd.logs.state import (MESSAGE_BYTES, STATE_SCHEMA, STATE_SCHEMA_DATA, STATE_TOPIC,
+                                encode_states)
 
 __all__ = ["LogWriter"]
 
@@ -29,16 +32,20 @@ class LogWriter:
     """Writes one hapticd MCAP log, ``batch`` samples per message.
 
     ``start_ns`` (given to :meth:`start`) is the epoch time of tick 0; message log times
-    are ``start_ns + t_ns`` of their first sample.
+    are ``start_ns + t_ns`` of their first sample. Every ``state_every``-th tick also goes
+    to ``/hapticd/state``, one message per sample (:mod:`hapticd.logs.state`).
     """
 
     def __init__(self, path: str | Path, compression: str = "zstd", batch: int = 100,
-                 flush_interval: float = 0.1, chunk_size: int = 4 << 20):
+                 flush_interval: float = 0.1, chunk_size: int = 4 << 20,
+                 state_every: int = 10):
         self.path = Path(path)
         self._file = open(self.path, "wb")
         self._writer = Writer(self._file, chunk_size=chunk_size,
                               compression=_COMPRESSION[compression])
         self.batch = int(batch)  # samples per message
+        self.state_every = max(1, int(state_every))  # ticks per /hapticd/state message
+        self.states = 0
         self.flush_interval = float(flush_interval)
         self.start_ns = 0
         self.samples = 0
@@ -61,6 +68,9 @@ class LogWriter:
         self._samples_id = w.register_channel(SAMPLES_TOPIC, "protobuf", sid)
         lid = w.register_schema("foxglove.Log", "jsonschema", LOG_SCHEMA)
         self._events_id = w.register_channel(EVENTS_TOPIC, "json", lid)
+        self._state_id = w.register_channel(
+            STATE_TOPIC, "protobuf", w.register_schema(STATE_SCHEMA, "protobuf",
+                                                       STATE_SCHEMA_DATA))
         for name, data in metadata.items():
             w.add_metadata(name, {str(k): str(v) for k, v in data.items()})
         self._last_flush = time.monotonic()
@@ -84,24 +94,26 @@ class LogWriter:
             t = start + int(t_ns[i])
             add(cid, t, b"".join(encode_parts(cols, i, i + self.batch)), t, self._sequence)
             self._sequence += 1
+        if channel is None:
+            self._add_states(records)
         self.samples += n
         now = time.monotonic()
         if now - self._last_flush >= self.flush_interval:
             self._writer.flush()
             self._last_flush = now
 
+    def _add_states(self, records: np.ndarray) -> None:
+        t_ns, data = encode_states(records, self.state_every)
+        add_fixed_messages(self._writer, self._state_id, self.start_ns + t_ns, data,
+                           MESSAGE_BYTES, self.states)
+        self.states += len(t_ns)
+
     def add_event(self, t_ns: int, level: str, kind: str, message: str,
                   tick: int | None = None) -> None:
         """Log an event at loop time ``t_ns`` (ns since start): ``level`` of LOG_LEVELS."""
         t = self.start_ns + int(t_ns)
-        doc: dict[str, Any] = {
-            "timestamp": {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000},
-            "level": LOG_LEVELS[level], "message": message, "name": "hapticd",
-            "file": "", "line": 0, "kind": kind}
-        if tick is not None:
-            doc["tick"] = int(tick)
-        self._writer.add_message(self._events_id, t, json.dumps(doc).encode(), t,
-                                 self.events)
+        self._writer.add_message(self._events_id, t, event_message(t, level, kind, message, tick),
+                                 t, self.events)
         self.events += 1
 
     def add_metadata(self, name: str, data: dict[str, Any]) -> None:

@@ -33,7 +33,9 @@ from typing import Any
 
 import numpy as np
 
+from hapticd.logs.state import state_every
 from hapticd.logs.writer import LogWriter
+from hapticd.realtime.live import LiveLog, start_live
 from hapticd.realtime.loop import RUN, STOP
 from hapticd.realtime.ring import DONE, Ring, RingReader
 from hapticd.realtime.setup import RealtimeSetup, pin_to
@@ -58,6 +60,8 @@ class LoggerJob:
     drain_interval: float = 0.01  # s between looks at the ring when it is empty
     progress_interval: float = 0.25  # s between progress reports to the supervisor
     producer_grace: float = 2.0  # s to wait for the supervisor's word once the loop is gone
+    state_rate: float = 1000.0  # Hz of /hapticd/state in the log (log.state_rate)
+    live: Any = None  # a LiveSection: serve the live view (hapticd.realtime.live); None: not
 
 
 @dataclass
@@ -78,19 +82,31 @@ def logger_main(job: LoggerJob, conn) -> None:
     reader = RingReader(ring)
     terminate = []
     signal.signal(signal.SIGTERM, lambda *_: terminate.append(1))
-    conn.send(("attached", os.getpid(), setup.as_metadata()))
+    live, live_why = (start_live(job.live.host, job.live.port, job.live.rate, job.rate_hz)
+                      if job.live is not None else (None, ""))
+    attached = setup.as_metadata()
+    if job.live is not None:
+        attached["live"] = live.url if live is not None else f"failed: {live_why}"
+    conn.send(("attached", os.getpid(), attached))
     try:
         msg = conn.recv()
     except EOFError:  # the supervisor is gone before the start
         msg = ("abort",)
     if msg[0] != "start":
+        if live is not None:
+            live.stop()
         reader.close()
         ring.close()
         return
     _, metadata, start_ns, events, setup = msg
-    writer = LogWriter(job.log_path, job.compression, job.batch, job.flush_interval)
+    args = (job.log_path, job.compression, job.batch, job.flush_interval)
+    every = state_every(job.rate_hz, job.state_rate)
+    writer = LiveLog(live, *args, state_every=every) if live is not None else \
+        LogWriter(*args, state_every=every)
     try:
         writer.start(metadata, start_ns)
+        if live_why:
+            writer.add_event(0, "warning", "live", live_why)
         for level, kind, text in events:
             writer.add_event(0, level, kind, text)
         result = _drain(job, ring, reader, writer, conn, terminate, setup)

@@ -115,7 +115,8 @@ class RealtimeRun:
                 flush_interval=cfg.log.flush_interval, rate_hz=rate,
                 ticks_planned=self.n_ticks,
                 late_ns=round(rt.late_periods * round(1e9 / rate)), wait=describe_wait(rt),
-                cpus=logger_cpus, meter=self.meter)
+                cpus=logger_cpus, meter=self.meter, state_rate=cfg.log.state_rate,
+                live=cfg.live if cfg.live.enabled else None)
             self.logger = Child("hapticd.realtime.logger:logger_main", job, "logger")
             _, _, logger_setup = self._expect(self.logger, "attached")
             self.rt = Child("hapticd.realtime.rt_process:rt_main",

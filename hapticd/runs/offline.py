@@ -9,6 +9,7 @@ from hapticd.config import Config
 from hapticd.control.controller import WallHitController
 from hapticd.control.safety import Safety
 from hapticd.drivers.base import load_driver
+from hapticd.logs.state import state_every
 from hapticd.logs.writer import LogWriter
 from hapticd.realtime.loop import BatchSink, VirtualClock, run_loop
 from hapticd.plan import RunPlan
@@ -39,7 +40,8 @@ def run_wall_hit(config: Config, pc: bool, out_dir: str | Path,
     meter = plan.meter()
     path = plan.log_path
     writer = LogWriter(path, config.log.compression, config.log.batch,
-                       config.log.flush_interval)
+                       config.log.flush_interval,
+                       state_every=state_every(config.loop.rate_hz, config.log.state_rate))
     try:
         writer.start(plan.metadata, plan.metadata["hapticd"]["start_ns"])
         consumers = [writer.add_batch, meter.update]

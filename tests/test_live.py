@@ -1,0 +1,112 @@
+"""The live view: `hapticd run --realtime --live` serves Foxglove's WebSocket protocol
+from the logger process; a real client (tests/foxglove_client.py, on `websockets`)
+connects, subscribes, and decodes what it gets with Google's protobuf runtime."""
+
+import base64
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("foxglove")
+pytest.importorskip("websockets")
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory  # noqa: E402
+
+from conftest import HAPTICD  # noqa: E402
+from foxglove_client import FoxgloveClient  # noqa: E402
+from hapticd.control.record import FLAGS  # noqa: E402
+from hapticd.logs.reader import read_log  # noqa: E402
+from hapticd.logs.state import STATE_SCHEMA, STATE_TOPIC  # noqa: E402
+
+NO_OVERRUN = ["--set", "realtime.overrun_lateness_ms=0", "--set", "realtime.overrun_late_ticks=0"]
+
+
+def _message_class(schema_b64: str, name: str):
+    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(schema_b64))
+    pool = descriptor_pool.DescriptorPool()
+    for f in fds.file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
+
+
+def _start_run(tmp_path, *extra):
+    exe = [str(HAPTICD)] if HAPTICD.exists() else [sys.executable, "-m", "hapticd"]
+    proc = subprocess.Popen(exe + ["run", "--realtime", "--pc", "on", "--duration", "2",
+                                   "--live", "0", "--out", str(tmp_path), *NO_OVERRUN, *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for line in proc.stderr:  # the logger says where it serves
+        m = re.search(r"live view on (ws://\S+)", line)
+        if m:
+            return proc, m.group(1)
+    proc.wait(10)
+    raise AssertionError(f"no live view announced; exit {proc.returncode}")
+
+
+def test_a_foxglove_client_subscribes_and_decodes_the_live_state_and_events(tmp_path):
+    proc, url = _start_run(tmp_path, "--set", "live.rate=500")
+    try:
+        client = FoxgloveClient(url)
+        assert client.subprotocol in ("foxglove.sdk.v1", "foxglove.websocket.v1")
+        chans = client.wait_for_channels({STATE_TOPIC, "/hapticd/events"})
+        state_ch = chans[STATE_TOPIC]
+        assert (state_ch["encoding"], state_ch["schemaName"]) == ("protobuf", STATE_SCHEMA)
+        assert chans["/hapticd/events"]["schemaName"] == "foxglove.Log"
+        client.subscribe({STATE_TOPIC, "/hapticd/events"})
+        client.collect(15)  # until the run ends and the server closes
+        client.close()
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    State = _message_class(state_ch["schema"], STATE_SCHEMA)
+    states = [(t, State.FromString(p)) for topic, t, p in client.messages if topic == STATE_TOPIC]
+    events = [p for topic, _, p in client.messages if topic == "/hapticd/events"]
+    assert len(states) > 100  # 2 s at 500 Hz, from the moment the client subscribed
+    ticks = np.array([m.tick for _, m in states])
+    assert np.all(ticks % 20 == 0) and np.all(np.diff(ticks) > 0)  # 10 kHz / 500 Hz
+    # the live values are the logged ones, bit for bit, and the flags agree with the bools
+    (path,) = tmp_path.glob("*.mcap")
+    log = read_log(path)
+    where = np.searchsorted(log["tick"], ticks)
+    found = where < len(log)
+    found[found] = log["tick"][where[found]] == ticks[found]
+    assert found.mean() > 0.9  # a missed period leaves no record for its tick
+    start_ns = int(log.run["start_ns"])
+    for (t, m), i in zip([s for s, ok in zip(states, found) if ok], where[found]):
+        for name in ("x", "v_e", "v_m", "f_e", "f_c", "E", "current", "flags"):
+            assert getattr(m, name) == log[name][i], name
+        assert t == start_ns + int(log["t_ns"][i])
+        for flag, bit in FLAGS.items():
+            assert getattr(m, flag) == bool(m.flags & bit)
+    # the Log panel's messages: the start (sent to the late subscriber) and the stop
+    import json
+    kinds = [json.loads(e)["kind"] for e in events]
+    assert kinds[0] == "start" and "stop" in kinds
+    assert log.metadata["hapticd.realtime"]["live"] == url
+
+
+def test_a_port_in_use_is_a_warning_and_the_run_goes_on(tmp_path):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        exe = [str(HAPTICD)] if HAPTICD.exists() else [sys.executable, "-m", "hapticd"]
+        p = subprocess.run(exe + ["run", "--realtime", "--pc", "on", "--duration", "0.2",
+                                  "--live", str(port), "--out", str(tmp_path), *NO_OVERRUN],
+                           capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert f"no live view on 127.0.0.1:{port}" in p.stderr
+    (path,) = tmp_path.glob("*.mcap")
+    log = read_log(path)
+    assert any(e["kind"] == "live" and e["level"] == 3 for e in log.events)
+    assert log.metadata["hapticd.realtime"]["live"].startswith("failed: ")
+
+
+def test_live_needs_realtime(cli, tmp_path):
+    p = cli("run", "--live", "--out", str(tmp_path))
+    assert p.returncode == 2 and "--live needs --realtime" in p.stderr
+    assert not list(tmp_path.iterdir())
