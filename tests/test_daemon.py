@@ -26,6 +26,8 @@ from hapticd.logs.reader import read_log
 from hapticd.control.record import FAULT
 
 NO_OVERRUN = ["realtime.overrun_lateness_ms=0", "realtime.overrun_late_ticks=0"]
+# The live view on a free port: tests (and other daemons) must not compete for 8765.
+ANY_PORT = ["live.port=0"]
 
 
 class Served:
@@ -38,7 +40,7 @@ class Served:
         self.sock = sock or tmp / "sim.sock"
         self.logs = tmp / "logs"
         self.args = ["--socket", str(self.sock), "--set", f"log.dir={self.logs}",
-                     *[a for o in (*NO_OVERRUN, *overrides) for a in ("--set", o)]]
+                     *[a for o in (*NO_OVERRUN, *ANY_PORT, *overrides) for a in ("--set", o)]]
         self.proc = None
         if start:
             self.start()

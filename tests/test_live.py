@@ -110,3 +110,40 @@ def test_live_needs_realtime(cli, tmp_path):
     p = cli("run", "--live", "--out", str(tmp_path))
     assert p.returncode == 2 and "--live needs --realtime" in p.stderr
     assert not list(tmp_path.iterdir())
+
+
+def test_a_daemon_session_is_live_and_session_start_wait_json_reports_its_end(tmp_path):
+    import json
+    import time
+
+    from test_daemon import Served
+
+    d = Served(tmp_path)
+    try:
+        p = d.cli("session", "start", "--duration", "20", "--json")
+        assert p.returncode == 0, p.stderr
+        started = json.loads(p.stdout)
+        give_up = time.monotonic() + 30
+        url = None
+        while url is None and time.monotonic() < give_up:
+            m = re.search(r"live view on (ws://\S+)", d.stderr())
+            url = m.group(1) if m else time.sleep(0.1)
+        assert url, d.stderr()
+        client = FoxgloveClient(url)
+        client.wait_for_channels({STATE_TOPIC, "/hapticd/events"})
+        client.subscribe({STATE_TOPIC, "/hapticd/events"})
+        client.collect(1.0)
+        stop = d.cli("session", "stop", "--json")
+        assert stop.returncode == 0 and json.loads(stop.stdout)["session"] == started["session"]
+        client.collect(5.0)  # the stop event, then the server closes
+        client.close()
+        topics = [t for t, _, _ in client.messages]
+        assert topics.count(STATE_TOPIC) > 50 and "/hapticd/events" in topics
+        # --wait: blocks until the session ends; --json: how it ended, as data
+        p = d.cli("session", "start", "--duration", "0.3", "--wait", "--json")
+        assert p.returncode == 0, p.stderr
+        done = json.loads(p.stdout)
+        assert done["ended"]["id"] == done["session"] and done["ended"]["end"] == "completed"
+        assert done["ended"]["log"] == done["log"]
+    finally:
+        assert d.stop() == 0

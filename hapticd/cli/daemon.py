@@ -9,7 +9,6 @@ latched, a session is running, ...), 2 bad input, 3 no daemon to talk to.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import sys
@@ -17,7 +16,8 @@ from pathlib import Path
 
 import click
 
-from hapticd.cli.common import fail, load
+from hapticd.cli.common import (CONFIG_ARG, JSON_OPT, complete_set, emit_json, fail,
+                                load)
 from hapticd.daemon.protocol import ControlError, call
 
 RUN_DIR = Path("/run/hapticd")
@@ -52,9 +52,9 @@ def _call(socket_path: str | None, cmd: str, args: dict | None = None) -> dict:
 
 
 @click.command()
-@click.argument("config", required=False, metavar="[CONFIG]")
+@CONFIG_ARG
 @click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
-              help="Override a config value (repeatable).")
+              shell_complete=complete_set, help="Override a config value (repeatable).")
 @click.option("--socket", "socket_path", metavar="PATH",
               help="Control socket (default: daemon.socket of the config).")
 def serve(config: str | None, overrides: tuple[str, ...], socket_path: str | None) -> None:
@@ -91,34 +91,71 @@ def session() -> None:
               help="Passivity controller on or off (default: the daemon's config).")
 @click.option("--duration", type=float, metavar="SECONDS", help="Length of the session.")
 @click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
+              shell_complete=complete_set,
               help="Change the session's gains (estimator, wall, passivity, protocol).")
+@click.option("--wait", is_flag=True,
+              help="Wait for the session to end; print how it ended (exit status 1 if "
+                   "in a fault).")
+@JSON_OPT
 @SOCKET_OPT
 def session_start(protocol: str, pc: str | None, duration: float | None,
-                  overrides: tuple[str, ...], socket_path: str | None) -> None:
+                  overrides: tuple[str, ...], wait: bool, as_json: bool,
+                  socket_path: str | None) -> None:
     """Start a session; print its id and log path."""
     r = _call(socket_path, "session.start", {"protocol": protocol, "pc": pc,
                                              "duration": duration, "set": list(overrides)})
-    click.echo(f"session {r['session']} started: PC {r['pc']}, {r['duration_s']:g} s "
-               f"({r['ticks']} ticks)")
-    click.echo(f"log: {r['log']}")
+    if not as_json:
+        click.echo(f"session {r['session']} started: PC {r['pc']}, {r['duration_s']:g} s "
+                   f"({r['ticks']} ticks)")
+        click.echo(f"log: {r['log']}")
+    if not wait:
+        if as_json:
+            emit_json(r)
+        return
+    ended = _wait_for_end(socket_path, r["session"], r["duration_s"])
+    if as_json:
+        emit_json({**r, "ended": ended})
+    else:
+        click.echo(f"session {r['session']} ended: {ended.get('end', '?')}")
+    if ended.get("end") not in ("completed", "stopped"):  # a fault's or a failure's text
+        sys.exit(1)
+
+
+def _wait_for_end(socket_path: str | None, sid: str, duration_s: float) -> dict:
+    """Poll ``status`` until session ``sid`` is the last session; its record."""
+    import time
+
+    give_up = time.monotonic() + duration_s + 60.0
+    while time.monotonic() < give_up:
+        r = _call(socket_path, "status")
+        last = r.get("last_session") or {}
+        if last.get("id") == sid and (r.get("session") or {}).get("id") != sid:
+            return last
+        time.sleep(0.1)
+    fail(f"session {sid} did not end within {duration_s + 60:g} s", 3)
+    raise AssertionError
 
 
 @session.command("stop")
+@JSON_OPT
 @SOCKET_OPT
-def session_stop(socket_path: str | None) -> None:
+def session_stop(as_json: bool, socket_path: str | None) -> None:
     """Stop the running session after its current tick; its log is finished."""
     r = _call(socket_path, "session.stop")
+    if as_json:
+        emit_json(r)
+        return
     click.echo(f"session {r['session']} stopping; log: {r['log']}")
 
 
 @click.command()
-@click.option("--json", "as_json", is_flag=True, help="Print the daemon's answer as JSON.")
+@JSON_OPT
 @SOCKET_OPT
 def status(as_json: bool, socket_path: str | None) -> None:
     """Show the daemon's state, session, energy, timing and last fault."""
     r = _call(socket_path, "status")
     if as_json:
-        click.echo(json.dumps(r, indent=2))
+        emit_json(r)
         return
     click.echo(format_status(r))
 

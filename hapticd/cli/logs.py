@@ -17,11 +17,11 @@ from typing import Iterator
 
 import click
 
-from hapticd.cli.common import fail
+from hapticd.cli.common import JSON_OPT, complete_set, emit_json, fail
 
 LOG_ARG = click.argument("log", metavar="LOG.mcap", type=click.Path(dir_okay=False))
 SET_OPT = click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
-                       help="Change a setting of the logged run (repeatable), e.g. "
+                       shell_complete=complete_set, help="Change a setting of the logged run (repeatable), e.g. "
                             "--set estimator.alpha=20.")
 # Bars only where someone watches and the work takes a while.
 _BAR_BYTES = 20 << 20
@@ -79,8 +79,9 @@ def default_out(log_path: str | Path, suffix: str) -> Path:
 @click.option("--out", type=click.Path(dir_okay=False), metavar="NEW.mcap",
               help="Where to write the recording and the replay side by side "
                    "(default: LOG-replay.mcap beside LOG).")
+@JSON_OPT
 def replay(log: str, estimator: str | None, pc: str | None, overrides: tuple[str, ...],
-           out: str | None) -> None:
+           out: str | None, as_json: bool) -> None:
     """Run the estimator and ΔP-PC again, open loop, on LOG's recorded encoder counts.
 
     Prints how v_e, v_m, f_e, E, ... differ from the recording (with LOG's own settings:
@@ -102,6 +103,12 @@ def replay(log: str, estimator: str | None, pc: str | None, overrides: tuple[str
                                None if pc is None else pc == "on", progress=update)
         with bar(len(recorded), "writing", _BAR_TICKS) as update:
             path = rp.write_replay(result, target, progress=update)
+    if as_json:
+        emit_json({"log": recorded.path, "out": path, "topic": rp.REPLAY_TOPIC,
+                   "pc": result.pc, "overrides": result.overrides,
+                   "identical": all(d.identical for d in result.differences()),
+                   "differences": result.differences()})
+        return
     click.echo(rp.replay_summary(result))
     click.echo(f"wrote {path}: recording on /hapticd/samples, replay on {rp.REPLAY_TOPIC}")
 
@@ -157,27 +164,34 @@ def resim(log: str, pc: str | None, overrides: tuple[str, ...], out: str | None)
 
 @click.command()
 @LOG_ARG
-def info(log: str) -> None:
+@JSON_OPT
+def info(log: str, as_json: bool) -> None:
     """What is inside LOG: device, driver, gains, rate, duration, samples, timing, faults,
     events, session id, and what could not be read if the file is damaged."""
-    from hapticd.logs.info import log_info
+    from hapticd.logs.info import log_facts, log_info
 
     recorded = read(log)
+    if as_json:
+        emit_json(log_facts(recorded))
+        return
     click.echo(log_info(recorded))
 
 
 @click.command()
 @LOG_ARG
-@click.option("--format", "fmt", type=click.Choice(["csv", "npz"]), required=True,
+@click.option("--format", "fmt", type=click.Choice(["csv", "npz", "mat", "parquet"]),
+              required=True,
               help="csv: a header of signal names, one line per tick (lossless text); "
-                   "npz: one numpy array per signal.")
+                   "npz: one numpy array per signal; mat: MATLAB, one column vector per "
+                   "signal (needs scipy: hapticd[mat]); parquet: Apache Parquet, one column "
+                   "per signal (needs pyarrow: hapticd[parquet]).")
 @click.option("-o", "--out", type=click.Path(dir_okay=False), metavar="PATH",
               help="Output file (default: LOG with .csv or .npz beside it).")
 @click.option("--signals", metavar="NAME,NAME,...",
               help="Only these signals, in this order (default: all).")
 def export(log: str, fmt: str, out: str | None, signals: str | None) -> None:
-    """Write LOG's signals as columns: CSV for MATLAB, pandas and spreadsheets, npz for
-    numpy."""
+    """Write LOG's signals as columns: CSV for spreadsheets, npz for numpy, .mat for
+    MATLAB, Parquet for pandas, polars, R and DuckDB."""
     from hapticd.logs import export as ex
     from hapticd.logs.recover import same_file
 
@@ -192,7 +206,8 @@ def export(log: str, fmt: str, out: str | None, signals: str | None) -> None:
             with bar(len(recorded), "writing CSV", _BAR_TICKS // 10) as update:
                 path = ex.export_csv(recorded, target, names, progress=update)
         else:
-            path = ex.export_npz(recorded, target, names)
+            path = {"npz": ex.export_npz, "mat": ex.export_mat,
+                    "parquet": ex.export_parquet}[fmt](recorded, target, names)
     click.echo(f"wrote {path}: {len(recorded)} rows × "
                f"{len(names) if names else len(recorded.signals)} signals")
 

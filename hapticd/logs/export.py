@@ -1,10 +1,15 @@
-"""Signals as columns for other tools: CSV (MATLAB, pandas, spreadsheets) and npz (numpy).
+"""Signals as columns for other tools: CSV (MATLAB, pandas, spreadsheets), npz (numpy),
+MATLAB's .mat (scipy.io, optional: ``hapticd[mat]``) and Parquet (pyarrow, optional:
+``hapticd[parquet]``).
 
 CSV: a header line of signal names, then one line per tick. Floats are written as
 Python's ``repr`` (the shortest text that reads back to the same double), integers as
 integers, so a CSV round trip is lossless. npz: one array per signal under its name, plus
 ``metadata_json`` (the log's metadata as a JSON string, loadable without pickle).
-Both are written to a temporary file beside the target and renamed into place.
+mat: one variable per signal (a column vector, its own type) plus ``metadata_json``
+(``jsondecode`` in MATLAB reads it). Parquet: one column per signal, the log's metadata
+as JSON in the file's key-value metadata under ``hapticd``. Every format is written to a
+temporary file beside the target and renamed into place.
 """
 
 from __future__ import annotations
@@ -18,9 +23,9 @@ import numpy as np
 from hapticd.logs.reader import Log, LogError
 from hapticd.logs.recover import write_atomically
 
-__all__ = ["export_csv", "export_npz", "FORMATS"]
+__all__ = ["export_csv", "export_npz", "export_mat", "export_parquet", "FORMATS"]
 
-FORMATS = ("csv", "npz")
+FORMATS = ("csv", "npz", "mat", "parquet")
 _ROWS = 50_000  # rows formatted per block
 
 
@@ -63,5 +68,43 @@ def export_npz(log: Log, path: str | Path, signals: Iterable[str] | None = None)
     def write(tmp: str) -> None:
         with open(tmp, "wb") as f:
             np.savez(f, **cols, metadata_json=np.array(meta))
+
+    return write_atomically(Path(path), write)
+
+
+def _optional(module: str, extra: str, fmt: str):
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise LogError(f"--format {fmt} needs {module.split('.')[0]}, which is not "
+                       f"installed: pip install 'hapticd[{extra}]'") from None
+
+
+def export_mat(log: Log, path: str | Path, signals: Iterable[str] | None = None) -> Path:
+    """Write the signals of ``log`` as a MATLAB ``.mat`` file (v5, column vectors)."""
+    sio = _optional("scipy.io", "mat", "mat")
+    cols = _select(log, signals)
+    meta = json.dumps(log.metadata, sort_keys=True)
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as f:
+            sio.savemat(f, {**{n: c.reshape(-1, 1) for n, c in cols.items()},
+                            "metadata_json": meta}, oned_as="column", do_compression=True)
+
+    return write_atomically(Path(path), write)
+
+
+def export_parquet(log: Log, path: str | Path, signals: Iterable[str] | None = None) -> Path:
+    """Write the signals of ``log`` as an Apache Parquet file, one column per signal."""
+    pa = _optional("pyarrow", "parquet", "parquet")
+    pq = _optional("pyarrow.parquet", "parquet", "parquet")
+    cols = _select(log, signals)
+    table = pa.table(cols).replace_schema_metadata(
+        {"hapticd": json.dumps(log.metadata, sort_keys=True)})
+
+    def write(tmp: str) -> None:
+        pq.write_table(table, tmp, compression="zstd")
 
     return write_atomically(Path(path), write)

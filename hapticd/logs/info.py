@@ -10,7 +10,7 @@ from hapticd.logs.reader import Log
 from hapticd.control.record import CONTACT, CURRENT_SATURATED, FAULT, LATE, VC_SATURATED
 from hapticd.units import si
 
-__all__ = ["log_info"]
+__all__ = ["log_info", "log_facts"]
 
 
 def _size(n: int) -> str:
@@ -143,3 +143,32 @@ def log_info(log: Log) -> str:
         row("problem", problem)
     width = max(len(label) for label, _ in rows)
     return "\n".join(f"{label:<{width}}  {text}" for label, text in rows)
+
+
+def log_facts(log: Log) -> dict:
+    """What ``hapticd info --json`` prints: the same facts as :func:`log_info`, as data
+    (numbers as numbers, the metadata as stored)."""
+    s, n = log.signals, len(log)
+    samples: dict = {"count": n}
+    if n and "tick" in s:
+        samples.update(first_tick=int(s["tick"][0]), last_tick=int(s["tick"][-1]),
+                       missing=int(s["tick"][-1] - s["tick"][0] + 1 - n))
+    if n and "t_ns" in s:
+        samples["loop_time_s"] = float((s["t_ns"][-1] - s["t_ns"][0]) * 1e-9) + \
+            (1.0 / log.rate_hz if log.rate_hz else 0.0)
+    for name in ("lateness_ns", "compute_ns"):
+        if n and name in s:
+            p50, p99 = np.percentile(s[name], [50, 99])
+            samples[name] = {"p50": float(p50), "p99": float(p99), "max": int(s[name].max())}
+    if n and "flags" in s:
+        f = s["flags"]
+        samples["flags"] = {name: int(np.count_nonzero(f & bit)) for name, bit in (
+            ("contact", CONTACT), ("vc_saturated", VC_SATURATED),
+            ("current_saturated", CURRENT_SATURATED), ("late", LATE), ("fault", FAULT))}
+    if n and "E" in s:
+        samples["E_final"] = float(s["E"][-1])
+    return {"path": str(log.path), "file_size": log.file_size, "finished": log.finished,
+            "chunks": log.chunks, "library": log.library, "session": log.session_id,
+            "rate_hz": log.rate_hz, "pc": log.pc, "channels": log.channels,
+            "samples": samples, "events": log.events, "metadata": log.metadata,
+            "problems": log.problems}

@@ -128,6 +128,31 @@ class Log:
                 out[name] = self.signals[name]
         return out
 
+    def to_pandas(self, signals: Iterable[str] | None = None, flags: bool = True) -> Any:
+        """The signals as a ``pandas.DataFrame`` indexed by ``t`` (s), one row per tick;
+        ``flags``: a bool column per flag bit too (``contact``, ``pc_on``, ...). The log's
+        metadata is in ``df.attrs["metadata"]``. Needs pandas (``hapticd[pandas]``)."""
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ImportError("Log.to_pandas() needs pandas, which is not installed: "
+                              "pip install 'hapticd[pandas]'") from None
+        from hapticd.control.flags import FLAGS
+
+        names = list(self.signals) if signals is None else list(signals)
+        unknown = [n for n in names if n not in self.signals]
+        if unknown:
+            raise KeyError(f"{self.path}: no signal(s) {', '.join(unknown)}; signals: "
+                           f"{', '.join(self.signals)}")
+        cols = {n: self.signals[n] for n in names if n != "t"}
+        if flags and "flags" in self.signals:
+            cols.update({name: (self.signals["flags"] & bit) != 0
+                         for name, bit in FLAGS.items()})
+        index = pd.Index(self.signals["t"], name="t") if "t" in self.signals else None
+        df = pd.DataFrame(cols, index=index)
+        df.attrs["metadata"] = self.metadata
+        return df
+
     def config(self, overrides: Iterable[str] = ()) -> Config:
         """The resolved config the run used (metadata ``hapticd.config``), validated
         again, with ``--set``-style ``overrides`` applied on top."""
