@@ -62,7 +62,7 @@ def complete_set(ctx: click.Context, param: click.Parameter, incomplete: str) ->
 
     from hapticd.config import ConfigError, bundled_configs, load_config
 
-    config = ctx.params.get("config")
+    config = ctx.params.get("config") or _config_word()
     try:
         path = bundled_configs().get(config, config) if config else None
         flat = load_config(path).flat()
@@ -74,6 +74,26 @@ def complete_set(ctx: click.Context, param: click.Parameter, incomplete: str) ->
         return [CompletionItem(f"{key}={flat[key]}")] if key in flat else []
     return [CompletionItem(f"{k}=", help=f"now {v}") for k, v in flat.items()
             if k.startswith(incomplete)]
+
+
+def _config_word() -> str | None:
+    """The config named on the command line being completed. click leaves the CONFIG
+    argument unparsed while an option waits for its value (``run sim --set <TAB>``), so
+    look at the words: the first that names a bundled config or a YAML file."""
+    import os
+    import shlex
+
+    from hapticd.config import bundled_configs
+
+    try:
+        words = shlex.split(os.environ.get("COMP_WORDS", ""))
+    except ValueError:
+        return None
+    names = bundled_configs()
+    for word in words[1:]:
+        if word in names or (word.endswith((".yaml", ".yml")) and Path(word).is_file()):
+            return word
+    return None
 
 
 CONFIG_ARG = click.argument("config", required=False, metavar="[CONFIG]",
