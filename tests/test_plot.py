@@ -59,8 +59,73 @@ def test_faults_and_replays_are_drawn(pair, tmp_path):
     write_replay(replay(pair[0], ["estimator.alpha=30"]), rep)
     out = plot_logs([log, read_log(rep)], tmp_path / "f.svg")
     svg = out.read_text()
-    assert "fault: encoder jump" in svg
+    assert "fault, PC on, at 0.2999 s: encoder jump" in svg  # in the legend
     assert "replayed (estimator.alpha=30.0)" in svg
+
+
+def test_a_fault_s_text_leaves_the_panels_full_width_and_the_title_whole(pair):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hapticd.logs.plot import _figure
+
+    log = read_log(pair[1])
+    log.signals["flags"][1500] |= 8
+    log.events.append({"kind": "fault", "message": "SafetyFault: velocity +99.960 m/s over "
+                                                   "the limit 20 m/s, a long reason " * 2})
+    fig = _figure(plt, [log], ["x", "E", "contact"], None, (9.0, 7.5), None)
+    fig.canvas.draw()
+    box = fig.bbox
+    for ax in fig.axes:
+        assert ax.get_position().width > 0.75  # not squeezed into half the figure
+    texts = [fig._suptitle, *fig.legends[0].get_texts()]
+    for text in texts:
+        ext = text.get_window_extent()
+        assert ext.x0 >= box.x0 and ext.x1 <= box.x1 and ext.y1 <= box.y1, text.get_text()
+    plt.close(fig)
+
+
+def test_labels_sit_in_the_legend_and_the_gains_under_the_title(pair, tmp_path):
+    logs = [read_log(p) for p in pair]
+    svg = plot_logs(logs, tmp_path / "g.svg").read_text()
+    assert ("estimator levant, α 12 m/s², λ 5, K_e 10000 N/m, B_e 10 N·s/m, δv 0.1 m/s, "
+            "f_h 2 N, rate 10000 Hz") in svg
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hapticd.logs.plot import _figure
+    fig = _figure(plt, logs, ["x", "E", "contact"], None, (9.0, 7.5), None)
+    fig.canvas.draw()
+    ax_x = fig.axes[0]
+    # no text drawn inside the position panel: the wall's label is a legend entry
+    assert not ax_x.texts and "wall x_w = 2 mm" in [t.get_text() for t in
+                                                    fig.legends[0].get_texts()]
+    plt.close(fig)
+
+
+def test_pdfs_embed_truetype_fonts_not_type3(pair, tmp_path):
+    data = plot_logs([read_log(p) for p in pair], tmp_path / "f.pdf").read_bytes()
+    assert b"/Type3" not in data and b"/FontFile2" in data  # FontFile2: TrueType
+
+
+def test_size_time_range_and_signals_options(cli, pair, tmp_path):
+    out = tmp_path / "s.png"
+    p = cli("plot", *map(str, pair), "-o", str(out), "--size", "3.5x2.8", "--time",
+            "0.01:0.1", "--signals", "x,v_e,f_e,current,contact")
+    assert p.returncode == 0, p.stderr
+    assert png_size(out) == (700, 560)  # 200 dpi
+    svg_out = tmp_path / "s.svg"
+    p = cli("plot", str(pair[0]), "-o", str(svg_out), "--signals", "f_e,current")
+    svg = svg_out.read_text()
+    assert "wall force f_e (N)" in svg and "current (A)" in svg and "in contact" not in svg
+    for bad, why in ((["--size", "3"], "expected WxH"), (["--time", "0.2:0.1"],
+                     "the end must come after the start"), (["--signals", "x,nope"],
+                     "no panel nope")):
+        p = cli("plot", str(pair[0]), "-o", str(tmp_path / "bad.png"), *bad)
+        assert p.returncode == 2 and why in p.stderr, p.stderr
+        assert not (tmp_path / "bad.png").exists()
 
 
 def test_the_envelope_keeps_every_extreme():

@@ -218,21 +218,59 @@ def export(log: str, fmt: str, out: str | None, signals: str | None) -> None:
 @click.option("-o", "--out", type=click.Path(dir_okay=False), metavar="FIGURE",
               help="Figure file: .png, .svg or .pdf (default: the first LOG with .png).")
 @click.option("--title", help="Figure title (default: the device and what is shown).")
-def plot(logs: tuple[str, ...], out: str | None, title: str | None) -> None:
+@click.option("--signals", metavar="NAME,NAME,...",
+              help="Panels, top to bottom (default: x,E,contact): any of x, E, dE, v_e, "
+                   "v_m, v_c, f_e, f_c, f_h, current, counts, lateness_ns, compute_ns, "
+                   "contact.")
+@click.option("--time", "time_range", metavar="START:END",
+              help="Time range in s, e.g. 0.01:0.2 or 0.5: (default: the whole run).")
+@click.option("--size", metavar="WxH", help="Figure size in inches, e.g. 3.5x2.8 for one "
+                                             "IEEE column (default: 9 wide).")
+def plot(logs: tuple[str, ...], out: str | None, title: str | None, signals: str | None,
+         time_range: str | None, size: str | None) -> None:
     """The paper's figures from logs: handle position and ΔP-PC energy vs time, the runs
-    overlaid (e.g. PC off and on), contact and faults marked."""
-    from hapticd.logs.plot import plot_logs
+    overlaid (e.g. PC off and on), contact and faults marked, the gains under the title.
+    PDFs embed TrueType fonts."""
+    from hapticd.logs.plot import DEFAULT_PANELS, PANELS, panel_signals, plot_logs
     from hapticd.logs.recover import same_file
+
+    panels = [p.strip() for p in signals.split(",") if p.strip()] if signals else \
+        list(DEFAULT_PANELS)
+    unknown = [p for p in panels if p not in PANELS]
+    if unknown or not panels:
+        fail(f"--signals {signals}: no panel {', '.join(unknown) or '(none given)'}; "
+             f"panels: {', '.join(PANELS)}")
+    window = _pair(time_range, ":", "--time", "START:END, e.g. 0.01:0.2", optional=True)
+    figsize = _pair(size, "x", "--size", "WxH in inches, e.g. 3.5x2.8", optional=False)
+    if window and None not in window and window[1] <= window[0]:
+        fail(f"--time {time_range}: the end must come after the start")
+    if figsize and min(figsize) <= 0:
+        fail(f"--size {size}: width and height must be positive")
 
     target = Path(out) if out else Path(logs[0]).with_suffix(".png")
     for src in logs:
         if same_file(src, target):
             fail(f"{target}: is an input log; hapticd never writes over its input "
                  f"(choose another -o)")
-    read_logs = [read(path, signals=["t", "x", "E", "flags"]) for path in logs]
+    read_logs = [read(path, signals=panel_signals(panels)) for path in logs]
     with input_errors():
-        path = plot_logs(read_logs, target, title)
+        path = plot_logs(read_logs, target, title, signals=panels, size=figsize,
+                         time_range=window)
     click.echo(f"wrote {path}")
+
+
+def _pair(text: str | None, sep: str, option: str, expected: str, optional: bool):
+    """'A<sep>B' as two floats (either may be empty when ``optional``), or None."""
+    if text is None:
+        return None
+    a, found, b = text.partition(sep)
+    try:
+        values = tuple(None if (optional and not v.strip()) else float(v) for v in (a, b))
+    except ValueError:
+        values = ()
+    if not found or len(values) != 2 or values == (None, None):
+        fail(f"{option} {text}: expected {expected}")
+    return values
 
 
 @click.command()

@@ -1,30 +1,52 @@
 """The paper's figures from logs: position vs time and ΔP-PC energy vs time (Figs. 4-7).
 
-One figure, three panels sharing the time axis: the handle position x (mm) with the wall
-at x_w, the energy E in the ΔP-PC block (mJ), and a strip showing when each run was in
-contact with the wall. Several runs are overlaid (PC off vs on), each in its own colour;
-faults are marked with a red line and their reason. A replay file's replayed E is drawn
-dashed beside the recorded one. Long runs are drawn from a min/max envelope per pixel
-column, so a 10-minute log plots in about a second and its oscillations still show.
+One figure, panels sharing the time axis: by default the handle position x (mm) with the
+wall at x_w, the energy E in the ΔP-PC block (mJ), and a strip showing when each run was
+in contact with the wall; ``signals`` picks other panels (any logged signal, and
+``contact``). Several runs are overlaid (PC off vs on), each in its own colour; faults
+are red lines. A replay file's replayed signal is drawn dashed beside the recorded one.
+The gains the runs share are printed under the title (those that differ are in each
+run's label), and one legend below the panels names runs, wall, first contact and faults
+with their reasons, so that no label sits on a trace. Long runs are drawn from a min/max
+envelope per pixel column, so a 10-minute log plots in about a second and its
+oscillations still show. PDFs and EPS embed TrueType (Type 42) fonts, not Type 3.
 
 matplotlib is imported when a figure is made (with the Agg backend: no display needed).
 """
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from hapticd.logs.reader import Log, LogError
 from hapticd.control.record import CONTACT, FAULT
+from hapticd.logs.reader import Log, LogError
 
-__all__ = ["FORMATS", "plot_logs", "envelope", "run_label"]
+__all__ = ["FORMATS", "PANELS", "DEFAULT_PANELS", "plot_logs", "envelope", "run_label",
+           "gains_line", "panel_signals"]
 
 FORMATS = ("png", "svg", "pdf")
 _WIDTH_PX = 2000  # envelope columns: about the figure's width in pixels at 200 dpi
 _REPLAY_TOPIC = "/hapticd/replay"
+# panel -> (axis label, scale from the logged unit)
+PANELS = {
+    "x": ("position x (mm)", 1e3), "E": ("ΔP-PC energy E (mJ)", 1e3),
+    "dE": ("dE (µJ)", 1e6),
+    "v_e": ("v_e (mm/s)", 1e3), "v_m": ("v_m (mm/s)", 1e3),
+    "v_c": ("v_c (mm/s)", 1e3), "f_e": ("wall force f_e (N)", 1.0),
+    "f_c": ("f_c (N)", 1.0), "f_h": ("push f_h (N)", 1.0),
+    "current": ("current (A)", 1.0), "counts": ("encoder (counts)", 1.0),
+    "lateness_ns": ("lateness (µs)", 1e-3), "compute_ns": ("compute time (µs)", 1e-3),
+    "contact": ("in contact", 1.0),
+}
+DEFAULT_PANELS = ("x", "E", "contact")
+_GAINS = (("estimator.kind", "estimator", ""), ("estimator.alpha", "α", "m/s²"),
+          ("estimator.lambda", "λ", ""), ("wall.stiffness", "K_e", "N/m"),
+          ("wall.damping", "B_e", "N·s/m"), ("passivity.dv", "δv", "m/s"),
+          ("protocol.force", "f_h", "N"), ("loop.rate_hz", "rate", "Hz"))
 
 
 def envelope(t: np.ndarray, y: np.ndarray, columns: int = _WIDTH_PX
@@ -56,14 +78,17 @@ def _intervals(t: np.ndarray, mask: np.ndarray, period: float) -> list[tuple[flo
     return [(float(t[a]), float(t[b - 1] - t[a] + period)) for a, b in zip(starts, ends)]
 
 
+def _config(log: Log) -> dict[str, str]:
+    return log.metadata.get("hapticd.config", {})
+
+
 def run_label(log: Log, others: Sequence[Log] = ()) -> str:
     """'PC on' / 'PC off', plus what tells this run apart from the others."""
     pc = {True: "PC on", False: "PC off", None: "PC ?"}[log.pc]
-    cfg = log.metadata.get("hapticd.config", {})
+    cfg = _config(log)
     keys = ("estimator.kind", "estimator.alpha", "estimator.lambda", "estimator.output",
             "passivity.dv", "wall.stiffness", "wall.damping", "driver.kind")
-    differing = [k for k in keys if len({o.metadata.get("hapticd.config", {}).get(k)
-                                         for o in (log, *others)}) > 1]
+    differing = [k for k in keys if len({_config(o).get(k) for o in (log, *others)}) > 1]
     extra = ", ".join(f"{k.split('.')[1]} {cfg.get(k, '?')}" for k in differing)
     same_pc = sum(1 for o in others if o.pc == log.pc and o is not log)
     if not extra and same_pc:
@@ -71,25 +96,70 @@ def run_label(log: Log, others: Sequence[Log] = ()) -> str:
     return f"{pc} ({extra})" if extra else pc
 
 
-def _need(log: Log) -> None:
-    missing = [n for n in ("t", "x", "E", "flags") if n not in log.signals]
+def _number(text: str) -> str:
+    try:
+        return f"{float(text):g}"
+    except ValueError:
+        return text
+
+
+def gains_line(logs: Sequence[Log]) -> str:
+    """The settings every run shares, in words: 'estimator levant, α 12 m/s², ...'."""
+    parts = []
+    for key, name, unit in _GAINS:
+        values = {_config(log).get(key) for log in logs}
+        if len(values) == 1 and None not in values:
+            value = values.pop()
+            if key == "estimator.kind":
+                parts.append(f"{name} {value}")
+            elif key.startswith("estimator.") and _config(logs[0]).get(
+                    "estimator.kind") != "levant":
+                continue  # α and λ are the Levant differentiator's
+            else:
+                parts.append(f"{name} {_number(value)} {unit}".rstrip())
+    return ", ".join(parts)
+
+
+def panel_signals(panels: Sequence[str]) -> list[str]:
+    """The signals a figure of ``panels`` reads from each log."""
+    return sorted({"t", "flags", *(p for p in panels if p != "contact")})
+
+
+def _need(log: Log, panels: Sequence[str]) -> None:
+    missing = [n for n in panel_signals(panels) if n not in log.signals]
     if missing:
         raise LogError(f"{log.path}: plotting needs the signal(s) {', '.join(missing)}, "
                        f"which this log lacks (it has: {', '.join(log.signals) or 'none'})")
 
 
-def plot_logs(logs: Sequence[Log], out: str | Path, title: str | None = None) -> Path:
-    """Draw the position, energy and contact panels of ``logs`` into ``out`` (the format
-    from its suffix: .png, .svg or .pdf)."""
+def _window(t: np.ndarray, time_range: tuple[float | None, float | None] | None) -> slice:
+    if time_range is None:
+        return slice(None)
+    lo, hi = time_range
+    a = 0 if lo is None else int(np.searchsorted(t, lo, "left"))
+    b = len(t) if hi is None else int(np.searchsorted(t, hi, "right"))
+    return slice(a, b)
+
+
+def plot_logs(logs: Sequence[Log], out: str | Path, title: str | None = None, *,
+              signals: Sequence[str] | None = None, size: tuple[float, float] | None = None,
+              time_range: tuple[float | None, float | None] | None = None) -> Path:
+    """Draw ``signals`` (panels, default :data:`DEFAULT_PANELS`) of ``logs`` into ``out``
+    (the format from its suffix: .png, .svg or .pdf), ``size`` (width, height) inches,
+    over ``time_range`` (start, end) s, either end None for the log's own."""
     out = Path(out)
     fmt = out.suffix.lower().lstrip(".")
     if fmt not in FORMATS:
         raise LogError(f"{out}: unknown figure format {out.suffix or '(no suffix)'!r}; "
                        f"allowed: {', '.join('.' + f for f in FORMATS)}")
+    panels = list(signals) if signals else list(DEFAULT_PANELS)
+    unknown = [p for p in panels if p not in PANELS]
+    if unknown:
+        raise LogError(f"no panel {', '.join(unknown)}; panels: {', '.join(PANELS)}")
     if not logs:
         raise LogError("no logs to plot")
     for log in logs:
-        _need(log)
+        _need(log, panels)
     try:
         import matplotlib
     except ImportError:  # a regular dependency; missing only after pip install --no-deps
@@ -98,68 +168,115 @@ def plot_logs(logs: Sequence[Log], out: str | Path, title: str | None = None) ->
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax_x, ax_e, ax_c) = plt.subplots(
-        3, 1, sharex=True, figsize=(9, 7.5), constrained_layout=True,
-        gridspec_kw={"height_ratios": [3, 3, 0.35 + 0.25 * len(logs)]})
+    # Type 42 (TrueType) fonts: IEEE's PDF checks refuse matplotlib's default Type 3.
+    # The type scales with the width: 10 pt at 9 in, 7 pt in one 3.5-in IEEE column.
+    width = size[0] if size else 9.0
+    with matplotlib.rc_context({"pdf.fonttype": 42, "ps.fonttype": 42,
+                                "font.size": min(max(width / 9.0 * 10.0, 6.5), 10.0)}):
+        fig = _figure(plt, logs, panels, title, size, time_range)
+        fig.savefig(out, format=fmt, dpi=200 if fmt == "png" else None)
+    plt.close(fig)
+    return out
+
+
+def _figure(plt, logs, panels, title, size, time_range):
+    strip = 0.35 + 0.25 * len(logs)
+    ratios = [strip if p == "contact" else 3.0 for p in panels]
+    if size is None:  # title, gains and legend; 2.9 in a signal; the contact strip
+        size = (9.0, 1.5 + sum(2.9 if p != "contact" else strip + 0.2 for p in panels))
+    fig, axes = plt.subplots(len(panels), 1, sharex=True, figsize=size, squeeze=False,
+                             layout="constrained", gridspec_kw={"height_ratios": ratios})
+    axes = dict(zip(panels, axes[:, 0]))
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    walls = set()
+    handles: list = []  # (handle, label) for the one legend
+    walls, ends, fault_notes, first_contact = set(), [], [], False
     for i, log in enumerate(logs):
         color = colors[i % len(colors)]
         label = run_label(log, logs)
         s = log.signals
-        t = s["t"]
+        win = _window(s["t"], time_range)
+        t, flags = s["t"][win], s["flags"][win]
+        if len(t):
+            ends.append(float(t[-1]))
         rate = log.rate_hz or (1.0 / np.median(np.diff(t)) if len(t) > 1 else 1.0)
-        period = 1.0 / rate
-        ax_x.plot(*envelope(t, s["x"] * 1e3), color=color, lw=1.0, label=label)
-        ax_e.plot(*envelope(t, s["E"] * 1e3), color=color, lw=1.2, label=label)
-        replayed = log.streams.get(_REPLAY_TOPIC)
-        if replayed is not None and "E" in replayed:
-            rep = log.metadata.get("hapticd.logs.replay", {})
-            what = rep.get("changed") or "same settings"
-            ax_e.plot(*envelope(replayed["t"], replayed["E"] * 1e3), color=color, lw=1.2,
-                      ls="--", label=f"{label}, replayed ({what})")
-        contact = (s["flags"] & CONTACT) != 0
-        ax_c.broken_barh(_intervals(t, contact, period), (i - 0.35, 0.7), color=color)
-        first = np.flatnonzero(contact)
-        if len(first):
-            ax_x.axvline(t[first[0]], color=color, lw=0.8, ls=":", alpha=0.8)
-        faults = np.flatnonzero(s["flags"] & FAULT)
+        for name, ax in axes.items():
+            if name == "contact":
+                ax.broken_barh(_intervals(t, (flags & CONTACT) != 0, 1.0 / rate),
+                               (i - 0.35, 0.7), color=color)
+                continue
+            scale = PANELS[name][1]
+            (line,) = ax.plot(*envelope(t, s[name][win] * scale), color=color, lw=1.1)
+            if name == panels[0]:
+                handles.append((line, label))
+            replayed = log.streams.get(_REPLAY_TOPIC)
+            if replayed is not None and name in replayed and name not in ("x", "counts"):
+                rt = replayed["t"]
+                rwin = _window(rt, time_range)
+                what = log.metadata.get("hapticd.logs.replay", {}).get("changed") or \
+                    "same settings"
+                (dashed,) = ax.plot(*envelope(rt[rwin], replayed[name][rwin] * scale),
+                                    color=color, lw=1.1, ls="--")
+                replay_label = f"{label}, replayed ({what})"
+                if replay_label not in (lbl for _, lbl in handles):
+                    handles.append((dashed, replay_label))
+        contact = np.flatnonzero(flags & CONTACT)
+        if len(contact) and "x" in axes:
+            axes["x"].axvline(t[contact[0]], color=color, lw=0.8, ls=":", alpha=0.8)
+            first_contact = True
         reasons = [e.get("message", "") for e in log.events if e.get("kind") == "fault"]
-        for k in faults[:20]:
-            for ax in (ax_x, ax_e, ax_c):
+        for k in np.flatnonzero(flags & FAULT)[:20]:
+            for ax in axes.values():
                 ax.axvline(t[k], color="red", lw=1.2)
-            ax_x.annotate(f"fault{': ' + reasons[0] if reasons else ''}", (t[k], 1.0),
-                          xycoords=("data", "axes fraction"), xytext=(3, -12),
-                          textcoords="offset points", color="red", fontsize=8)
-        cfg = log.metadata.get("hapticd.config", {})
+            fault_notes.append(f"fault, {label}, at {t[k]:.4g} s"
+                               + (f": {reasons[0]}" if reasons else ""))
         try:
-            walls.add(float(cfg["protocol.start_distance"]))
+            walls.add(float(_config(log)["protocol.start_distance"]))
         except (KeyError, ValueError):
             pass
-    for w in sorted(walls):
-        ax_x.axhline(w * 1e3, color="0.35", lw=1.0, ls="--")
-        ax_x.annotate(f"wall x_w = {w * 1e3:g} mm", (1.0, w * 1e3),
-                      xycoords=("axes fraction", "data"), xytext=(-4, 3),
-                      textcoords="offset points", color="0.35", fontsize=8, ha="right")
-    ax_e.axhline(0.0, color="0.6", lw=0.8)
-    ax_x.set_ylabel("position x (mm)")
-    ax_e.set_ylabel("ΔP-PC energy E (mJ)")
-    ax_c.set_yticks(range(len(logs)))
-    ax_c.set_yticklabels([run_label(log, logs) for log in logs], fontsize=8)
-    ax_c.set_ylim(-0.6, len(logs) - 0.4)
-    ax_c.invert_yaxis()
-    ax_c.set_ylabel("in contact", fontsize=9)
-    ax_c.set_xlabel("time (s)")
-    for ax in (ax_x, ax_e):
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-    ax_c.grid(True, axis="x", alpha=0.3)
-    ax_x.set_xlim(left=0.0)
+    if "x" in axes:
+        for w in sorted(walls):
+            wl = axes["x"].axhline(w * 1e3, color="0.35", lw=1.0, ls="--")
+            handles.append((wl, f"wall x_w = {w * 1e3:g} mm"))
+        if first_contact:
+            handles.append((plt.Line2D([], [], color="0.3", lw=0.8, ls=":"),
+                            "first contact"))
+    for note in dict.fromkeys(fault_notes[:4]):  # the first few, once each
+        handles.append((plt.Line2D([], [], color="red", lw=1.2), note))
+    for name, ax in axes.items():
+        if name == "contact":
+            ax.set_yticks(range(len(logs)))
+            ax.set_yticklabels([run_label(log, logs) for log in logs], fontsize="small")
+            ax.set_ylim(-0.6, len(logs) - 0.4)
+            ax.invert_yaxis()
+            ax.set_ylabel("in contact", fontsize="small")
+            ax.grid(True, axis="x", alpha=0.3)
+        else:
+            ax.set_ylabel(PANELS[name][0])
+            ax.grid(True, alpha=0.3)
+            if name == "E":
+                ax.axhline(0.0, color="0.6", lw=0.8)
+    bottom = axes[panels[-1]]
+    bottom.set_xlabel("time (s)")
+    lo = 0.0 if time_range is None or time_range[0] is None else time_range[0]
+    hi = max(ends, default=None) if time_range is None or time_range[1] is None \
+        else time_range[1]
+    if hi is not None and hi > lo:  # a little room past the end: a last-tick fault shows
+        bottom.set_xlim(lo, hi + (0.015 * (hi - lo) if fault_notes else 0.0))
+    else:
+        bottom.set_xlim(left=lo)
     if title is None:
         devices = sorted({log.run.get("device", "?") for log in logs})
-        title = (f"Wall hit on {', '.join(devices)}: handle position and ΔP-PC energy "
-                 f"(first contact dotted, faults red)")
-    ax_x.set_title(title, fontsize=10)
-    fig.savefig(out, format=fmt, dpi=200 if fmt == "png" else None)
-    plt.close(fig)
-    return out
+        shown = ", ".join(PANELS[p][0].split(" (")[0] for p in panels if p != "contact")
+        title = f"Wall hit on {', '.join(devices)}: {shown}"
+    chars = int(size[0] * 13 * 10 / plt.rcParams["font.size"])  # of small text, across
+    fig.suptitle(textwrap.fill(title, int(chars * 0.8)), fontsize="medium")
+    gains = gains_line(logs)
+    if gains:
+        axes[panels[0]].set_title(textwrap.fill(gains, chars - 10), fontsize="small",
+                                  color="0.25")
+    longest = max((len(lbl) for _, lbl in handles), default=1)
+    ncols = max(1, min(3, len(handles), chars // (longest + 8)))
+    labels = [textwrap.fill(lbl, chars // ncols - 8) for _, lbl in handles]
+    fig.legend([h for h, _ in handles], labels, loc="outside lower center", ncols=ncols,
+               fontsize="small", frameon=False)
+    return fig
