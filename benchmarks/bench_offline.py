@@ -9,7 +9,10 @@ MCAP logging included), PC off and on, and prints:
   and p99, from the ``compute_ns`` the loop logs for every tick;
 * the whole tick, logging included: wall time / ticks;
 * speed: simulated seconds per wall second (the bar: >= 40x at 10 kHz on 2 cores);
-* for scale, a bare loop of the same math in one Python function.
+* for scale, a bare loop of the same math in one Python function;
+* with ``--state-cost``, only what the per-sample ``/hapticd/state`` topic costs: PC-on
+  runs with ``log.state_rate`` as configured (1 kHz) and with it all but off (one
+  message per run), interleaved, and the difference of their median tick+log times.
 """
 
 from __future__ import annotations
@@ -68,7 +71,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated s per run")
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--state-cost", action="store_true",
+                    help="measure only the cost of the /hapticd/state topic")
     args = ap.parse_args()
+    if args.state_cost:
+        state_cost(args)
+        return
     config = load_config(None, [f"protocol.duration={args.seconds}"])
     n = round(args.seconds * config.loop.rate_hz)
     print(f"hapticd offline benchmark: {config.source}, {config.loop.rate_hz:g} Hz, "
@@ -92,6 +100,32 @@ def main() -> None:
           f"min {min(every):.1f}x, max {max(every):.1f}x  (bar: >= 40x)")
     bare = min(bare_loop(200_000) for _ in range(3))
     print(f"for scale: the same math as one bare Python loop: {bare * 1e6:.2f} µs/tick")
+
+
+def state_cost(args) -> None:
+    with_state = load_config(None, [f"protocol.duration={args.seconds}"])
+    without = load_config(None, [f"protocol.duration={args.seconds}",
+                                 f"log.state_rate={1 / (2 * args.seconds)}"])
+    n = round(args.seconds * with_state.loop.rate_hz)
+    print(f"/hapticd/state cost: {args.seconds:g} s at {with_state.loop.rate_hz:g} Hz, PC "
+          f"on, {args.repeat} interleaved pairs; log.state_rate "
+          f"{with_state.log.state_rate:g} Hz vs ~0")
+    per_tick: dict[str, list[float]] = {"state 1 kHz": [], "no state": []}
+    sizes: dict[str, list[float]] = {"state 1 kHz": [], "no state": []}
+    with tempfile.TemporaryDirectory() as out:
+        for _ in range(args.repeat):
+            for label, config in (("state 1 kHz", with_state), ("no state", without)):
+                r = run_wall_hit(config, True, out)
+                per_tick[label].append(r.wall_time / n * 1e6)
+                sizes[label].append(os.path.getsize(r.log_path) / r.ticks)
+                os.remove(r.log_path)
+                print(f"  {label:<12} {per_tick[label][-1]:6.2f} µs/tick  "
+                      f"{r.speed:5.1f}x  {sizes[label][-1]:5.1f} B/sample")
+    a, b = (statistics.median(per_tick[k]) for k in ("state 1 kHz", "no state"))
+    print(f"median tick+log: {a:.2f} µs with, {b:.2f} µs without: +{a - b:.2f} µs/tick "
+          f"(+{100 * (a - b) / b:.0f} %); file +"
+          f"{statistics.median(sizes['state 1 kHz']) - statistics.median(sizes['no state']):.1f}"
+          f" B/sample")
 
 
 if __name__ == "__main__":
