@@ -147,3 +147,42 @@ def test_a_daemon_session_is_live_and_session_start_wait_json_reports_its_end(tm
         assert done["ended"]["log"] == done["log"]
     finally:
         assert d.stop() == 0
+
+
+def test_a_late_subscriber_gets_the_events_so_far_and_no_one_gets_them_twice():
+    import json
+    import time
+
+    from hapticd.control.record import RECORD_DTYPE
+    from hapticd.logs.format import event_message
+    from hapticd.realtime.live import LiveServer
+
+    live = LiveServer("127.0.0.1", 0, rate=1000.0, loop_rate_hz=10000.0)
+    try:
+        records = np.zeros(100, RECORD_DTYPE)
+        records["tick"] = np.arange(100)
+        live.publish(records, 0)  # nobody listens: nothing is encoded or sent
+        first = FoxgloveClient(live.url)
+        first.wait_for_channels({STATE_TOPIC, "/hapticd/events"})
+        first.subscribe({"/hapticd/events", STATE_TOPIC})
+        time.sleep(0.3)
+        for k in range(3):
+            live.event(k, event_message(k, "info", f"e{k}", f"event {k}"))
+        live.publish(records, 0)
+        first.collect(0.5)
+        second = FoxgloveClient(live.url)
+        second.wait_for_channels({"/hapticd/events"})
+        second.subscribe({"/hapticd/events"})
+        second.collect(0.5)
+        first.collect(0.3)
+        kinds = lambda c: [json.loads(p)["kind"] for t, _, p in c.messages  # noqa: E731
+                           if t == "/hapticd/events"]
+        assert kinds(first) == ["e0", "e1", "e2"]
+        assert kinds(second) == ["e0", "e1", "e2"]  # replayed to it alone
+        ticks = [int.from_bytes(p[1:9], "little") for t, _, p in first.messages
+                 if t == STATE_TOPIC]
+        assert ticks == list(range(0, 100, 10))
+        first.close()
+        second.close()
+    finally:
+        live.stop()
