@@ -64,21 +64,26 @@ def _int_field(number: int, value: int) -> bytes:
     return _varint(number << 3) + _varint(value)
 
 
-def _file_descriptor_set() -> bytes:
-    """google.protobuf.FileDescriptorSet for hapticd/sample_batch.proto (proto3)."""
-    fields = b"".join(
+LABEL_OPTIONAL, LABEL_REPEATED = 1, 3
+
+
+def descriptor_set(file: str, message: str, fields: list[tuple[int, str, int, int]]) -> bytes:
+    """google.protobuf.FileDescriptorSet of one proto3 message in package ``hapticd``;
+    ``fields``: (number, name, FieldDescriptorProto type, label)."""
+    body = b"".join(
         _len_field(2, _len_field(1, name.encode()) + _int_field(3, num) +
-                   _int_field(4, 3) +  # LABEL_REPEATED (packed: the proto3 default)
-                   _int_field(5, _PROTO_TYPE[np.dtype(dt).str[1:]]) +
-                   _len_field(10, name.encode()))
-        for num, name, dt in _COLUMNS)
-    message = _len_field(1, b"SampleBatch") + fields
-    proto = (_len_field(1, b"hapticd/sample_batch.proto") + _len_field(2, b"hapticd") +
-             _len_field(4, message) + _len_field(12, b"proto3"))
+                   _int_field(4, label) + _int_field(5, type_) + _len_field(10, name.encode()))
+        for num, name, type_, label in fields)
+    proto = (_len_field(1, file.encode()) + _len_field(2, b"hapticd") +
+             _len_field(4, _len_field(1, message.encode()) + body) +
+             _len_field(12, b"proto3"))
     return _len_field(1, proto)
 
 
-SAMPLE_SCHEMA_DATA = _file_descriptor_set()
+# hapticd/sample_batch.proto; every field repeated (packed: the proto3 default)
+SAMPLE_SCHEMA_DATA = descriptor_set(
+    "hapticd/sample_batch.proto", "SampleBatch",
+    [(num, name, _PROTO_TYPE[np.dtype(dt).str[1:]], LABEL_REPEATED) for num, name, dt in _COLUMNS])
 _KEYS = {num: _varint(num << 3 | 2) for num, _, _ in _COLUMNS}
 
 

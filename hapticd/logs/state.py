@@ -21,7 +21,7 @@ import numpy as np
 
 from hapticd.control.flags import FLAGS
 from hapticd.control.record import RECORD_DTYPE
-from hapticd.logs.format import _int_field, _len_field, _varint, read_varint
+from hapticd.logs.format import LABEL_OPTIONAL, _varint, descriptor_set, read_varint
 
 __all__ = ["STATE_TOPIC", "STATE_SCHEMA", "STATE_SCHEMA_DATA", "STATE_FIELDS", "state_every",
            "encode_states", "decode_state"]
@@ -40,20 +40,10 @@ _WIRE = {"<i8": 1, "<f8": 1, "<u4": 5, "bool": 0}
 _VALUE_DTYPE = {"<i8": "<i8", "<f8": "<f8", "<u4": "<u4", "bool": "u1"}
 
 
-def _file_descriptor_set() -> bytes:
-    """google.protobuf.FileDescriptorSet for hapticd/state.proto (proto3, optional-free)."""
-    fields = b"".join(
-        _len_field(2, _len_field(1, name.encode()) + _int_field(3, num) +
-                   _int_field(4, 1) +  # LABEL_OPTIONAL (a plain proto3 scalar)
-                   _int_field(5, _PROTO_TYPE[kind]) + _len_field(10, name.encode()))
-        for num, name, kind in STATE_FIELDS)
-    message = _len_field(1, b"State") + fields
-    proto = (_len_field(1, b"hapticd/state.proto") + _len_field(2, b"hapticd") +
-             _len_field(4, message) + _len_field(12, b"proto3"))
-    return _len_field(1, proto)
-
-
-STATE_SCHEMA_DATA = _file_descriptor_set()
+# hapticd/state.proto: plain proto3 scalars
+STATE_SCHEMA_DATA = descriptor_set("hapticd/state.proto", "State",
+                                   [(num, name, _PROTO_TYPE[kind], LABEL_OPTIONAL)
+                                    for num, name, kind in STATE_FIELDS])
 
 # One message as a packed numpy record: (key bytes, value) per field.
 _LAYOUT = []
