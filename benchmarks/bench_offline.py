@@ -112,20 +112,26 @@ def state_cost(args) -> None:
           f"{with_state.log.state_rate:g} Hz vs ~0")
     per_tick: dict[str, list[float]] = {"state 1 kHz": [], "no state": []}
     sizes: dict[str, list[float]] = {"state 1 kHz": [], "no state": []}
+    reads: dict[str, list[float]] = {"state 1 kHz": [], "no state": []}
     with tempfile.TemporaryDirectory() as out:
         for _ in range(args.repeat):
             for label, config in (("state 1 kHz", with_state), ("no state", without)):
                 r = run_wall_hit(config, True, out)
                 per_tick[label].append(r.wall_time / n * 1e6)
                 sizes[label].append(os.path.getsize(r.log_path) / r.ticks)
+                t0 = time.perf_counter()
+                read_log(r.log_path)
+                reads[label].append(r.ticks / (time.perf_counter() - t0) / 1e6)
                 os.remove(r.log_path)
                 print(f"  {label:<12} {per_tick[label][-1]:6.2f} µs/tick  "
-                      f"{r.speed:5.1f}x  {sizes[label][-1]:5.1f} B/sample")
+                      f"{r.speed:5.1f}x  {sizes[label][-1]:5.1f} B/sample  read_log "
+                      f"{reads[label][-1]:5.2f} M samples/s")
     a, b = (statistics.median(per_tick[k]) for k in ("state 1 kHz", "no state"))
     print(f"median tick+log: {a:.2f} µs with, {b:.2f} µs without: +{a - b:.2f} µs/tick "
           f"(+{100 * (a - b) / b:.0f} %); file +"
           f"{statistics.median(sizes['state 1 kHz']) - statistics.median(sizes['no state']):.1f}"
-          f" B/sample")
+          f" B/sample; read_log {statistics.median(reads['state 1 kHz']):.2f} vs "
+          f"{statistics.median(reads['no state']):.2f} M samples/s")
 
 
 if __name__ == "__main__":

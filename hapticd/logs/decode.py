@@ -28,6 +28,8 @@ RECORD_HEAD = struct.Struct("<BQ")  # opcode, body length
 MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 CHUNK_HEAD = struct.Struct("<QQQI")  # start time, end time, uncompressed size, crc
 U32 = struct.Struct("<I")
+# From one message's data to the next's in a chunk: the record head and the message head.
+_RECORD_GAP = RECORD_HEAD.size + MESSAGE_HEAD.size
 # Bytes of a SampleBatch per sample in the current layout: sizes the column arrays up front.
 SAMPLE_BYTES = sum(dt.itemsize for _, dt in DTYPE_BY_FIELD.values())
 
@@ -102,6 +104,7 @@ class RecordDecoder:
         self.chunks = 0
         self.capacity = 0
         self._layouts: dict[tuple[int, int, bytes], Any] = {}
+        self.skipped: set[int] = set()  # channels whose messages are not read
 
     def _record(self, op: int, body: bytes, off: int) -> None:
         try:
@@ -127,6 +130,8 @@ class RecordDecoder:
             topic, p = _string(body, pos + 4)
             enc, p = _string(body, p)
             self.channels[cid] = (topic, enc, sid)
+            if topic != EVENTS_TOPIC and self.schemas.get(sid, ("",))[0] != SAMPLE_SCHEMA:
+                self.skipped.add(cid)  # e.g. /hapticd/state: not read, dropped early
         elif op == OP_METADATA:
             name, p = _string(body, pos)
             self.metadata[name] = _string_map(body, p)
@@ -173,11 +178,14 @@ class RecordDecoder:
         pos, n = 0, len(data)
         head, mhead, small = RECORD_HEAD.unpack_from, MESSAGE_HEAD.unpack_from, \
             self._small_record
+        skipped = self.skipped
         while pos < n:
             op, length = head(data, pos)
             pos += 9
             if op == OP_MESSAGE:
-                messages.append((mhead(data, pos)[0], pos + 22, pos + length))
+                cid = mhead(data, pos)[0]
+                if cid not in skipped:
+                    messages.append((cid, pos + 22, pos + length))
             elif op in (OP_SCHEMA, OP_CHANNEL):
                 small(op, data, pos)
             pos += length
@@ -237,23 +245,26 @@ class RecordDecoder:
             return
         _, _, fields, k = layout
         m = len(run)
+        # Back-to-back messages sit one record apart (record and message heads + data): a
+        # strided view of the chunk covers each stretch of them, without copying. Other
+        # channels' messages in between (/hapticd/state) only split the stretches.
         if m == 1:
-            rows = buf[start0:start0 + length].reshape(1, length)
+            offs, cuts = np.array([start0]), [0, 1]
         else:
-            steps = np.diff(offs)
-            if np.all(steps == steps[0]):
-                rows = np.lib.stride_tricks.as_strided(
-                    buf[start0:], shape=(m, length), strides=(int(steps[0]), 1),
-                    writeable=False)
-            else:
-                rows = buf[offs[:, None] + np.arange(length)]
+            cuts = [0, *(np.flatnonzero(np.diff(offs) != _RECORD_GAP + length) + 1).tolist(),
+                    m]
         cols.reserve(m * k)
         n0 = cols.n
-        for name, dt, p, nbytes in fields:
-            if cols.wanted is not None and name not in cols.wanted:
-                continue
-            arr = cols.column(name, dt)
-            arr[n0:n0 + m * k].view(np.uint8).reshape(m, nbytes)[...] = rows[:, p:p + nbytes]
+        wanted = [f for f in fields if cols.wanted is None or f[0] in cols.wanted]
+        arrays = [cols.column(name, dt) for name, dt, _, _ in wanted]
+        for a, b in zip(cuts[:-1], cuts[1:]):
+            rows = np.lib.stride_tricks.as_strided(
+                buf[int(offs[a]):], shape=(b - a, length), strides=(_RECORD_GAP + length, 1),
+                writeable=False)
+            for arr, (name, dt, p, nbytes) in zip(arrays, wanted):
+                arr[n0 + a * k:n0 + b * k].view(np.uint8).reshape(b - a, nbytes)[...] = \
+                    rows[:, p:p + nbytes]
+        for name, _, _, _ in wanted:
             cols.mark(name, n0, n0 + m * k)
         cols.n = n0 + m * k
 
