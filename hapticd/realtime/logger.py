@@ -29,7 +29,7 @@ import os
 import signal
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -40,6 +40,9 @@ from hapticd.realtime.loop import RUN, STOP
 from hapticd.realtime.ring import DONE, Ring, RingReader
 from hapticd.realtime.setup import RealtimeSetup, pin_to
 from hapticd.realtime.timing import TimingStats, TimingSummary, timing_summary
+
+if TYPE_CHECKING:
+    from hapticd.config import LiveSection
 
 __all__ = ["LoggerJob", "LoggerResult", "logger_main"]
 
@@ -61,7 +64,7 @@ class LoggerJob:
     progress_interval: float = 0.25  # s between progress reports to the supervisor
     producer_grace: float = 2.0  # s to wait for the supervisor's word once the loop is gone
     state_rate: float = 1000.0  # Hz of /hapticd/state in the log (log.state_rate)
-    live: Any = None  # a LiveSection: serve the live view (hapticd.realtime.live); None: not
+    live: LiveSection | None = None  # serve the live view (hapticd.realtime.live); None: not
 
 
 @dataclass
@@ -105,10 +108,10 @@ def logger_main(job: LoggerJob, conn) -> None:
         LogWriter(*args, state_every=every)
     try:
         writer.start(metadata, start_ns)
-        if live_why:
-            writer.add_event(0, "warning", "live", live_why)
         for level, kind, text in events:
             writer.add_event(0, level, kind, text)
+        if live_why:
+            writer.add_event(0, "warning", "live", live_why)
         result = _drain(job, ring, reader, writer, conn, terminate, setup)
     except BaseException as exc:
         writer.add_event(0, "error", "error", f"logger failed: {type(exc).__name__}: {exc}")
