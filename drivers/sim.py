@@ -1,10 +1,26 @@
-"""Simulated plant: a mass-damper handle behind an ideal current amplifier and an encoder.
+"""Simulated plant: a mass-damper handle behind a current amplifier and an encoder.
 
     M ẍ = F - B ẋ,    F = force_per_amp · clip(i, ±max_current)
 
 stepped with the exact zero-order-hold solution over each interval between reads (the
 current is held constant over it, as a DAC holds it), then quantised to whole encoder
-counts. Each run (``enable()``) starts with the handle at rest at x = 0 and loop time 0.
+counts (``device.counts_per_m``). Each run (``enable()``) starts with the handle at rest
+at x = 0 and loop time 0.
+
+**Device model.** Each effect below is off by default; with all of them off the plant is
+the ZOH above, bit for bit (``read``/``write`` are then the ideal ones, untouched):
+
+* ``coulomb``, ``stiction``, ``stiction_band``: Coulomb friction F_c against the motion,
+  and Karnopp's stiction band: below ``stiction_band`` (m/s) the handle sticks (v = 0)
+  unless the motor pushes harder than F_s (``stiction``; at least F_c). Viscous friction
+  is ``damping`` (B). The friction force is held over each interval, like the current.
+* ``amp_bandwidth``: the current amplifier as a first-order lag of this -3 dB bandwidth,
+  solved exactly with the mass-damper (:func:`hapticd.drivers.plant.amp_coefficients`).
+* ``max_current``: amplifier saturation (acts only below ``device.current_limit``).
+* ``delay``: the command reaches the amplifier this many whole samples late (DAQ
+  read-to-write latency, transport delay).
+* ``noise``, ``noise_seed``: Gaussian noise of this standard deviation (m) on the position
+  read, before quantisation; the same seed gives the same noise every run.
 
 For tests of what happens when things go wrong, the plant can inject one fault per run
 (``inject``) at ``inject_at`` seconds: ``encoder_jump`` (the reading jumps by
@@ -16,34 +32,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import random
 import time
 
 from hapticd.drivers.base import Driver, DriverFault, spec
+from hapticd.drivers.plant import amp_coefficients, zoh_coefficients
 
 __all__ = ["SimDriver", "zoh_coefficients"]
-
-
-def zoh_coefficients(mass: float, damping: float, dt: float) -> tuple[float, float, float, float]:
-    """Exact ZOH step of M ẍ = F - B ẋ over dt: returns (a_vv, c_xv, c_xF, c_vF) with
-
-        x' = x + c_xv v + c_xF F,    v' = a_vv v + c_vF F.
-    """
-    a = damping / mass
-    u = a * dt
-    # x' - x - c_xv v = F dt²/M · g(u), g(u) = (u - 1 + e^{-u}) / u²; the series avoids
-    # the cancellation of the closed form when u = B dt / M is small (it is ~5e-4 here).
-    if u < 0.1:
-        g, term, n = 0.0, 0.5, 2
-        while abs(term) > 1e-18:
-            g += term
-            term *= -u / (n + 1)
-            n += 1
-    else:
-        g = (u + math.expm1(-u)) / (u * u)
-    if damping == 0.0:
-        return 1.0, dt, dt * dt * g / mass, dt / mass
-    c_xv = -math.expm1(-u) / a  # (1 - e^{-u}) / a
-    return math.exp(-u), c_xv, dt * dt * g / mass, -math.expm1(-u) / damping
 
 
 class SimDriver(Driver):
@@ -62,6 +57,28 @@ class SimDriver(Driver):
         inject_at: float = spec(0.1, unit="s", ge=0.0, doc="when, from the start of the run")
         jump_size: float = spec(0.01, unit="m", doc="encoder_jump: how far the reading jumps")
         stall_time: float = spec(0.2, unit="s", gt=0.0, doc="stall: how long read() blocks")
+        coulomb: float = spec(0.0, unit="N", ge=0.0,
+                              doc="Coulomb friction F_c against the motion; 0: none")
+        stiction: float = spec(0.0, unit="N", ge=0.0,
+                               doc="static friction F_s: the push the handle resists at rest "
+                                   "(taken as at least coulomb)")
+        stiction_band: float = spec(1.0e-3, unit="m/s", gt=0.0,
+                                    doc="Karnopp band: slower than this the handle sticks "
+                                        "unless pushed harder than F_s")
+        amp_bandwidth: float = spec(0.0, unit="Hz", ge=0.0,
+                                    doc="current amplifier bandwidth (first order, -3 dB); "
+                                        "0: ideal")
+        delay: int = spec(0, unit="samples", ge=0, le=10000,
+                          doc="transport delay of the current command (DAQ), whole samples")
+        noise: float = spec(0.0, unit="m", ge=0.0,
+                            doc="std of Gaussian noise on the position read; 0: none")
+        noise_seed: int = spec(0, ge=0, doc="seed of the position noise (same every run)")
+
+    @property
+    def model_on(self) -> bool:
+        """Any device-model effect on (friction, amplifier lag, delay, noise)."""
+        p = self.params
+        return bool(p.coulomb or p.stiction or p.amp_bandwidth or p.delay or p.noise)
 
     def _open(self) -> None:
         p = self.params
@@ -71,12 +88,39 @@ class SimDriver(Driver):
         self.x = 0.0  # true position (m)
         self.v = 0.0  # true velocity (m/s)
         self.force = 0.0  # actuator force over the last interval (N)
+        self.friction = 0.0  # friction force over the last interval (N), device model
         self._current = 0.0  # what the amplifier delivers now (A)
         self._enabled = False
         self._imax = p.max_current
         self._t_ns = 0
         self._offset = 0  # counts added to the reading (an injected encoder jump)
         self._inject_ns = 1 << 62  # no fault to inject
+        if self.model_on:  # the ideal read/write stay as they are when every effect is off
+            self._open_model()
+            self.read = self._read_model  # type: ignore[method-assign]
+            self.write = self._write_model  # type: ignore[method-assign]
+
+    def _open_model(self) -> None:
+        p = self.params
+        kf = self.device.force_per_amp
+        self._model = self._model_coefficients(self._period_ns)
+        self._fc = p.coulomb
+        friction = bool(p.coulomb or p.stiction)
+        self._fs = max(p.stiction, p.coulomb) if friction else math.inf
+        self._band = p.stiction_band if friction else math.inf  # no friction: f = 0 always
+        # the motor force that static friction must hold: kf·i, or kf·u (ideal amplifier)
+        self._w_i, self._w_u = (kf, 0.0) if p.amp_bandwidth else (0.0, kf)
+        self._line = [0.0] * p.delay  # commands on their way to the amplifier
+        self._noise = p.noise
+        self._reset_model()
+
+    def _reset_model(self) -> None:
+        self._u = 0.0  # the command the amplifier sees now (A), after the delay
+        self._i = 0.0  # the current it delivers (A)
+        for k in range(len(self._line)):
+            self._line[k] = 0.0
+        self._k = 0
+        self._gauss = random.Random(self.params.noise_seed).gauss
 
     def _enable(self) -> None:
         """A new run: the handle at rest at x = 0, loop time 0, the fault armed again."""
@@ -86,6 +130,8 @@ class SimDriver(Driver):
         self._offset = 0
         p = self.params
         self._inject_ns = round(p.inject_at * 1e9) if p.inject != "none" else 1 << 62
+        if self.model_on:
+            self._reset_model()
         self._enabled = True
 
     def _inject(self) -> None:
@@ -106,10 +152,20 @@ class SimDriver(Driver):
         kf = self.device.force_per_amp
         return a_vv, c_xv, c_xF * kf, c_vF * kf
 
+    def _model_coefficients(self, dt_ns: int) -> tuple[float, ...]:
+        p = self.params
+        return amp_coefficients(p.mass, p.damping, self.device.force_per_amp,
+                                p.amp_bandwidth, dt_ns * 1e-9)
+
     def _safe(self) -> None:
         self._enabled = False
         self._current = 0.0
+        if hasattr(self, "_line"):  # the amplifier is off: nothing on its way to it counts
+            self._u = self._i = 0.0
+            for k in range(len(self._line)):
+                self._line[k] = 0.0
 
+    # -- the ideal plant (every effect off) --------------------------------------------
     def read(self, t_ns: int) -> int:
         if t_ns >= self._inject_ns:
             self._inject()
@@ -137,3 +193,61 @@ class SimDriver(Driver):
         elif current < -imax:
             current = -imax
         self._current = current
+
+    # -- the device model (any effect on) ----------------------------------------------
+    def _read_model(self, t_ns: int) -> int:
+        if t_ns >= self._inject_ns:
+            self._inject()
+        dt_ns = t_ns - self._t_ns
+        if dt_ns:
+            if dt_ns == self._period_ns:
+                a_vv, c_xv, c_xu, c_vu, c_xi, c_vi, a_ii, c_iu, c_xf, c_vf = self._model
+            else:  # a late or skipped tick
+                (a_vv, c_xv, c_xu, c_vu, c_xi, c_vi, a_ii, c_iu, c_xf,
+                 c_vf) = self._model_coefficients(dt_ns)
+            u = self._u
+            i = self._i
+            v = self.v
+            band = self._band
+            if v > band:  # sliding: Coulomb friction against the motion
+                f = -self._fc
+            elif v < -band:
+                f = self._fc
+            else:  # in the stiction band: held unless pushed harder than F_s
+                push = self._w_i * i + self._w_u * u
+                if push > self._fs:
+                    f = -self._fc
+                elif push < -self._fs:
+                    f = self._fc
+                elif band != math.inf:  # stuck: the handle holds still
+                    f = v = c_xu = c_vu = c_xi = c_vi = 0.0
+                else:  # no friction at all
+                    f = 0.0
+            self.x += c_xv * v + c_xu * u + c_xi * i + c_xf * f
+            self.v = a_vv * v + c_vu * u + c_vi * i + c_vf * f
+            self._i = a_ii * i + c_iu * u
+            self.friction = f
+            self._t_ns = t_ns
+        x = self.x
+        if self._noise:
+            x += self._gauss(0.0, self._noise)
+        return math.floor(x * self._cpm + 0.5) + self._offset
+
+    def _write_model(self, current: float) -> None:
+        imax = self._imax
+        if not self._enabled:
+            current = 0.0
+        elif current > imax:
+            current = imax
+        elif current < -imax:
+            current = -imax
+        self._current = current
+        line = self._line
+        if line:  # the command leaves now and reaches the amplifier len(line) writes later
+            k = self._k
+            self._u = line[k]
+            line[k] = current
+            k += 1
+            self._k = 0 if k == len(line) else k
+        else:
+            self._u = current
