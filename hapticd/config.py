@@ -25,6 +25,7 @@ import yaml
 
 from hapticd.control.params import (Device, EstimatorSection, LoopSection, PassivitySection,
                                     ProtocolSection, WallSection, spec)
+from hapticd.control.protocol import protocol_problems
 from hapticd.control.safety import SafetySection
 from hapticd.drivers.base import DriverError, load_driver
 
@@ -342,6 +343,11 @@ def config_from_dict(raw: Any, source: str = "<dict>",
     if built["safety"] is not None:
         for key, why in built["safety"].problems():
             problems.append(f"{origins.get('safety.' + key, source)}: safety.{key}: {why}")
+    if not problems:  # an identification chirp must stay within the force and workspace
+        dev, lim = built["device"], built["safety"]
+        for key, why in protocol_problems(built["protocol"], dev.current_limit * dev.force_per_amp,
+                                          (lim.workspace_min, lim.workspace_max)):
+            problems.append(f"{origins.get('protocol.' + key, source)}: protocol.{key}: {why}")
     if not problems and built["driver"] is not None:
         cls = load_driver(built["driver"].kind)
         why = cls.check_rate(built["driver"].params, built["loop"].rate_hz)

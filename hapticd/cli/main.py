@@ -18,6 +18,7 @@ import click  # noqa: E402
 
 from hapticd import __version__  # noqa: E402
 from hapticd.cli.daemon import DAEMON_COMMANDS  # noqa: E402
+from hapticd.cli.identify import IDENTIFY_COMMANDS  # noqa: E402
 from hapticd.cli.logs import LOG_COMMANDS  # noqa: E402
 from hapticd.cli.run import RUN_COMMANDS  # noqa: E402
 
@@ -35,9 +36,9 @@ def main() -> None:
 
 
 # run, config, sim-drive; replay, resim, plot, info, export, recover: the commands that
-# work on logs; serve, and the clients of a running daemon: session, status, estop,
+# work on logs; identify (a device model from a log); serve, and the clients of a running daemon: session, status, estop,
 # fault, shutdown.
-for _command in (*RUN_COMMANDS, *LOG_COMMANDS, *DAEMON_COMMANDS):
+for _command in (*RUN_COMMANDS, *LOG_COMMANDS, *IDENTIFY_COMMANDS, *DAEMON_COMMANDS):
     main.add_command(_command)
 
 if __name__ == "__main__":

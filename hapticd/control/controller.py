@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from hapticd.control.estimators import make_estimator
 from hapticd.control.passivity import DeltaPPC
-from hapticd.control.protocol import ConstantForce
+from hapticd.control.protocol import make_protocol
 from hapticd.control.flags import CONTACT, PC_ON, VC_SATURATED
 from hapticd.control.params import ControlSettings
 from hapticd.control.wall import VirtualWall
@@ -33,7 +33,7 @@ class WallHitController:
         enabled = config.passivity.enabled if pc is None else bool(pc)
         self.pc = DeltaPPC(period, config.passivity.dv, enabled)
         proto = config.protocol
-        self.protocol = ConstantForce(proto.force, proto.start_distance, proto.ramp)
+        self.protocol = make_protocol(proto)  # the wall hit, or a chirp (no wall)
         self.wall = VirtualWall(config.wall.stiffness, config.wall.damping,
                                 self.protocol.wall_position)
         self._m_per_count = 1.0 / config.device.counts_per_m
@@ -62,7 +62,7 @@ class WallHitController:
         v_m = pc.velocity(x, v_e)  # eq. 8-10, 12, 13
         f_e = self.wall.force(x, v_m)
         f_c = pc.force(f_e)  # eq. 11
-        f_h = self.protocol.force_at(t)
+        f_h = self.protocol.push(t, x, v_e)
         current = (f_h - f_c) * self._amp_per_newton
         flags = self._flags_pc
         if pc.saturated:

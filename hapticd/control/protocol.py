@@ -1,6 +1,13 @@
-"""Wall-hit protocols: the force f_h that stands in for the human operator."""
+"""Protocols: the force f_h that stands in for the human operator.
 
-__all__ = ["ConstantForce", "settle_position"]
+``push(t, x, v)`` gives f_h (N, towards the wall) at ``t`` s into the run, measured
+position ``x`` (m) and estimated velocity ``v`` (m/s); ``wall_position`` is where the
+virtual wall goes (inf: no wall). :func:`make_protocol` builds the one a config names.
+"""
+
+import math
+
+__all__ = ["ConstantForce", "Chirp", "make_protocol", "protocol_problems", "settle_position"]
 
 
 class ConstantForce:
@@ -27,6 +34,84 @@ class ConstantForce:
         if t < self.ramp:
             return self.force * t / self.ramp
         return self.force
+
+    def push(self, t: float, x: float, v: float) -> float:
+        """f_h (N): the constant push, whatever the handle does."""
+        if t < self.ramp:
+            return self.force * t / self.ramp
+        return self.force
+
+
+class Chirp:
+    """Excitation for identifying the device: a logarithmic sine sweep of amplitude
+    ``force`` (N) from ``f0`` to ``f1`` Hz over ``duration`` s, on a centring spring
+    ``stiffness`` (N/m) and damper ``damping`` (N·s/m) that keep the handle near x = 0::
+
+        f_h = force · sin(2π f0 T / ln(f1/f0) · (e^{t ln(f1/f0) / T} - 1)) - k_c x - b_c v
+
+    No wall. The whole f_h goes to the device, so a log of it holds the force that moved
+    the handle (``current``) beside the motion it caused (``x``).
+    """
+
+    wall_position = math.inf
+
+    def __init__(self, force: float, f0: float, f1: float, duration: float,
+                 stiffness: float, damping: float = 0.0):
+        if not 0.0 < f0 < f1:
+            raise ValueError(f"the chirp needs 0 < f0 < f1, got f0={f0!r}, f1={f1!r}")
+        self.force = float(force)
+        self.f0, self.f1, self.duration = float(f0), float(f1), float(duration)
+        self.stiffness, self.damping = float(stiffness), float(damping)
+        self._rate = math.log(f1 / f0) / duration  # ln(f1/f0) / T (1/s)
+        self._scale = 2.0 * math.pi * f0 / self._rate
+
+    def frequency_at(self, t: float) -> float:
+        """The sweep's instantaneous frequency (Hz) at ``t`` s."""
+        return self.f0 * math.exp(self._rate * t)
+
+    def force_at(self, t: float) -> float:
+        """The sweep alone (N) at ``t`` s."""
+        return self.force * math.sin(self._scale * math.expm1(self._rate * t))
+
+    def push(self, t: float, x: float, v: float) -> float:
+        """f_h (N): the sweep on the centring spring-damper."""
+        return (self.force * math.sin(self._scale * math.expm1(self._rate * t))
+                - self.stiffness * x - self.damping * v)
+
+
+def make_protocol(section):
+    """The protocol a config's ``protocol:`` section names."""
+    if section.kind == "chirp":
+        return Chirp(section.force, section.chirp_f0, section.chirp_f1, section.duration,
+                     section.centring_stiffness, section.centring_damping)
+    return ConstantForce(section.force, section.start_distance, section.ramp)
+
+
+def protocol_problems(section, force_limit: float, workspace: tuple[float, float]
+                      ) -> list[tuple[str, str]]:
+    """(key, why) for a protocol that would leave the device's force or workspace limits.
+
+    A chirp's amplitude must be within ``force_limit`` (N), and its static excursion on
+    the centring spring, force / stiffness, within half the nearer workspace limit (m).
+    """
+    if section.kind != "chirp":
+        return []
+    out = []
+    if section.force > force_limit:
+        out.append(("force", f"the chirp's amplitude {section.force:g} N exceeds the "
+                             f"device's force limit {force_limit:g} N "
+                             f"(device.current_limit × device.force_per_amp)"))
+    if not section.chirp_f0 < section.chirp_f1:
+        out.append(("chirp_f1", f"must be above chirp_f0 ({section.chirp_f0:g} Hz), "
+                                f"got {section.chirp_f1:g}"))
+    reach = min(-workspace[0], workspace[1]) / 2.0
+    if section.centring_stiffness <= 0.0 or section.force / section.centring_stiffness > reach:
+        out.append(("centring_stiffness",
+                    f"the chirp would push the handle {section.force:g} N / "
+                    f"{section.centring_stiffness:g} N/m off centre; at most {reach:g} m "
+                    f"(half the nearer safety.workspace limit) is allowed: raise it to at "
+                    f"least {section.force / reach:g} N/m or lower protocol.force"))
+    return out
 
 
 def settle_position(stiffness: float, start_distance: float, force: float) -> float:
