@@ -1,8 +1,9 @@
 """Offline speed: per-tick pipeline cost and simulated seconds per wall second.
 
-    python benchmarks/bench_offline.py [--seconds 10] [--repeat 5]
+    python benchmarks/bench_offline.py [--seconds 10] [--repeat 5] [--config NAME] [--set K=V]
 
-Runs the bundled paper config at 10 kHz through the same code as ``hapticd run`` (full-rate
+Runs the bundled paper config (or ``--config``, e.g. paper-hardware-sim: the sim driver's
+device model on) at 10 kHz through the same code as ``hapticd run`` (full-rate
 MCAP logging included), PC off and on, and prints:
 
 * the per-tick pipeline cost (driver read + controller + safety + driver write), median
@@ -25,7 +26,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from hapticd.config import load_config  # noqa: E402
+from hapticd.config import bundled_configs, load_config  # noqa: E402
 from hapticd.logs.reader import read_log  # noqa: E402
 from hapticd.runs.offline import run_wall_hit  # noqa: E402
 
@@ -68,8 +69,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated s per run")
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--config", help="a bundled config's name or a path (default: sim)")
+    ap.add_argument("--set", dest="overrides", action="append", default=[],
+                    metavar="SECTION.KEY=VALUE")
     args = ap.parse_args()
-    config = load_config(None, [f"protocol.duration={args.seconds}"])
+    path = bundled_configs().get(args.config, args.config) if args.config else None
+    config = load_config(path, [f"protocol.duration={args.seconds}", *args.overrides])
     n = round(args.seconds * config.loop.rate_hz)
     print(f"hapticd offline benchmark: {config.source}, {config.loop.rate_hz:g} Hz, "
           f"{args.seconds:g} s per run, {args.repeat} repeats, full-rate MCAP logging")

@@ -344,9 +344,7 @@ def config_from_dict(raw: Any, source: str = "<dict>",
         for key, why in built["safety"].problems():
             problems.append(f"{origins.get('safety.' + key, source)}: safety.{key}: {why}")
     if not problems:  # an identification chirp must stay within the force and workspace
-        dev, lim = built["device"], built["safety"]
-        for key, why in protocol_problems(built["protocol"], dev.current_limit * dev.force_per_amp,
-                                          (lim.workspace_min, lim.workspace_max)):
+        for key, why in protocol_problems(built["protocol"], built["device"], built["safety"]):
             problems.append(f"{origins.get('protocol.' + key, source)}: protocol.{key}: {why}")
     if not problems and built["driver"] is not None:
         cls = load_driver(built["driver"].kind)

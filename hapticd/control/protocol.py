@@ -87,15 +87,17 @@ def make_protocol(section):
     return ConstantForce(section.force, section.start_distance, section.ramp)
 
 
-def protocol_problems(section, force_limit: float, workspace: tuple[float, float]
-                      ) -> list[tuple[str, str]]:
+def protocol_problems(section, device, safety) -> list[tuple[str, str]]:
     """(key, why) for a protocol that would leave the device's force or workspace limits.
 
-    A chirp's amplitude must be within ``force_limit`` (N), and its static excursion on
-    the centring spring, force / stiffness, within half the nearer workspace limit (m).
+    A chirp's amplitude must be within the device's force limit (current_limit ×
+    force_per_amp), and its static excursion on the centring spring, force / stiffness,
+    within half the nearer ``safety`` workspace limit.
     """
     if section.kind != "chirp":
         return []
+    force_limit = device.current_limit * device.force_per_amp
+    workspace = (safety.workspace_min, safety.workspace_max)
     out = []
     if section.force > force_limit:
         out.append(("force", f"the chirp's amplitude {section.force:g} N exceeds the "
