@@ -234,14 +234,8 @@ class SimDriver(Driver):
         return math.floor(x * self._cpm + 0.5) + self._offset
 
     def _write_model(self, current: float) -> None:
-        imax = self._imax
-        if not self._enabled:
-            current = 0.0
-        elif current > imax:
-            current = imax
-        elif current < -imax:
-            current = -imax
-        self._current = current
+        _write_ideal(self, current)  # saturation and the disabled amplifier, as ever
+        current = self._current
         line = self._line
         if line:  # the command leaves now and reaches the amplifier len(line) writes later
             k = self._k
@@ -251,3 +245,6 @@ class SimDriver(Driver):
             self._k = 0 if k == len(line) else k
         else:
             self._u = current
+
+
+_write_ideal = SimDriver.write
