@@ -94,6 +94,11 @@ def test_the_cli_refuses_what_it_cannot_identify_from(cli, tmp_path, chirp_log):
     assert p.returncode == 2 and "too few" in p.stderr and not list(tmp_path.glob("*.yaml"))
 
 
+def test_replay_refuses_a_chirp_log_it_would_get_wrong(cli, chirp_log, tmp_path):
+    p = cli("replay", str(chirp_log), "--out", str(tmp_path / "r.mcap"))
+    assert p.returncode == 2 and "'chirp'" in p.stderr and not (tmp_path / "r.mcap").exists()
+
+
 def test_chirp_pushes_the_sweep_on_the_centring_spring_and_has_no_wall():
     cfg = load_config(None, ["protocol.kind=chirp", "protocol.force=0.5",
                              "protocol.centring_damping=2"])

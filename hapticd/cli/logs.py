@@ -95,6 +95,9 @@ def replay(log: str, estimator: str | None, pc: str | None, overrides: tuple[str
         fail(f"{target}: is the input log; hapticd never writes over its input "
              f"(choose another --out)")
     recorded = read(log)
+    kind = recorded.metadata.get("hapticd.config", {}).get("protocol.kind", "wall_hit")
+    if kind != "wall_hit":  # replay recomputes f_h and the wall as the wall hit's
+        fail(f"{log}: recorded with protocol {kind!r}; replay knows the wall hit only")
     with input_errors():
         with bar(len(recorded), "replaying", _BAR_TICKS) as update:
             result = rp.replay(recorded, overrides, estimator,
