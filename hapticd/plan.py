@@ -100,7 +100,8 @@ class RunPlan:
         what = {"offline": "", "realtime": " in real time", "daemon": ""}[mode]
         by = f"session {stamp} by {who}: " if mode == "daemon" else ""
         plan.events = [("info", "start",
-                        f"{by}{config.protocol.kind.replace('_', ' ')}, PC {'on' if pc else 'off'}, {n_ticks} ticks at "
+                        f"{by}{config.protocol.kind.replace('_', ' ')}, "
+                        f"PC {'on' if pc else 'off'}, {n_ticks} ticks at "
                         f"{rate:g} Hz{what}, driver {config.driver.kind}")]
         return plan
 

@@ -7,7 +7,8 @@ virtual wall goes (inf: no wall). :func:`make_protocol` builds the one a config 
 
 import math
 
-__all__ = ["ConstantForce", "Chirp", "make_protocol", "protocol_problems", "settle_position"]
+__all__ = ["ConstantForce", "Chirp", "make_protocol", "protocol_problems",
+           "settle_position"]
 
 
 class ConstantForce:
