@@ -40,6 +40,15 @@ def test_identify_recovers_the_sim_plant_within_2_percent(chirp_log):
     assert r.r2 > 0.999
 
 
+def test_the_uncertainties_cover_the_errors_once_sticking_is_left_out(chirp_log):
+    r = identify(read_log(chirp_log))
+    for name in ("mass", "damping", "coulomb"):
+        assert abs(getattr(r, name) - TRUE[name]) < 4 * getattr(r, name + "_se"), name
+    kept = identify(read_log(chirp_log), min_speed=0.0)  # turning and sticking kept
+    assert abs(kept.coulomb - TRUE["coulomb"]) > 10 * abs(r.coulomb - TRUE["coulomb"])
+    assert abs(kept.damping - TRUE["damping"]) > 10 * abs(r.damping - TRUE["damping"])
+
+
 def test_without_the_delay_scan_the_fit_is_worse(chirp_log):
     full = identify(read_log(chirp_log))
     none = identify(read_log(chirp_log), max_delay=0)

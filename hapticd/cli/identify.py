@@ -29,8 +29,12 @@ __all__ = ["identify", "IDENTIFY_COMMANDS"]
 @click.option("--max-delay", type=click.IntRange(min=0, max=1000), default=20,
               show_default=True, metavar="SAMPLES",
               help="Longest transport delay to try, in samples.")
+@click.option("--min-speed", type=click.FloatRange(min=0.0), default=2.0,
+              show_default=True, metavar="MM/S",
+              help="Leave out what is within the filter's reach of a slower handle, where "
+                   "static friction, not F_c, holds it (0: keep everything).")
 @click.option("--no-coulomb", is_flag=True, help="Fit M and B only (no Coulomb term).")
-def identify(log: str, out: str | None, smooth: float, max_delay: int,
+def identify(log: str, out: str | None, smooth: float, max_delay: int, min_speed: float,
              no_coulomb: bool) -> None:
     """Fit the device's mass M, viscous friction B, Coulomb friction F_c and transport
     delay to LOG by least squares; print them with their standard errors and write a
@@ -53,7 +57,8 @@ def identify(log: str, out: str | None, smooth: float, max_delay: int,
         if kind != "chirp":
             click.echo(f"hapticd: warning: {log} was recorded with protocol {kind!r}, not "
                        f"the identification chirp; the fit may be poorly excited", err=True)
-        result = idf.identify(recorded, smooth * 1e-3, max_delay, not no_coulomb)
+        result = idf.identify(recorded, smooth * 1e-3, max_delay, not no_coulomb,
+                              min_speed * 1e-3)
     click.echo(result.summary())
     try:
         target.write_text(result.fragment(), encoding="utf-8")

@@ -14,7 +14,10 @@ sample). M, B and F_c are then linear least squares; d is the delay, of 0 ... ma
 whose fit leaves the smallest residual. Uncertainties are Newey-West (HAC) standard errors,
 since filtering correlates the residuals over the filter's width.
 
-Samples after a fault, and within the filter's reach of a saturated current, are left out.
+Samples after a fault, and within the filter's reach of a saturated current or of a
+speed below ``min_speed``, are left out: where the handle turns or sticks, static friction
+holds whatever the motor pushes, not ±F_c, and keeping those samples biases all three
+figures (by ~1 % on B and ~3 % on F_c in ``tests/test_identify.py``'s log).
 The log should excite the device richly: the ``chirp`` protocol (``protocol.kind``) is made
 for it. An amplifier's own lag is not fitted: it shows up as part of the delay.
 """
@@ -149,10 +152,13 @@ def _hac_cov(X: np.ndarray, e: np.ndarray, lags: int) -> np.ndarray:
 
 
 def identify(log: Log, smooth: float = 2e-3, max_delay: int = 20,
-             coulomb: bool = True) -> Identification:
-    """Fit M, B, F_c (``coulomb``: False fits M and B only) and the delay to ``log``."""
+             coulomb: bool = True, min_speed: float = 2e-3) -> Identification:
+    """Fit M, B, F_c (``coulomb``: False fits M and B only) and the delay to ``log``,
+    leaving out what is within the filter's reach of a speed below ``min_speed`` (m/s)."""
     if not smooth > 0.0:
         raise ValueError(f"smooth must be > 0 s, got {smooth!r}")
+    if not min_speed >= 0.0:
+        raise ValueError(f"min_speed must be >= 0 m/s, got {min_speed!r}")
     if max_delay < 0:
         raise ValueError(f"max_delay must be >= 0 samples, got {max_delay!r}")
     config = log.config()
@@ -176,10 +182,16 @@ def identify(log: Log, smooth: float = 2e-3, max_delay: int = 20,
     X = np.column_stack(cols)
     sat = (flags & CURRENT_SATURATED) != 0
     near_sat = np.convolve(sat.astype(float), np.ones(len(g0) + max_delay), "same") > 0
-    keep = ~near_sat[lo:lo + n]
-    if keep.sum() < 20 * len(g0):
+    slow = np.abs(vel) < min_speed
+    near_slow = np.convolve(slow.astype(float), np.ones(len(g0)), "same") > 0
+    if (~near_sat[lo:lo + n]).sum() < 20 * len(g0):
         raise LogError(f"{log.path}: the current was saturated in nearly every sample; "
                        f"lower the excitation (protocol.force) and record again")
+    keep = ~(near_sat | near_slow)[lo:lo + n]
+    if keep.sum() < 20 * len(g0):
+        raise LogError(f"{log.path}: the handle moved slower than {min_speed * 1e3:g} mm/s "
+                       f"nearly all the time; excite it harder (protocol.force, chirp_f1) "
+                       f"or lower the minimum speed")
     # decimate: the filtered signals hardly change within a quarter of the filter's width
     step = max(1, int(smooth * rate / 4))
     rows = np.flatnonzero(keep)[::step]
