@@ -157,6 +157,10 @@ class SimDriver(Driver):
         return amp_coefficients(p.mass, p.damping, self.device.force_per_amp,
                                 p.amp_bandwidth, dt_ns * 1e-9)
 
+    def _close(self) -> None:
+        vars(self).pop("read", None)  # the model's bound methods: no cycle left behind
+        vars(self).pop("write", None)
+
     def _safe(self) -> None:
         self._enabled = False
         self._current = 0.0

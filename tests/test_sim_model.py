@@ -180,6 +180,13 @@ def test_noise_is_gaussian_of_that_std_and_the_same_every_run_with_the_seed():
     assert [other.read(k * P_NS) for k in range(100)] != first[:100]
 
 
+def test_the_model_is_chosen_at_open_and_dropped_at_close():
+    drv = make(delay=2)
+    assert drv.read == drv._read_model and drv.write == drv._write_model
+    drv.close()
+    assert "read" not in vars(drv) and "write" not in vars(drv)
+
+
 def test_safe_state_drops_what_is_on_its_way_to_the_amplifier():
     drv = make(delay=5, amp_bandwidth=500.0)
     drive(drv, [1.0] * 20)
