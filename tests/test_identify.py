@@ -142,3 +142,13 @@ def test_the_paper_hardware_model_is_identified_with_its_amplifier_lag():
     assert r.damping == pytest.approx(p.damping, rel=0.02)
     assert r.coulomb == pytest.approx(p.coulomb, rel=0.1)
     assert r.delay in (p.delay + 1, p.delay + 2)  # the 2 kHz amplifier's lag: ~0.8 sample
+
+
+def test_a_log_of_a_driver_not_installed_here_identifies_from_its_metadata(chirp_log):
+    log = read_log(chirp_log)
+    log.metadata["hapticd.config"]["driver.kind"] = "vendor_daq_not_installed"
+    r = identify(log)
+    assert r.mass == pytest.approx(TRUE["mass"], rel=0.02) and r.delay == TRUE["delay"]
+    del log.metadata["hapticd.config"]["device.force_per_amp"]
+    with pytest.raises(Exception, match="force_per_amp"):
+        identify(log)

@@ -161,10 +161,18 @@ def identify(log: Log, smooth: float = 2e-3, max_delay: int = 20,
         raise ValueError(f"min_speed must be >= 0 m/s, got {min_speed!r}")
     if max_delay < 0:
         raise ValueError(f"max_delay must be >= 0 samples, got {max_delay!r}")
-    config = log.config()
-    rate = config.loop.rate_hz
+    # from the metadata alone: a log of a device whose driver is not installed here
+    # (a vendor SDK) identifies as well as a sim log
+    flat = log.metadata.get("hapticd.config", {})
+    rate = log.rate_hz
+    try:
+        kf = float(flat["device.force_per_amp"])
+    except (KeyError, ValueError):
+        raise LogError(f"{log.path}: the metadata has no device.force_per_amp; "
+                       f"identification needs the N/A the current was sent with") from None
+    if not rate or not kf > 0.0:
+        raise LogError(f"{log.path}: no loop rate or force_per_amp in the metadata")
     period = 1.0 / rate
-    kf = config.device.force_per_amp
     x, current, flags = _signals(log)
     g0, g1, g2, h = gaussian_kernels(smooth, period)
     half = len(g0) // 2
@@ -212,7 +220,6 @@ def identify(log: Log, smooth: float = 2e-3, max_delay: int = 20,
     se = np.sqrt(np.maximum(np.diag(cov), 0.0))
     if not coulomb:
         theta, se = np.append(theta, 0.0), np.append(se, 0.0)
-    flat = log.metadata.get("hapticd.config", {})
     return Identification(
         source=Path(log.path), mass=float(theta[0]), damping=float(theta[1]),
         coulomb=float(theta[2]), mass_se=float(se[0]), damping_se=float(se[1]),
