@@ -4,6 +4,8 @@
 # Renishaw RGH24X 1 µm encoder; 4 N continuous, 0.15 m workspace, "bandwidth 30 Hz".
 # The paper's experimental gains α = 13000, λ = 50. `hapticd run paper-hardware-sim`.
 # PAPER: the value is in the paper. ASSUMED: it is not; where ours comes from is given.
+# The motor figures (kM, friction torque, rotor inertia) are 3557K024C-class values
+# recalled, not copied from the datasheet here: check them against yours.
 # Figures and what this model does and does not reproduce: README, "Device model".
 
 device:
