@@ -4,15 +4,18 @@
     current = (f_h - f_c) / force_per_amp          (f_h: the wall-hit protocol's push)
 
 Plain floats throughout; the values of the last tick stay readable as attributes for
-the logger. Signs are stated in :mod:`hapticd`.
+the logger. Signs are stated in :mod:`hapticd`. :meth:`WallHitController.batch` is the same
+for a block of ticks (arrays in, arrays out, bit for bit), from the boxes' batch forms.
 """
 
 from __future__ import annotations
 
+import numpy as np
+
 from hapticd.control.estimators import make_estimator
 from hapticd.control.passivity import DeltaPPC
-from hapticd.control.protocol import ConstantForce
 from hapticd.control.flags import CONTACT, PC_ON, VC_SATURATED
+from hapticd.control.protocol import ConstantForce
 from hapticd.control.params import ControlSettings
 from hapticd.control.wall import VirtualWall
 
@@ -78,3 +81,32 @@ class WallHitController:
         self.current = current
         self.flags = flags
         return current
+
+    #: The record's signals that :meth:`batch` returns (the controller's part of a tick).
+    SIGNALS = ("x", "v_e", "v_c", "v_m", "f_e", "f_c", "f_h", "current", "E", "dE", "flags")
+
+    def batch(self, counts: np.ndarray, t: np.ndarray | None = None,
+              f_h: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """``len(counts)`` calls of :meth:`step`, bit for bit, from and to this object's
+        state: :data:`SIGNALS` as arrays. ``t`` (s) gives f_h from the protocol; or pass
+        ``f_h`` (N) itself (a replay uses the recorded push). ``current`` is the request,
+        before the safety layer; ``flags`` the controller's bits."""
+        pc = self.pc
+        x = np.asarray(counts, np.int64) * self._m_per_count
+        v_e = self.estimator.batch(x)  # eq. 3-5 (or FDM)
+        blk = pc.batch(x, v_e, self.wall)  # eq. 8-13 and the wall
+        if f_h is None:
+            f_h = self.protocol.batch(t)
+        f_h = np.asarray(f_h, np.float64)
+        current = (f_h - blk.f_e) * self._amp_per_newton
+        flags = np.full(len(x), self._flags_pc, np.uint32)
+        np.bitwise_or(flags, VC_SATURATED, out=flags, where=blk.saturated)
+        np.bitwise_or(flags, CONTACT, out=flags, where=x > self._x_wall)
+        if len(x):
+            self.x, self.v_e, self.v_m = float(x[-1]), float(v_e[-1]), float(blk.v_m[-1])
+            self.f_e = self.f_c = float(blk.f_e[-1])
+            self.f_h, self.current, self.flags = float(f_h[-1]), float(current[-1]), \
+                int(flags[-1])
+        return {"x": x, "v_e": v_e, "v_c": blk.v_c, "v_m": blk.v_m, "f_e": blk.f_e,
+                "f_c": blk.f_e, "f_h": f_h, "current": current, "E": blk.E, "dE": blk.dE,
+                "flags": flags}

@@ -1,15 +1,24 @@
 """Velocity estimators: Levant's differentiator (eq. 3-5) and finite differences.
 
-Both take sampled positions and return a velocity, one call per sample::
+Both take sampled positions and return a velocity, one call per sample, or one call per
+block of samples::
 
     est = Levant(alpha=12.0, lam=5.0, period=1e-4)
-    v = est.update(x)   # plain floats in and out, no allocation
+    v = est.update(x)    # plain floats in and out, no allocation (the real-time loop)
+    vs = est.batch(xs)   # an array in, an array out: the same as len(xs) update() calls
 
-The first call initialises the state from that measurement. ``reset()`` forgets it.
+The first sample initialises the state from that measurement. ``reset()`` forgets it.
+``batch`` continues from the state ``update`` (or an earlier ``batch``) left and leaves it
+as the same number of ``update`` calls would, bit for bit, so blocks chain.
 """
 
 import math
+from array import array
 from math import sqrt
+
+import numpy as np
+
+from hapticd.control.arrays import shifted
 
 __all__ = ["Estimator", "Levant", "FiniteDifference", "make_estimator"]
 
@@ -31,6 +40,10 @@ class Estimator:
         """The velocity estimate (m/s) after position sample ``x`` (m)."""
         raise NotImplementedError
 
+    def batch(self, xs) -> np.ndarray:
+        """The estimates after each of the samples ``xs`` (m): ``len(xs)`` update() calls."""
+        raise NotImplementedError
+
 
 class FiniteDifference(Estimator):
     """Backward difference ``(x(k) - x(k-1)) / T_s``: the passive baseline (FDM).
@@ -47,6 +60,18 @@ class FiniteDifference(Estimator):
         if x_prev != x_prev:  # first sample (NaN)
             return 0.0
         return (x - x_prev) / self.period
+
+    def batch(self, xs) -> np.ndarray:
+        x = np.asarray(xs, np.float64)
+        if not len(x):
+            return np.empty(0)
+        prev = shifted(x, self._x_prev)
+        self._x_prev = float(x[-1])
+        v = (x - prev) / self.period
+        first = prev != prev  # a first sample (NaN before it)
+        if first.any():
+            v[first] = 0.0
+        return v
 
 
 class Levant(Estimator):
@@ -113,6 +138,30 @@ class Levant(Estimator):
         self._z = z + self.period * u  # eq. 3
         self._u = u
         return u if self._use_u else u1
+
+    def batch(self, xs) -> np.ndarray:
+        # Sequential and nonlinear: update()'s operations, in order, on floats in locals.
+        z, u1, u = self._z, self._u1, self._u
+        lam, du1, period, use_u = self.lam, self._du1, self.period, self._use_u
+        out = array("d")
+        put = out.append
+        for f in memoryview(np.ascontiguousarray(xs, np.float64)):  # floats, no list
+            if z != z:  # first sample: start on the measurement (NaN check)
+                z = f
+            e = z - f
+            if e > 0.0:
+                u = u1 - lam * sqrt(e)  # eq. 4
+                u1n = u1 - du1  # eq. 5
+            elif e < 0.0:
+                u = u1 + lam * sqrt(-e)  # eq. 4
+                u1n = u1 + du1  # eq. 5
+            else:
+                u = u1n = u1  # sign(0) = 0
+            z = z + period * u  # eq. 3
+            put(u if use_u else u1)
+            u1 = u1n
+        self._z, self._u1, self._u = z, u1, u
+        return np.frombuffer(out, np.float64)
 
 
 def make_estimator(kind: str, period: float, alpha: float = 0.0, lam: float = 0.0,

@@ -9,9 +9,36 @@ tick is two calls, in this order::
 
 The observer runs whether or not the controller is ``enabled``, so a run with the PC off
 still shows how much energy the estimator leaked. See :mod:`hapticd` for the signs.
+
+The batch form runs those three calls for a block of ticks, the wall included::
+
+    blk = pc.batch(x, v_e, wall)   # arrays in: blk.v_m, blk.f_e, blk.E, ... out
+
+With the PC on, the correction of each tick depends on the wall force of the last
+(``v_m → f_e → ΔE → v_c → v_m``), so that loop runs tick by tick in plain Python; the rest
+is numpy, element by element, with the same IEEE operations in the same order.
 """
 
-__all__ = ["DeltaPPC"]
+from array import array
+from typing import NamedTuple
+
+import numpy as np
+
+from hapticd.control.arrays import clip, shifted
+from hapticd.control.wall import VirtualWall
+
+__all__ = ["DeltaPPC", "PCBlock"]
+
+
+class PCBlock(NamedTuple):
+    """What :meth:`DeltaPPC.batch` computes, one element per tick."""
+
+    v_c: np.ndarray  # velocity correction (m/s), eq. 10, 13
+    v_m: np.ndarray  # corrected velocity (m/s), eq. 12
+    f_e: np.ndarray  # wall force = f_c (N), eq. 11
+    dE: np.ndarray  # energy of the last sample (J), eq. 8
+    E: np.ndarray  # stored energy (J), eq. 9
+    saturated: np.ndarray  # bool: |v_c| was clipped to dv
 
 
 class DeltaPPC:
@@ -74,3 +101,64 @@ class DeltaPPC:
         self._f_e = f_e
         self._f_c = f_e
         return f_e
+
+    def batch(self, x: np.ndarray, v_e: np.ndarray, wall: VirtualWall) -> PCBlock:
+        """``len(x)`` ticks of ``velocity(x, v_e)``, ``f_e = wall.force(x, v_m)``,
+        ``force(f_e)``, bit for bit, from and to this object's state."""
+        x = np.asarray(x, np.float64)
+        v_e = np.asarray(v_e, np.float64)
+        n = len(x)
+        period, dv = self.period, self.dv
+        x_prev, f_prev, vm_prev = self._x_prev, self._f_e, self._v_m  # f_c = f_e (eq. 11)
+        if self.enabled and n:
+            v_m = self._corrected_velocity(x, v_e, wall)
+        else:
+            v_m = v_e + 0.0  # v_c = 0.0 (eq. 12)
+        f_e = wall.batch(x, v_m)
+        f_before = shifted(f_e, f_prev)
+        p_f = period * f_before
+        dE = (x - shifted(x, x_prev)) * f_before - p_f * shifted(v_m, vm_prev)  # eq. 8
+        E = np.add.accumulate(np.concatenate(([self.E], dE)))[1:]  # eq. 9, in order
+        if self.enabled:
+            active = f_before != 0.0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                raw = np.where(active, dE / np.where(active, p_f, 1.0), 0.0)  # eq. 10
+            saturated = active & ((raw > dv) | (raw < -dv))
+            v_c = np.where(active, clip(raw, -dv, dv), 0.0)  # eq. 13
+        else:
+            saturated = np.zeros(n, bool)
+            v_c = np.zeros(n)
+        if n:
+            self.E, self.dE, self.v_c = float(E[-1]), float(dE[-1]), float(v_c[-1])
+            self.saturated = bool(saturated[-1])
+            self._x_prev, self._v_m = float(x[-1]), float(v_m[-1])
+            self._f_e = self._f_c = float(f_e[-1])
+        return PCBlock(v_c, v_m, f_e, dE, E, saturated)
+
+    def _corrected_velocity(self, x: np.ndarray, v_e: np.ndarray,
+                            wall: VirtualWall) -> np.ndarray:
+        """v_m, tick by tick: velocity()'s operations in order, with the wall's force law
+        (VirtualWall.force) closing the loop, on floats in locals."""
+        period, dv = self.period, self.dv
+        k_e, b_e, x_w = wall.stiffness, wall.damping, wall.position
+        x_prev, f_prev, v_m = self._x_prev, self._f_e, self._v_m
+        out = array("d")
+        put = out.append
+        for x_k, ve_k in zip(memoryview(np.ascontiguousarray(x)),  # floats, no list
+                             memoryview(np.ascontiguousarray(v_e))):
+            if f_prev != 0.0:
+                p_f = period * f_prev
+                v_c = ((x_k - x_prev) * f_prev - p_f * v_m) / p_f  # eq. 8, 10
+                if v_c > dv:  # eq. 13
+                    v_c = dv
+                elif v_c < -dv:
+                    v_c = -dv
+            else:
+                v_c = 0.0
+            v_m = ve_k + v_c  # eq. 12
+            x_prev = x_k
+            d = x_k - x_w
+            f_prev = k_e * d + b_e * v_m if d > 0.0 else 0.0  # VirtualWall.force
+            put(v_m)
+        return np.frombuffer(out, np.float64)
+

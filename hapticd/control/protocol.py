@@ -28,6 +28,14 @@ class ConstantForce:
             return self.force * t / self.ramp
         return self.force
 
+    def batch(self, t):
+        """f_h (N) for an array of ``t`` (s): force_at() element by element."""
+        import numpy as np  # here, not at the top: light commands import this module
+        t = np.asarray(t, np.float64)
+        if not self.ramp > 0.0:  # t < 0 never ramps (force_at would divide by 0)
+            return np.full(len(t), self.force)
+        return np.where(t < self.ramp, self.force * t / self.ramp, self.force)
+
 
 def settle_position(stiffness: float, start_distance: float, force: float) -> float:
     """Static equilibrium of the wall hit: x_w + f_h / K_e (m); inf without a spring."""

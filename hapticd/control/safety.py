@@ -11,6 +11,10 @@ Checks, in this order: e-stop, encoder jump (a change no handle can make in one 
 workspace, velocity (from the change in counts, independent of the estimator under test).
 A stalled loop is the real-time clock's overrun policy (``realtime:`` section), and a
 stalled real-time process the daemon's watchdog (``daemon.watchdog``).
+
+:meth:`Safety.batch` is :meth:`Safety.limit` over arrays of ticks (the same checks, the
+same fault, the same state after); :meth:`Safety.clip` is its current clipping alone, for
+an open-loop replay of recorded counts.
 """
 
 from __future__ import annotations
@@ -149,6 +153,54 @@ class Safety:
             return -limit
         self.flags = 0
         return current
+
+    def batch(self, counts, current, t_ns):
+        """``len(counts)`` calls of :meth:`limit`: ``(currents, flags)`` as arrays.
+
+        The ticks up to the first one that fails the fast-path test are done in numpy;
+        that one goes through :meth:`limit` itself, which says what broke (and raises) or
+        lets it pass; then the rest in numpy again."""
+        import numpy as np  # here, not at the top: light commands import this module
+        counts = np.asarray(counts, np.int64)
+        t_ns = np.asarray(t_ns, np.int64)
+        current = np.asarray(current, np.float64)
+        n = len(counts)
+        outs, flags = [], []
+        i = 0
+        while True:
+            c = counts[i:]
+            if self._stop:
+                k = i
+            else:
+                d = np.diff(c, prepend=self._prev)
+                bad = (c < self._x_min) | (c > self._x_max) | (d < -self._dfast) | \
+                    (d > self._dfast)
+                k = i + int(np.argmax(bad)) if bad.any() else n
+            out, flag = self.clip(current[i:k])
+            outs.append(out)
+            flags.append(flag)
+            if k > i:
+                self._prev, self._t_read = int(counts[k - 1]), int(t_ns[k - 1])
+            if k == n:
+                break
+            outs.append(np.array([self.limit(int(counts[k]), float(current[k]),
+                                             int(t_ns[k]))]))
+            flags.append(np.array([self.flags], np.uint32))
+            i = k + 1
+        return np.concatenate(outs), np.concatenate(flags)
+
+    def clip(self, current):
+        """The current clipping of :meth:`limit` alone, over an array: ``(currents,
+        flags)``; ``flags`` are CURRENT_SATURATED where the request was clipped."""
+        import numpy as np
+        from hapticd.control.arrays import clip
+        current = np.asarray(current, np.float64)
+        limit = self.current_limit
+        saturated = (current > limit) | (current < -limit)
+        flags = np.where(saturated, np.uint32(CURRENT_SATURATED), np.uint32(0))
+        if len(current):
+            self.flags = int(flags[-1])
+        return clip(current, -limit, limit), flags
 
     def _explain(self, counts: int, d: int, dt_ns: int) -> None:
         """Off the fast path: say which limit broke, latch it, raise."""

@@ -1,5 +1,7 @@
 """The virtual environment: a one-sided spring-damper wall."""
 
+import numpy as np
+
 __all__ = ["VirtualWall"]
 
 
@@ -9,7 +11,8 @@ class VirtualWall:
     ``force(x, v)`` returns the force f_e (N) the wall pushes the handle back with: the
     spring acts on the measured position, the damper on the velocity it is given (v_m).
     Outside the wall (``x <= position``) the force is zero. Inside, the damper may pull
-    (a textbook spring-damper wall, as in the paper); nothing clips it.
+    (a textbook spring-damper wall, as in the paper); nothing clips it. ``batch(x, v)``
+    is the same over arrays, element by element.
     """
 
     def __init__(self, stiffness: float, damping: float, position: float = 0.0):
@@ -27,3 +30,8 @@ class VirtualWall:
         if d > 0.0:
             return self.stiffness * d + self.damping * v
         return 0.0
+
+    def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """f_e (N) for arrays of ``x`` (m) and ``v`` (m/s): force() element by element."""
+        d = x - self.position
+        return np.where(d > 0.0, self.stiffness * d + self.damping * v, 0.0)

@@ -5,22 +5,16 @@ recorded encoder counts (and its recorded f_h): v_e, v_m, f_e, E, … as they wo
 been with other gains. With the log's own settings it reproduces the logged v_e, v_m and
 E bit for bit. (:mod:`hapticd.runs.resim` runs the wall hit again, closed loop.)
 
-The replay core, :func:`replay_signals`, is exact *and* fast. Only what is truly
-sequential runs tick by tick, in plain Python with the very float operations of
-:meth:`WallHitController.step` in the same order: Levant's differentiator (nonlinear
-and recursive), and, with the PC on, the loop ``v_m → f_e → ΔE → v_c → v_m`` (the
-correction of each tick depends on the wall force of the last). Everything that is a
-function of those sequences — x, the wall force, ΔE, E (a sequential
-``np.add.accumulate``), v_c, the saturation flags, the current — is then computed with
-numpy, element by element with the same IEEE operations, so the result is the same bit
-for bit. :func:`replay_reference` steps the real controller instead; the tests hold the
-two to each other and to real logs.
+The replay core, :func:`replay_signals`, is exact *and* fast: it runs the batch forms of
+the control package (:meth:`WallHitController.batch`, :meth:`Safety.clip`), which repeat
+the per-sample forms' IEEE operations in the same order; no equation is coded here.
+:func:`replay_reference` steps the real controller tick by tick instead; the tests hold
+the two to each other and to real logs.
 """
 
 from __future__ import annotations
 
 import math
-from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Mapping
@@ -42,14 +36,14 @@ __all__ = ["REPLAY_TOPIC", "Replay", "SignalDifference", "replay", "replay_signa
 
 REPLAY_TOPIC = "/hapticd/replay"
 #: The signals a replay computes (the others are copied from the recording).
-REPLAYED = ("x", "v_e", "v_c", "v_m", "f_e", "f_c", "f_h", "current", "E", "dE", "flags")
+REPLAYED = WallHitController.SIGNALS
 #: Flag bits the controller and the safety layer set (FAULT and LATE come from the loop).
 CONTROL_FLAGS = PC_ON | VC_SATURATED | CONTACT | CURRENT_SATURATED
 #: What a replay may change: it runs on the recorded counts, so nothing that would have
 #: moved the handle differently.
 REPLAY_SECTIONS = ("estimator", "passivity", "wall")
 REPLAY_KEYS = ("device.force_per_amp", "device.current_limit")
-_BLOCK = 1 << 16  # ticks per block of the sequential loops (progress granularity)
+_BLOCK = 1 << 16  # ticks per block of the batch forms (progress granularity)
 
 
 # -- config ---------------------------------------------------------------------------
@@ -104,113 +98,7 @@ def replay_config(log: Log, overrides: Iterable[str] = (), estimator: str | None
     return config, config.passivity.enabled
 
 
-# -- the sequential loops -------------------------------------------------------------
-# Each mirrors Levant.update / DeltaPPC.velocity / VirtualWall.force operation for
-# operation (same operands, same order); only the state lives in locals. They take and
-# return their state so that long logs run in blocks (for the progress bar).
-def _levant_loop(xs: list, state: tuple, period: float, du1: float, lam: float,
-                 use_u: bool) -> tuple[array, tuple]:
-    z, u1 = state
-    out = array("d")
-    put = out.append
-    sqrt = math.sqrt
-    for x in xs:
-        if z != z:  # first sample: start on the measurement
-            z = x
-        e = z - x
-        if e > 0.0:
-            u = u1 - lam * sqrt(e)  # eq. 4
-            u1n = u1 - du1  # eq. 5
-        elif e < 0.0:
-            u = u1 + lam * sqrt(-e)
-            u1n = u1 + du1
-        else:
-            u = u1n = u1
-        z = z + period * u  # eq. 3
-        put(u if use_u else u1)
-        u1 = u1n
-    return out, (z, u1)
-
-
-def _levant_pc_loop(xs: list, lev: tuple, pcs: tuple, period: float, du1: float,
-                    lam: float, use_u: bool, dv: float, k_e: float, b_e: float,
-                    x_w: float) -> tuple[array, array, tuple, tuple]:
-    z, u1 = lev
-    x_prev, f_prev, v_m = pcs  # f_prev: f_e = f_c of the last tick
-    out_e, out_m = array("d"), array("d")
-    put_e, put_m = out_e.append, out_m.append
-    sqrt = math.sqrt
-    for x in xs:
-        if z != z:
-            z = x
-        e = z - x
-        if e > 0.0:
-            u = u1 - lam * sqrt(e)
-            u1n = u1 - du1
-        elif e < 0.0:
-            u = u1 + lam * sqrt(-e)
-            u1n = u1 + du1
-        else:
-            u = u1n = u1
-        z = z + period * u
-        v_e = u if use_u else u1
-        u1 = u1n
-        if f_prev != 0.0:
-            pf = period * f_prev
-            v_c = ((x - x_prev) * f_prev - pf * v_m) / pf  # eq. 8, 10
-            if v_c > dv:  # eq. 13
-                v_c = dv
-            elif v_c < -dv:
-                v_c = -dv
-        else:
-            v_c = 0.0
-        v_m = v_e + v_c  # eq. 12
-        x_prev = x
-        d = x - x_w
-        f_prev = k_e * d + b_e * v_m if d > 0.0 else 0.0  # the wall
-        put_e(v_e)
-        put_m(v_m)
-    return out_e, out_m, (z, u1), (x_prev, f_prev, v_m)
-
-
-def _pc_loop(xs: list, ves: list, pcs: tuple, period: float, dv: float, k_e: float,
-             b_e: float, x_w: float) -> tuple[array, tuple]:
-    x_prev, f_prev, v_m = pcs
-    out = array("d")
-    put = out.append
-    for x, v_e in zip(xs, ves):
-        if f_prev != 0.0:
-            pf = period * f_prev
-            v_c = ((x - x_prev) * f_prev - pf * v_m) / pf
-            if v_c > dv:
-                v_c = dv
-            elif v_c < -dv:
-                v_c = -dv
-        else:
-            v_c = 0.0
-        v_m = v_e + v_c
-        x_prev = x
-        d = x - x_w
-        f_prev = k_e * d + b_e * v_m if d > 0.0 else 0.0
-        put(v_m)
-    return out, (x_prev, f_prev, v_m)
-
-
-def _where3(v: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """``hi if v > hi else (lo if v < lo else v)``, as the Python code clips (NaN and
-    signed zeros included; np.clip does not promise that)."""
-    return np.where(v > hi, hi, np.where(v < lo, lo, v))
-
-
-def _shifted(a: np.ndarray, before: float) -> np.ndarray:
-    """``a`` one tick later: ``before`` (the last tick of the previous block, or the
-    controller's reset value 0.0), then ``a[:-1]``."""
-    out = np.empty_like(a)
-    out[0] = before
-    out[1:] = a[:-1]
-    return out
-
-
+# -- the replay core -----------------------------------------------------------------
 def replay_signals(counts: np.ndarray, t_ns: np.ndarray, config: Config,
                    pc: bool | None = None, f_h: np.ndarray | None = None,
                    progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
@@ -219,92 +107,27 @@ def replay_signals(counts: np.ndarray, t_ns: np.ndarray, config: Config,
     ``pc`` overrides ``config.passivity.enabled``. ``f_h``: the recorded protocol force,
     used for the current (default: the config's protocol at ``t_ns``). Returns the
     :data:`REPLAYED` signals, exactly as :class:`WallHitController` followed by
-    :class:`Safety` would have produced them. ``progress(n)`` after each block of ticks.
-
-    The work goes in blocks of ticks, the state carried from one to the next, so that
-    the numpy temporaries stay small (and in cache) whatever the length of the log.
+    :class:`Safety` would have produced them: their batch forms, block after block of
+    ticks, the state carried from one to the next (so that the numpy temporaries stay
+    small whatever the length of the log). ``progress(n)`` after each block.
     """
     n = len(counts)
-    enabled = config.passivity.enabled if pc is None else bool(pc)
-    period = config.period  # the very floats the controller is built from
-    est = config.estimator
-    if est.kind not in ("levant", "fdm"):
-        raise ValueError(f"unknown estimator {est.kind!r}; allowed: 'levant', 'fdm'")
-    levant = est.kind == "levant"
-    du1 = period * float(est.alpha)
-    lam, use_u = float(est.lam), est.output == "u"
-    dv = float(config.passivity.dv)
-    k_e, b_e = float(config.wall.stiffness), float(config.wall.damping)
-    x_w = float(config.protocol.start_distance)
-    limit = float(config.device.current_limit)
-    amp_per_newton = 1.0 / config.device.force_per_amp
-    proto = config.protocol
-    force, ramp = float(proto.force), float(proto.ramp)
+    controller = WallHitController(config, pc)
+    safety = Safety.for_config(config)
     counts = np.asarray(counts, np.int64)
     t_ns = np.asarray(t_ns, np.int64)
     out = {name: np.empty(n, RECORD_DTYPE[name]) for name in REPLAYED}
-    # as the controller: x = counts * (1/cpm), int converted to double first
-    x_all = np.multiply(counts, 1.0 / config.device.counts_per_m, out=out["x"])
-    lev, pcs = (math.nan, 0.0), (0.0, 0.0, 0.0)  # loop states: (z, u1), (x, f_e, v_m)
-    last_x = last_f = last_vm = last_E = 0.0  # the previous tick's, for the numpy part
     for i in range(0, n, _BLOCK):
         j = min(i + _BLOCK, n)
-        x = x_all[i:j]
-        # -- sequential: the estimator, and with the PC on the v_m <-> f_e loop -------
-        if levant:
-            if enabled:
-                ve, vm, lev, pcs = _levant_pc_loop(x.tolist(), lev, pcs, period, du1, lam,
-                                                   use_u, dv, k_e, b_e, x_w)
-                v_m = np.frombuffer(vm, np.float64)
-            else:
-                ve, lev = _levant_loop(x.tolist(), lev, period, du1, lam, use_u)
-            v_e = np.frombuffer(ve, np.float64)
-        else:
-            v_e = (x - _shifted(x, last_x)) / period  # backward difference
-            if i == 0:
-                v_e[0] = 0.0  # the first sample has no predecessor
-            if enabled:
-                vm, pcs = _pc_loop(x.tolist(), v_e.tolist(), pcs, period, dv, k_e, b_e,
-                                   x_w)
-                v_m = np.frombuffer(vm, np.float64)
-        if not enabled:
-            v_m = v_e + 0.0  # v_c = 0.0 with the PC off (eq. 12)
-        # -- element-wise, given x and v_m: the same operations, in numpy ------------
-        d = x - x_w
-        f_e = np.where(d > 0.0, k_e * d + b_e * v_m, 0.0)  # the wall
-        f_prev = _shifted(f_e, last_f)
-        p_f = period * f_prev
-        dE = (x - _shifted(x, last_x)) * f_prev - p_f * _shifted(v_m, last_vm)  # eq. 8
-        E = np.add.accumulate(np.concatenate(([last_E], dE)))[1:]  # eq. 9, in order
-        flags = np.full(j - i, PC_ON if enabled else 0, np.uint32)
-        if enabled:
-            active = f_prev != 0.0
-            with np.errstate(divide="ignore", invalid="ignore"):
-                raw = np.where(active, dE / np.where(active, p_f, 1.0), 0.0)  # eq. 10
-            flags[active & ((raw > dv) | (raw < -dv))] |= VC_SATURATED
-            out["v_c"][i:j] = np.where(active, _where3(raw, -dv, dv), 0.0)  # eq. 13
-        else:
-            out["v_c"][i:j] = 0.0
         if f_h is None:
-            t = t_ns[i:j] * 1e-9
-            fh = np.where(t < ramp, force * t / ramp, force) if ramp > 0.0 else \
-                np.full(j - i, force)
+            block = controller.batch(counts[i:j], t_ns[i:j] * 1e-9)
         else:
-            fh = np.asarray(f_h[i:j], np.float64)
-        wanted = (fh - f_e) * amp_per_newton
-        out["current"][i:j] = _where3(wanted, -limit, limit)  # the safety layer
-        flags[x > x_w] |= CONTACT
-        flags[(wanted > limit) | (wanted < -limit)] |= CURRENT_SATURATED
-        out["v_e"][i:j] = v_e
-        out["v_m"][i:j] = v_m
-        out["f_e"][i:j] = f_e
-        out["f_c"][i:j] = f_e
-        out["f_h"][i:j] = fh
-        out["E"][i:j] = E
-        out["dE"][i:j] = dE
-        out["flags"][i:j] = flags
-        last_x, last_f, last_vm, last_E = float(x[-1]), float(f_e[-1]), float(v_m[-1]), \
-            float(E[-1])
+            block = controller.batch(counts[i:j], f_h=f_h[i:j])
+        current, flags = safety.clip(block["current"])  # open loop: no fault checks
+        block["current"] = current
+        np.bitwise_or(block["flags"], flags, out=block["flags"])
+        for name in REPLAYED:
+            out[name][i:j] = block[name]
         if progress is not None:
             progress(j - i)
     return out
