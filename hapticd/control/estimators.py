@@ -67,7 +67,8 @@ class FiniteDifference(Estimator):
             return np.empty(0)
         prev = shifted(x, self._x_prev)
         self._x_prev = float(x[-1])
-        v = (x - prev) / self.period
+        with np.errstate(all="ignore"):  # inf and NaN in, as update() takes them
+            v = (x - prev) / self.period
         first = prev != prev  # a first sample (NaN before it)
         if first.any():
             v[first] = 0.0

@@ -33,5 +33,6 @@ class VirtualWall:
 
     def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         """f_e (N) for arrays of ``x`` (m) and ``v`` (m/s): force() element by element."""
-        d = x - self.position
-        return np.where(d > 0.0, self.stiffness * d + self.damping * v, 0.0)
+        with np.errstate(all="ignore"):  # inf and NaN in, as force() takes them
+            d = x - self.position
+            return np.where(d > 0.0, self.stiffness * d + self.damping * v, 0.0)
