@@ -15,7 +15,8 @@ def shifted(a: np.ndarray, before: float) -> np.ndarray:
     return out
 
 
-def clip(v: np.ndarray, lo: float, hi: float) -> np.ndarray:
+def clip(v: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
     """``hi if v > hi else (lo if v < lo else v)``, as the per-sample code clips (NaN and
-    signed zeros included; np.clip does not promise that)."""
-    return np.where(v > hi, hi, np.where(v < lo, lo, v))
+    signed zeros included; np.clip does not promise that), and where it clipped."""
+    above, below = v > hi, v < lo
+    return np.where(above, hi, np.where(below, lo, v)), above | below

@@ -100,7 +100,8 @@ class WallHitController:
         f_h = np.asarray(f_h, np.float64)
         current = (f_h - blk.f_e) * self._amp_per_newton
         flags = np.full(len(x), self._flags_pc, np.uint32)
-        np.bitwise_or(flags, VC_SATURATED, out=flags, where=blk.saturated)
+        if pc.enabled:
+            np.bitwise_or(flags, VC_SATURATED, out=flags, where=blk.saturated)
         np.bitwise_or(flags, CONTACT, out=flags, where=x > self._x_wall)
         if len(x):
             self.x, self.v_e, self.v_m = float(x[-1]), float(v_e[-1]), float(blk.v_m[-1])

@@ -69,9 +69,8 @@ class FiniteDifference(Estimator):
         self._x_prev = float(x[-1])
         with np.errstate(all="ignore"):  # inf and NaN in, as update() takes them
             v = (x - prev) / self.period
-        first = prev != prev  # a first sample (NaN before it)
-        if first.any():
-            v[first] = 0.0
+            if not math.isfinite(float(np.add.reduce(prev))):  # a NaN (or inf) in prev
+                v[prev != prev] = 0.0  # where it is NaN: a first sample
         return v
 
 

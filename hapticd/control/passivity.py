@@ -109,25 +109,28 @@ class DeltaPPC:
         v_e = np.asarray(v_e, np.float64)
         n = len(x)
         period, dv = self.period, self.dv
-        x_prev, f_prev, vm_prev = self._x_prev, self._f_e, self._v_m  # f_c = f_e (eq. 11)
+        f_prev, vm_prev = self._f_e, self._v_m  # f_c = f_e (eq. 11)
+        with np.errstate(all="ignore"):
+            dx = x - shifted(x, self._x_prev)
         if self.enabled and n:
-            v_m = self._corrected_velocity(x, v_e, wall)
+            v_m = self._corrected_velocity(dx, v_e, x - wall.position, wall)
         else:
             v_m = v_e + 0.0  # v_c = 0.0 (eq. 12)
         f_e = wall.batch(x, v_m)
         f_before = shifted(f_e, f_prev)
-        p_f = period * f_before
-        dE = (x - shifted(x, x_prev)) * f_before - p_f * shifted(v_m, vm_prev)  # eq. 8
-        E = np.add.accumulate(np.concatenate(([self.E], dE)))[1:]  # eq. 9, in order
-        if self.enabled:
-            active = f_before != 0.0
-            with np.errstate(divide="ignore", invalid="ignore"):
-                raw = np.where(active, dE / np.where(active, p_f, 1.0), 0.0)  # eq. 10
-            saturated = active & ((raw > dv) | (raw < -dv))
-            v_c = np.where(active, clip(raw, -dv, dv), 0.0)  # eq. 13
-        else:
-            saturated = np.zeros(n, bool)
-            v_c = np.zeros(n)
+        with np.errstate(all="ignore"):  # inf and NaN in, as velocity() takes them
+            p_f = period * f_before
+            dE = dx * f_before - p_f * shifted(v_m, vm_prev)  # eq. 8
+            E = np.add.accumulate(np.concatenate(([self.E], dE)))[1:]  # eq. 9, in order
+            if self.enabled:
+                active = f_before != 0.0
+                raw = dE / np.where(active, p_f, 1.0)  # eq. 10 (where f_e != 0)
+                v_c, saturated = clip(raw, -dv, dv)  # eq. 13
+                v_c = np.where(active, v_c, 0.0)
+                saturated &= active
+            else:
+                saturated = np.zeros(n, bool)
+                v_c = np.zeros(n)
         if n:
             self.E, self.dE, self.v_c = float(E[-1]), float(dE[-1]), float(v_c[-1])
             self.saturated = bool(saturated[-1])
@@ -135,20 +138,21 @@ class DeltaPPC:
             self._f_e = self._f_c = float(f_e[-1])
         return PCBlock(v_c, v_m, f_e, dE, E, saturated)
 
-    def _corrected_velocity(self, x: np.ndarray, v_e: np.ndarray,
+    def _corrected_velocity(self, dx: np.ndarray, v_e: np.ndarray, d: np.ndarray,
                             wall: VirtualWall) -> np.ndarray:
         """v_m, tick by tick: velocity()'s operations in order, with the wall's force law
-        (VirtualWall.force) closing the loop, on floats in locals."""
+        (VirtualWall.force) closing the loop, on floats in locals. ``dx = x - x_prev`` and
+        ``d = x - x_wall``, which do not depend on the loop, come in from numpy."""
         period, dv = self.period, self.dv
-        k_e, b_e, x_w = wall.stiffness, wall.damping, wall.position
-        x_prev, f_prev, v_m = self._x_prev, self._f_e, self._v_m
+        k_e, b_e = wall.stiffness, wall.damping
+        f_prev, v_m = self._f_e, self._v_m
         out = array("d")
         put = out.append
-        for x_k, ve_k in zip(memoryview(np.ascontiguousarray(x)),  # floats, no list
-                             memoryview(np.ascontiguousarray(v_e))):
+        for dx_k, ve_k, d_k in zip(memoryview(dx), memoryview(np.ascontiguousarray(v_e)),
+                                   memoryview(d)):  # floats, no lists
             if f_prev != 0.0:
                 p_f = period * f_prev
-                v_c = ((x_k - x_prev) * f_prev - p_f * v_m) / p_f  # eq. 8, 10
+                v_c = (dx_k * f_prev - p_f * v_m) / p_f  # eq. 8, 10
                 if v_c > dv:  # eq. 13
                     v_c = dv
                 elif v_c < -dv:
@@ -156,9 +160,6 @@ class DeltaPPC:
             else:
                 v_c = 0.0
             v_m = ve_k + v_c  # eq. 12
-            x_prev = x_k
-            d = x_k - x_w
-            f_prev = k_e * d + b_e * v_m if d > 0.0 else 0.0  # VirtualWall.force
+            f_prev = k_e * d_k + b_e * v_m if d_k > 0.0 else 0.0  # VirtualWall.force
             put(v_m)
         return np.frombuffer(out, np.float64)
-

@@ -194,13 +194,12 @@ class Safety:
         flags)``; ``flags`` are CURRENT_SATURATED where the request was clipped."""
         import numpy as np
         from hapticd.control.arrays import clip
-        current = np.asarray(current, np.float64)
         limit = self.current_limit
-        saturated = (current > limit) | (current < -limit)
-        flags = np.where(saturated, np.uint32(CURRENT_SATURATED), np.uint32(0))
-        if len(current):
+        out, saturated = clip(np.asarray(current, np.float64), -limit, limit)
+        flags = np.multiply(saturated, np.uint32(CURRENT_SATURATED), dtype=np.uint32)
+        if len(out):
             self.flags = int(flags[-1])
-        return clip(current, -limit, limit), flags
+        return out, flags
 
     def _explain(self, counts: int, d: int, dt_ns: int) -> None:
         """Off the fast path: say which limit broke, latch it, raise."""
