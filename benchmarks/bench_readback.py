@@ -65,17 +65,19 @@ def make_logs(minutes: float, where: Path) -> tuple[Path, Path]:
     return offline, realtime
 
 
-def timed(fn, repeat: int) -> tuple[float, float, object]:
-    """(first, best) wall time of ``repeat`` calls, and the last result."""
-    times, result = [], None
+def timed(fn, repeat: int) -> tuple[float, float, float, object]:
+    """(first, best) wall time of ``repeat`` calls, the best CPU time of this process
+    (which a busy machine disturbs less), and the last result."""
+    times, cpu, result = [], [], None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = fn()
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         if _ < repeat - 1:
             del result
             result = None
-    return times[0], min(times), result
+    return times[0], min(times), min(cpu), result
 
 
 def mcap_iter_messages(path: Path) -> int:
@@ -114,14 +116,14 @@ def main() -> None:
 
     print(f"\nread-back (read_log, every signal; bar >= 1 M samples/s), {args.repeat} runs:")
     for label, path in (("real-time layout", realtime), ("offline layout", offline)):
-        first, best, log = timed(lambda: read_log(path), args.repeat)
+        first, best, _, log = timed(lambda: read_log(path), args.repeat)
         n = len(log)
         print(f"  {label:<17} {path.stat().st_size / 1e6:6.1f} MB, {log.chunks:5d} chunks, "
               f"{n} samples: cold {first:5.2f} s = {rate(n, first)}; best {best:5.2f} s = "
               f"{rate(n, best)}")
         del log
     if args.baseline:
-        first, _, n = timed(lambda: mcap_iter_messages(offline), 1)
+        first, _, _, n = timed(lambda: mcap_iter_messages(offline), 1)
         print(f"  old reader (mcap iter_messages + decode_batch), offline layout: "
               f"{first:5.2f} s = {rate(n, first)}")
 
@@ -132,7 +134,7 @@ def main() -> None:
     for est in ("levant", "fdm"):
         for pc in (False, True):
             config, on = replay_config(log, [], est, pc)
-            first, best, out = timed(lambda: replay_signals(
+            first, best, cpu, out = timed(lambda: replay_signals(
                 log["counts"], log["t_ns"], config, on, log["f_h"]), args.repeat)
             exact = ""
             if est == "levant" and pc:
@@ -140,12 +142,13 @@ def main() -> None:
                 exact = "  (v_e, v_m, E bit for bit with the log)" if same else \
                     "  (NOT bit for bit with the log!)"
             print(f"  {est:<6} PC {'on ' if pc else 'off'}  cold {first:5.2f} s = "
-                  f"{rate(n, first)}; best {best:5.2f} s = {rate(n, best)}{exact}")
+                  f"{rate(n, first)}; best {best:5.2f} s = {rate(n, best)}; CPU "
+                  f"{cpu:5.2f} s = {rate(n, cpu)}{exact}")
             del out
     del log
-    first, best, rep = timed(lambda: replay(offline), args.repeat)
+    first, best, cpu, rep = timed(lambda: replay(offline), args.repeat)
     print(f"  replay(path): read + Levant + PC, end to end: cold {first:5.2f} s = "
-          f"{rate(n, first)}; best {best:5.2f} s = {rate(n, best)}")
+          f"{rate(n, first)}; best {best:5.2f} s = {rate(n, best)}; CPU {cpu:5.2f} s")
     print(f"\nload average {os.getloadavg()[0]:.2f} (1 min) after")
     if tmp is not None:
         tmp.cleanup()
