@@ -286,3 +286,8 @@ def test_safety_batch_passes_a_reading_after_skipped_periods_and_trips_a_jump():
     assert info.value.fault.reason == "encoder_jump" and s._prev == 2000
     with pytest.raises(SafetyFault):  # latched: the next batch is refused at once
         s.batch(np.array([2000]), np.zeros(1), np.array([900_000]))
+
+
+def test_controller_batch_needs_t_or_f_h():
+    with pytest.raises(ValueError, match="needs t"):
+        WallHitController(load_config()).batch(np.array([0, 1]))

@@ -96,6 +96,8 @@ class WallHitController:
         v_e = self.estimator.batch(x)  # eq. 3-5 (or FDM)
         blk = pc.batch(x, v_e, self.wall)  # eq. 8-13 and the wall
         if f_h is None:
+            if t is None:
+                raise ValueError("WallHitController.batch needs t (s) or f_h (N)")
             f_h = self.protocol.batch(t)
         f_h = np.asarray(f_h, np.float64)
         current = (f_h - blk.f_e) * self._amp_per_newton

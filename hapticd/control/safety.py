@@ -192,8 +192,8 @@ class Safety:
     def clip(self, current):
         """The current clipping of :meth:`limit` alone, over an array: ``(currents,
         flags)``; ``flags`` are CURRENT_SATURATED where the request was clipped."""
-        import numpy as np
-        from hapticd.control.arrays import clip
+        import numpy as np  # as in batch
+        from hapticd.control.arrays import clip  # numpy at its top
         limit = self.current_limit
         out, saturated = clip(np.asarray(current, np.float64), -limit, limit)
         flags = np.multiply(saturated, np.uint32(CURRENT_SATURATED), dtype=np.uint32)
