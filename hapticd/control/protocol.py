@@ -43,6 +43,15 @@ class ConstantForce:
         return self.force
 
 
+    def batch(self, t):
+        """f_h (N) for an array of ``t`` (s): force_at() element by element."""
+        import numpy as np  # here, not at the top: light commands import this module
+        t = np.asarray(t, np.float64)
+        if not self.ramp > 0.0:  # t < 0 never ramps (force_at would divide by 0)
+            return np.full(len(t), self.force)
+        return np.where(t < self.ramp, self.force * t / self.ramp, self.force)
+
+
 class Chirp:
     """Excitation for identifying the device: a logarithmic sine sweep of amplitude
     ``force`` (N) from ``f0`` to ``f1`` Hz over ``duration`` s, on a centring spring
