@@ -1,8 +1,9 @@
 """Offline speed: per-tick pipeline cost and simulated seconds per wall second.
 
-    python benchmarks/bench_offline.py [--seconds 10] [--repeat 5]
+    python benchmarks/bench_offline.py [--seconds 10] [--repeat 5] [--config NAME] [--set K=V]
 
-Runs the bundled paper config at 10 kHz through the same code as ``hapticd run`` (full-rate
+Runs the bundled paper config (or ``--config``, e.g. paper-hardware-sim: the sim driver's
+device model on) at 10 kHz through the same code as ``hapticd run`` (full-rate
 MCAP logging included), PC off and on, and prints:
 
 * the per-tick pipeline cost (driver read + controller + safety + driver write), median
@@ -28,7 +29,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from hapticd.config import load_config  # noqa: E402
+from hapticd.config import bundled_configs, load_config  # noqa: E402
 from hapticd.logs.reader import read_log  # noqa: E402
 from hapticd.runs.offline import run_wall_hit  # noqa: E402
 
@@ -71,13 +72,17 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated s per run")
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--config", help="a bundled config's name or a path (default: sim)")
+    ap.add_argument("--set", dest="overrides", action="append", default=[],
+                    metavar="SECTION.KEY=VALUE")
     ap.add_argument("--state-cost", action="store_true",
                     help="measure only the cost of the /hapticd/state topic")
     args = ap.parse_args()
+    path = bundled_configs().get(args.config, args.config) if args.config else None
     if args.state_cost:
-        state_cost(args)
+        state_cost(args, path)
         return
-    config = load_config(None, [f"protocol.duration={args.seconds}"])
+    config = load_config(path, [f"protocol.duration={args.seconds}", *args.overrides])
     n = round(args.seconds * config.loop.rate_hz)
     print(f"hapticd offline benchmark: {config.source}, {config.loop.rate_hz:g} Hz, "
           f"{args.seconds:g} s per run, {args.repeat} repeats, full-rate MCAP logging")
@@ -102,9 +107,9 @@ def main() -> None:
     print(f"for scale: the same math as one bare Python loop: {bare * 1e6:.2f} µs/tick")
 
 
-def state_cost(args) -> None:
-    with_state = load_config(None, [f"protocol.duration={args.seconds}"])
-    without = load_config(None, [f"protocol.duration={args.seconds}",
+def state_cost(args, path) -> None:
+    with_state = load_config(path, [f"protocol.duration={args.seconds}", *args.overrides])
+    without = load_config(path, [f"protocol.duration={args.seconds}", *args.overrides,
                                  f"log.state_rate={1 / (2 * args.seconds)}"])
     n = round(args.seconds * with_state.loop.rate_hz)
     print(f"/hapticd/state cost: {args.seconds:g} s at {with_state.loop.rate_hz:g} Hz, PC "
