@@ -18,7 +18,8 @@ from hapticd.logs.format import (EVENTS_TOPIC, LOG_SCHEMA, SAMPLE_SCHEMA, SAMPLE
                                  SAMPLES_TOPIC, encode_batch)
 from hapticd.logs.reader import read_log
 from hapticd.logs.state import (MESSAGE_BYTES, STATE_FIELDS, STATE_SCHEMA, STATE_SCHEMA_DATA,
-                                STATE_TOPIC, decode_state, encode_states, state_every)
+                                STATE_TOPIC, decode_state, decode_states, encode_states,
+                                read_states, state_every)
 from hapticd.logs.writer import LogWriter
 from hapticd.runs.offline import run_wall_hit
 
@@ -158,3 +159,23 @@ def test_the_reader_reads_the_samples_not_the_state(tmp_path):
     log = read_log(path)
     np.testing.assert_array_equal(log.records(), recs)
     assert set(log.streams) == {SAMPLES_TOPIC}
+
+
+def test_decode_states_is_encode_states_backwards(tmp_path):
+    recs = _records(1000)
+    t_ns, data = encode_states(recs, 4)
+    cols = decode_states(data)
+    picked = recs[::4]
+    for name in RECORD_DTYPE.names:
+        if name != "t_ns":
+            np.testing.assert_array_equal(cols[name], picked[name])
+    np.testing.assert_array_equal(cols["contact"], (picked["flags"] & 4) != 0)
+    with pytest.raises(ValueError, match="whole number"):
+        decode_states(data[:-1])
+    path = tmp_path / "s.mcap"
+    with LogWriter(path, state_every=4) as w:
+        w.start({}, start_ns=10**18)
+        w.add_batch(recs)
+    back = read_states(str(path))
+    np.testing.assert_array_equal(back["x"], picked["x"])
+    np.testing.assert_array_equal(back["log_time"], 10**18 + picked["t_ns"])

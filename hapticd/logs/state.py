@@ -24,7 +24,7 @@ from hapticd.control.record import RECORD_DTYPE
 from hapticd.logs.format import LABEL_OPTIONAL, _varint, descriptor_set, read_varint
 
 __all__ = ["STATE_TOPIC", "STATE_SCHEMA", "STATE_SCHEMA_DATA", "STATE_FIELDS", "state_every",
-           "encode_states", "decode_state"]
+           "encode_states", "decode_states", "decode_state", "read_states"]
 
 STATE_TOPIC = "/hapticd/state"
 STATE_SCHEMA = "hapticd.State"
@@ -76,6 +76,35 @@ def encode_states(records: np.ndarray, every: int) -> tuple[np.ndarray, bytes]:
     for name, bit in FLAGS.items():
         out[name] = (flags & bit) != 0
     return picked["t_ns"], out.tobytes()
+
+
+def decode_states(data: bytes) -> dict[str, np.ndarray]:
+    """Back-to-back ``State`` messages as written by :func:`encode_states` (every field,
+    in order) -> one column per field. Messages in another layout: :func:`decode_state`."""
+    if len(data) % MESSAGE_BYTES:
+        raise ValueError(f"State: {len(data)} bytes is not a whole number of "
+                         f"{MESSAGE_BYTES}-byte messages")
+    msgs = np.frombuffer(data, _MESSAGE)
+    for name, key in _KEYS.items():
+        if len(msgs) and not (msgs["k_" + name] == key).all():
+            raise ValueError(f"State: field {name!r} is not where hapticd writes it")
+    return {name: (msgs[name] != 0) if kind == "bool" else msgs[name].copy()
+            for _, name, kind in STATE_FIELDS}
+
+
+def read_states(path: str) -> dict[str, np.ndarray]:
+    """The ``/hapticd/state`` channel of a log as columns (plus ``log_time``, epoch ns),
+    through mcap's own reader."""
+    from mcap.reader import make_reader
+
+    times, blobs = [], []
+    with open(path, "rb") as f:
+        for _, _, message in make_reader(f).iter_messages(topics=[STATE_TOPIC]):
+            times.append(message.log_time)
+            blobs.append(message.data)
+    cols = decode_states(b"".join(blobs))
+    cols["log_time"] = np.array(times, np.int64)
+    return cols
 
 
 def decode_state(data: bytes) -> dict[str, float | int | bool]:
