@@ -116,3 +116,22 @@ def test_completion_offers_config_names_and_set_keys(cli):
     # the keys of the config named on the command line: the CAN driver's here
     assert "driver.node_id=" in _complete(cli, "hapticd run can-sim --set driver.no")
     assert "live.port=" in _complete(cli, "hapticd serve --set live.")
+
+
+def test_plain_makes_dataclasses_paths_numpy_and_nan_json_able():
+    from dataclasses import dataclass
+    from pathlib import Path
+
+    from hapticd.cli.common import plain
+
+    @dataclass
+    class R:
+        p: Path
+        x: float
+        n: object
+
+    doc = plain({"r": R(Path("/a/b"), float("nan"), np.float64(1.5)), "a": np.arange(3),
+                 "i": np.int64(7), "t": (1, float("inf"))})
+    assert doc == {"r": {"p": "/a/b", "x": None, "n": 1.5}, "a": [0, 1, 2], "i": 7,
+                   "t": [1, None]}
+    json.dumps(doc, allow_nan=False)
