@@ -46,7 +46,7 @@ from hapticd.realtime.child import Child, describe_exit
 from hapticd.config import load_config
 from hapticd.runs.realtime import run_realtime_wall_hit
 from hapticd.realtime.setup import plan_cpus, rt_throttling
-from hapticd.realtime.rt_process import RealtimeJob
+from hapticd.realtime.runtime import ProbeJob
 
 NO_OVERRUN = ["realtime.overrun_lateness_ms=0", "realtime.overrun_late_ticks=0"]
 # At 1-2 kHz the paper's gains make the wall hit unstable: it pumps energy into the sim
@@ -84,13 +84,13 @@ def run_once(rate: float, seconds: float, overrides: list[str], out: str):
 
 
 def baseline(rate: float, seconds: float, overrides: list[str]) -> str:
-    """One line: the bare real-time clock at ``rate`` (hapticd.realtime.rt_process.probe_main)."""
+    """One line: the bare real-time clock at ``rate`` (hapticd.realtime.runtime.probe_main)."""
     config = load_config(None, [f"loop.rate_hz={rate!r}", *overrides])
     how = config.realtime.sleep if config.realtime.wait != "spin" else "spin"
     cpu, _, _ = plan_cpus(config.realtime.affinity, config.realtime.cpu)
     n = round(rate * seconds)
     steal0, total0 = cpu_times()
-    child = Child("hapticd.realtime.rt_process:probe_main", RealtimeJob(config, True, "", n, cpu),
+    child = Child("hapticd.realtime.runtime:probe_main", ProbeJob(config, n, cpu),
                   "probe")
     try:
         _, lateness, rep, _setup = child.conn.recv()

@@ -60,6 +60,8 @@ BUILTIN_DRIVERS: dict[str, tuple[str, str]] = {
 class DriverError(Exception):
     """A driver could not do what was asked. The message names the driver and the cause."""
 
+    reason = "driver"  # the Fault's reason when one ends a tick (hapticd.control.fault)
+
 
 class DriverUnavailable(DriverError):
     """The driver's library or device is missing (e.g. a vendor SDK is not installed)."""
@@ -76,7 +78,9 @@ class Driver(ABC):
     #: Name in the config's ``driver.kind``; set by each subclass.
     kind: ClassVar[str] = ""
     #: True when ``read`` itself waits for the device's clock (a board-paced DAQ): the
-    #: loop's clock must then not wait as well. May be set per instance.
+    #: loop's clock must then not wait as well, and a tick's lateness is measured from
+    #: the device's sample to ``read``'s return (hapticd.realtime.clock.BoardClock).
+    #: May be set per instance.
     paces_loop: bool = False
 
     @dataclasses.dataclass(frozen=True)

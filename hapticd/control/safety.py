@@ -19,6 +19,7 @@ import dataclasses
 import math
 from typing import Any
 
+from hapticd.control.fault import Fault, FaultError
 from hapticd.control.flags import CURRENT_SATURATED
 from hapticd.control.params import Device, spec
 
@@ -46,25 +47,8 @@ class SafetySection:
         return out
 
 
-@dataclasses.dataclass(frozen=True)
-class Fault:
-    """Why the device was put in the safe state, and when."""
-
-    reason: str  # short kind: estop, encoder_jump, workspace, velocity, stall, driver, ...
-    message: str  # one line for people
-    tick: int | None = None
-    values: dict[str, Any] = dataclasses.field(default_factory=dict)
-
-    def as_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-
-class SafetyFault(Exception):
+class SafetyFault(FaultError):
     """Raised from the tick path when a limit is broken; carries the latched Fault."""
-
-    def __init__(self, fault: Fault):
-        self.fault = fault
-        super().__init__(fault.message)
 
 
 class Safety:
@@ -112,17 +96,19 @@ class Safety:
         fault, self.fault, self._estop, self._stop = self.fault, None, None, False
         return fault
 
-    def latch(self, reason: str, message: str, **values: Any) -> Fault:
-        """Latch a fault found outside the tick (a driver fault, an overrun, an e-stop
-        while idle); the first fault latched stays until :meth:`clear`."""
+    def latch(self, fault: Fault) -> Fault:
+        """Latch a fault found outside the safety layer (a driver fault, an overrun, an
+        e-stop while idle); the first fault latched stays until :meth:`clear`. A fault the
+        safety layer latched itself is the same value and stays as it is."""
         if self.fault is None:
-            self.fault = Fault(reason, message, None, values)
+            self.fault = fault
         self._stop = True
         return self.fault
 
     def trip(self, reason: str, message: str, **values: Any) -> None:
-        """Latch a fault and raise SafetyFault (also for faults found outside the tick)."""
-        self.fault = Fault(reason, message, None, values)
+        """Latch a fault found at the tick being limited and raise SafetyFault."""
+        tick = round(self._t_read / self._period_ns)  # t_ns is tick × period
+        self.fault = Fault(reason, message, tick, values, "SafetyFault")
         self._stop = True
         raise SafetyFault(self.fault)
 

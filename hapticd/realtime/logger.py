@@ -13,11 +13,12 @@ Conversation with the supervisor over the pipe::
                                              ticks logged, late, lateness p50/p99/max, and
                                              the latest tick's tick, x and E
     sup.   -> ("finish", rt_report[, metadata])   the loop ended and said how (see
-                                             rt_process); metadata records to add at the end
+                                             runtime.loop_report: "fault" is the loop's
+                                             Fault); metadata records to add at the end
            or ("died", why)                  the real-time process died without a word
     logger -> ("finished", LoggerResult)     the file is complete
 
-Whatever happens to the real-time process, the logger writes every sample that reached the
+Whatever happens to the device process, the logger writes every sample that reached the
 ring and finishes the file: it also watches the producer's pid itself, so it finishes even
 when the supervisor is gone too. SIGINT is ignored (the supervisor decides); SIGTERM asks
 the loop to stop, and the logger carries on until the loop has.
@@ -34,7 +35,8 @@ from typing import Any
 import numpy as np
 
 from hapticd.logs.writer import LogWriter
-from hapticd.realtime.loop import RUN, STOP
+from hapticd.plan import period_ns as plan_period_ns
+from hapticd.realtime.clock import RUN, STOP
 from hapticd.realtime.ring import DONE, Ring, RingReader
 from hapticd.realtime.setup import RealtimeSetup, pin_to
 from hapticd.realtime.timing import TimingStats, TimingSummary, timing_summary
@@ -118,7 +120,7 @@ def _progress(stats: TimingStats, latest: np.void) -> dict[str, Any]:
 
 def _drain(job: LoggerJob, ring: Ring, reader: RingReader, writer: LogWriter, conn,
            terminate: list, setup: dict[str, str]) -> LoggerResult:
-    period_ns = round(1e9 / job.rate_hz)
+    period_ns = plan_period_ns(job.rate_hz)
     stats = TimingStats(job.late_ns)
     pending: list[np.ndarray] = []
     n_pending = 0
@@ -214,8 +216,9 @@ def _drain(job: LoggerJob, ring: Ring, reader: RingReader, writer: LogWriter, co
         setup=setup)
     end_ns = (rt["ticks"] if rt else (stats.last_tick or 0) + 1) * period_ns
     if rt is not None and rt["fault"]:
-        writer.add_event(rt["fault_tick"] * period_ns, "error", "fault",
-                         f"safe state at tick {rt['fault_tick']}: {rt['fault']}", rt["fault_tick"])
+        fault = rt["fault"]  # the loop's Fault: str() is its log line
+        writer.add_event(fault.tick * period_ns, "error", "fault",
+                         f"safe state at tick {fault.tick}: {fault}", fault.tick)
     elif died:
         writer.add_event(end_ns, "error", "fault", f"{died}; {stats.ticks} samples logged")
     elif rt is None:
@@ -227,7 +230,7 @@ def _drain(job: LoggerJob, ring: Ring, reader: RingReader, writer: LogWriter, co
     if metrics is not None:
         meta = metrics.as_strings()
         meta.update(wall_time_s=repr(rt["wall_time"]) if rt else "",
-                    fault=(rt["fault"] or "") if rt else status)
+                    fault=str(rt["fault"] or "") if rt else status)
         writer.add_metadata("hapticd.summary", meta)
     writer.add_metadata("hapticd.realtime.timing", summary.as_metadata())
     if end is not None and end[0] == "finish" and len(end) > 2:

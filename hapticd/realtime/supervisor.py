@@ -1,23 +1,29 @@
-"""The real-time engine: one run as three processes joined by a shared-memory ring.
+"""The supervisor's side of real time: the device process, and one session on it.
 
 ::
 
-    supervisor (this process): starts both children, relays their words, watches them
-      ├── logger process (hapticd.realtime.logger): ring -> MCAP file, on the other CPUs
-      └── real-time process (hapticd.realtime.rt_process): driver + controller + loop -> ring
+    supervisor (this process): starts the children, relays their words, watches them
+      ├── device process (hapticd.realtime.device): driver + safety + loop -> ring
+      └── logger process (hapticd.realtime.logger), one per session: ring -> MCAP file
 
-:class:`RealtimeRun` is the supervisor's side of one run and knows nothing of wall hits or
-the command line, so the daemon can drive it too: ``start()`` brings both children up
-(logger first, so the ring has its consumer before the first tick) and sets tick 0's
+:class:`DeviceProcess` (:mod:`hapticd.realtime.device_link`) starts the device process
+and waits for its answers.
+:class:`RealtimeRun` is one session on it, and knows nothing of wall hits, sockets or
+the command line: ``start()`` makes the session's ring, brings its logger up (so the ring
+has its consumer before the first tick), arms the device process and sets tick 0's
 deadline; ``stop()`` asks the loop to end after the current tick (the ring's control
-word); ``wait()`` follows the run to its end and returns a :class:`RealtimeOutcome`.
+word); ``serve(ready)`` takes what either child said, for a supervisor that waits on
+other things too (the daemon's control socket); ``wait()`` follows the session to its
+end and returns a :class:`RealtimeOutcome`. ``hapticd run --realtime`` gives it no
+device process: it then starts one for this session and shuts it down at the end.
+``hapticd serve`` gives it the daemon's, which outlives its sessions.
 
-Deaths: the real-time process dying makes the supervisor tell the logger, which finishes
+Deaths: the device process dying makes the supervisor tell the logger, which finishes
 the file with every sample the ring received (it would also notice by itself). The
-logger dying makes the real-time process's ring sink post CONSUMER_GONE to the control
+logger dying makes the device process's ring sink post CONSUMER_GONE to the control
 word; the loop goes to the safe state at the next tick and ends with that fault (the
-supervisor posts it too, in case). :func:`run_realtime_wall_hit` is ``hapticd run
---realtime``: one wall hit through a RealtimeRun.
+supervisor posts it too, in case). The fault, whoever found it, is the loop's one
+:class:`~hapticd.control.fault.Fault`: ``RealtimeOutcome.cause``.
 """
 
 from __future__ import annotations
@@ -28,44 +34,39 @@ from multiprocessing.connection import wait as wait_for
 from pathlib import Path
 from typing import Any, Callable
 
+from hapticd.config import Config
+from hapticd.control.fault import Fault
 from hapticd.drivers.base import DriverError
+from hapticd.plan import RunPlan, period_ns
 from hapticd.realtime.child import Child, describe_exit
-from hapticd.config import Config, RealtimeSection
+from hapticd.realtime.clock import CONSUMER_GONE, ESTOP, RUN, STOP
+from hapticd.realtime.device import SessionJob
+from hapticd.realtime.device_link import (START_LEAD_NS, START_TIMEOUT, STOP_GRACE,
+                                          DeviceProcess, DeviceStartError, EngineError,
+                                          SessionRefused, describe_wait, ring_description)
 from hapticd.realtime.logger import LoggerJob, LoggerResult
-from hapticd.realtime.loop import CONSUMER_GONE, RUN, STOP
 from hapticd.realtime.ring import Ring, ring_geometry
 from hapticd.realtime.setup import plan_cpus
-from hapticd.realtime.rt_process import RealtimeJob
 from hapticd.realtime.timing import TimingSummary
 from hapticd.units import utc_iso
 
-__all__ = ["EngineError", "RealtimeRun", "RealtimeOutcome", "describe_wait"]
-
-START_TIMEOUT = 60.0  # s for a child to come up (a spawned Python imports numpy & co.)
-START_LEAD_NS = 50_000_000  # tick 0 this long after "go": both children are waiting
-
-
-class EngineError(RuntimeError):
-    """A real-time run could not start: the message says which process and why."""
-
-
-def describe_wait(rt: RealtimeSection) -> str:
-    """How the loop waits for its deadlines, in words."""
-    if rt.wait == "spin":
-        return "spin"
-    if rt.wait == "sleep":
-        return f"sleep ({rt.sleep})"
-    return f"hybrid: {rt.sleep} to {rt.guard_us:g} µs before the deadline, then spin"
-
+__all__ = ["RealtimeRun", "RealtimeOutcome",  # and, from device_link, for its users:
+           "DeviceProcess", "EngineError", "DeviceStartError", "SessionRefused",
+           "describe_wait", "ring_description", "START_TIMEOUT", "START_LEAD_NS", "STOP_GRACE"]
 
 @dataclass
 class RealtimeOutcome:
     log_path: Path
-    rt_report: dict[str, Any] | None  # the real-time process's own words (rt_process)
+    rt_report: dict[str, Any] | None  # the device process's own words (runtime.loop_report)
     logger: LoggerResult | None  # None: the logger died before finishing the file
-    fault: str | None  # why the loop stopped early (overrun, driver fault, logger gone)
+    cause: Fault | None  # why the loop stopped early (overrun, driver fault, logger gone)
     failure: str | None  # a process died or misbehaved
     warnings: list[str] = field(default_factory=list)
+
+    @property
+    def fault(self) -> str | None:
+        """The fault as the log and the run summary put it."""
+        return None if self.cause is None else str(self.cause)
 
     @property
     def timing(self) -> TimingSummary | None:
@@ -73,13 +74,21 @@ class RealtimeOutcome:
 
 
 class RealtimeRun:
-    """Supervise one real-time run of ``n_ticks`` with the config's driver and the PC
-    ``pc``, logged to ``log_path`` with ``metadata`` (name -> {key: value}) and ``events``
-    ((level, kind, message) at tick 0). ``meter`` (update/result) runs in the logger."""
+    """Supervise one session of ``n_ticks`` with the config's driver and the PC ``pc``,
+    logged to ``log_path`` with ``metadata`` (name -> {key: value}) and ``events``
+    ((level, kind, message) at tick 0); ``meter`` (update/result) runs in the logger.
+    :meth:`from_plan` takes all of these from a :class:`hapticd.plan.RunPlan`.
+
+    ``device``: the device process to run it on (started); None starts one for this
+    session alone. ``realtime_meta``: keys to add to the log's ``hapticd.realtime``
+    record; ``end_metadata(report)``: records the logger adds at the end."""
 
     def __init__(self, config: Config, pc: bool, log_path: str | Path,
                  metadata: dict[str, dict], n_ticks: int, events: list[tuple] = (),
-                 meter: Any = None, on_warning: Callable[[str], None] | None = None):
+                 meter: Any = None, on_warning: Callable[[str], None] | None = None, *,
+                 device: DeviceProcess | None = None, logger_cpus: set[int] | None = None,
+                 realtime_meta: dict[str, str] | None = None,
+                 end_metadata: Callable[[dict], dict] | None = None):
         self.config = config
         self.pc = pc
         self.log_path = Path(log_path)
@@ -89,10 +98,30 @@ class RealtimeRun:
         self.meter = meter
         self.on_warning = on_warning
         self.warnings: list[str] = []
+        self.device = device
+        self._own_device = device is None
+        self.logger_cpus = logger_cpus
+        self.realtime_meta = dict(realtime_meta or {})
+        self.end_metadata = end_metadata
         self.ring: Ring | None = None
-        self.rt: Child | None = None
         self.logger: Child | None = None
         self.start_ns = 0  # tick 0 on CLOCK_MONOTONIC
+        self.progress: dict[str, Any] = {}  # the logger's latest word while it drains
+        self.report: dict[str, Any] | None = None  # the device process's word at the end
+        self.result: LoggerResult | None = None  # the logger's, once the file is finished
+        self.rt_failure: str | None = None
+        self.log_failure: str | None = None
+        self.device_alive = self.logger_alive = False
+
+    @classmethod
+    def from_plan(cls, plan: RunPlan, **kw: Any) -> "RealtimeRun":
+        return cls(plan.config, plan.pc, plan.log_path, plan.metadata, plan.n_ticks,
+                   plan.events, plan.meter(), **kw)
+
+    @property
+    def rt(self) -> Child | None:
+        """The device process's :class:`Child` (tests signal it)."""
+        return self.device.child if self.device is not None else None
 
     def _warn(self, text: str) -> None:
         self.warnings.append(text)
@@ -103,155 +132,231 @@ class RealtimeRun:
     def start(self) -> None:
         cfg, rt = self.config, self.config.realtime
         rate = cfg.loop.rate_hz
-        cpu, logger_cpus, why = plan_cpus(rt.affinity, rt.cpu)
-        if why:
-            self._warn(f"real-time set-up: {why}")
+        if self._own_device:
+            cpu, self.logger_cpus, why = plan_cpus(rt.affinity, rt.cpu)
+            if why:
+                self._warn(f"real-time set-up: {why}")
+            self.device = DeviceProcess(cfg, cpu)
+            try:
+                self.device.start()
+            except DeviceStartError as exc:
+                if exc.kind.startswith("Driver"):  # the driver's own words
+                    raise DriverError(exc.text) from None
+                raise
+            except BaseException:
+                self.device.child.kill()
+                self.device.child.join()
+                self.device.child.close()
+                raise
+            for w in self.device.warnings:
+                self._warn(w)
+        device = self.device
+        self.device_alive = True
         batch, slots = ring_geometry(rate, rt.ring_seconds, rt.ring_batch)
         self.ring = Ring.create(batch, slots)
+        wait = describe_wait(rt, device.paces_loop)
+        armed = False
         try:
             job = LoggerJob(
                 ring_path=str(self.ring.path), log_path=str(self.log_path),
                 compression=cfg.log.compression, batch=cfg.log.batch,
                 flush_interval=cfg.log.flush_interval, rate_hz=rate,
-                ticks_planned=self.n_ticks,
-                late_ns=round(rt.late_periods * round(1e9 / rate)), wait=describe_wait(rt),
-                cpus=logger_cpus, meter=self.meter)
+                ticks_planned=self.n_ticks, late_ns=round(rt.late_periods * period_ns(rate)),
+                wait=wait, cpus=self.logger_cpus, meter=self.meter)
             self.logger = Child("hapticd.realtime.logger:logger_main", job, "logger")
-            _, _, logger_setup = self._expect(self.logger, "attached")
-            self.rt = Child("hapticd.realtime.rt_process:rt_main",
-                            RealtimeJob(cfg, self.pc, str(self.ring.path), self.n_ticks, cpu),
-                            "real-time")
-            _, rt_setup, warnings = self._expect(self.rt, "ready")
+            self.logger_alive = True
+            _, _, logger_setup = self._expect_logger()
+            device.send(("session", SessionJob(cfg, self.pc, str(self.ring.path),
+                                               self.n_ticks)))
+            msg = device.reply(START_TIMEOUT, "armed", "refused", doing="arming")
+            if msg[0] == "refused":
+                raise SessionRefused(msg[1])
+            if msg[0] == "error":
+                raise EngineError(f"the real-time process failed: {msg[1]}: {msg[2]}")
+            armed = True
         except BaseException:
-            self._abort()
+            self._abort(armed)
             raise
         self.ring.unlink()  # both have it mapped: nothing is left behind whoever dies
-        for w in warnings:
-            self._warn(w)
-        setup = {**rt_setup, **logger_setup}
-        self.metadata["hapticd.realtime"] = {
-            **setup, "wait": describe_wait(rt),
-            "ring": f"{slots} slots x {batch} samples ({slots * batch / rate:g} s)",
-            **{f"config.{k}": v for k, v in cfg.flat().items() if k.startswith("realtime.")}}
-        now = time.monotonic_ns()
-        self.start_ns = now + START_LEAD_NS
+        setup = {**device.setup, **logger_setup}
+        self.metadata["hapticd.realtime"] = {**setup, "wait": wait, **self.realtime_meta}
+        self.start_ns = time.monotonic_ns() + START_LEAD_NS
         wall_start = time.time_ns() + START_LEAD_NS
         if "hapticd" in self.metadata:  # the run's own record: when tick 0 really was
             self.metadata["hapticd"] = dict(self.metadata["hapticd"], start_ns=wall_start,
                                             start_utc=utc_iso(wall_start))
         events = [("warning", "realtime", w) for w in self.warnings] + self.events
         self.logger.conn.send(("start", self.metadata, wall_start, events, setup))
-        self.rt.conn.send(("go", self.start_ns))
+        device.send(("go", self.start_ns))
 
-    @staticmethod
-    def _expect(child: Child, kind: str) -> tuple:
-        name = child.name
-        if not child.conn.poll(START_TIMEOUT):
-            raise EngineError(f"the {name} process did not come up within {START_TIMEOUT:g} s")
+    def _expect_logger(self) -> tuple:
+        logger = self.logger
+        if not logger.conn.poll(START_TIMEOUT):
+            raise EngineError(f"the logger process did not come up within {START_TIMEOUT:g} s")
         try:
-            msg = child.conn.recv()
+            msg = logger.conn.recv()
         except EOFError:
-            child.join(5)
-            raise EngineError(f"the {name} process {describe_exit(child.exitcode)} while "
+            logger.join(5)
+            raise EngineError(f"the logger process {describe_exit(logger.exitcode)} while "
                               f"starting (its error is above)") from None
-        if msg[0] == "error":
-            _, err_kind, text = msg
-            child.join(5)
-            if err_kind.startswith("Driver"):
-                raise DriverError(text)
-            raise EngineError(f"the {name} process failed to start: {err_kind}: {text}")
-        if msg[0] != kind:
-            raise EngineError(f"the {name} process said {msg[0]!r}, expected {kind!r}")
+        if msg[0] != "attached":
+            raise EngineError(f"the logger process said {msg[0]!r}, expected 'attached'")
         return msg
 
-    def _abort(self) -> None:
-        for child in (self.rt, self.logger):
-            if child is not None:
-                try:
-                    child.conn.send(("abort",))
-                except OSError:
-                    pass
-        for child in (self.rt, self.logger):
-            if child is not None:
-                if child.join(5) is None:
-                    child.kill()
-                    child.join()
-                child.close()
+    def _abort(self, armed: bool) -> None:
+        if self.logger is not None:
+            try:
+                self.logger.conn.send(("abort",))
+            except OSError:
+                pass
+            if self.logger.join(5) is None:
+                self.logger.kill()
+                self.logger.join()
+            self.logger.close()
+            self.logger_alive = False
+        if armed:
+            try:
+                self.device.send(("abort",))
+            except OSError:
+                pass
+        if self._own_device:
+            self.device.shutdown()
+        self.device_alive = False
         if self.ring is not None:
             self.ring.close()
 
     # -- while it runs -------------------------------------------------------------------
     def stop(self) -> None:
         """Ask the loop to end cleanly after the current tick."""
-        if self.ring is not None and self.ring.control[0] == RUN:
+        if self.ring is not None and self.report is None and self.ring.control[0] == RUN:
             self.ring.control[0] = STOP
 
+    def estop(self) -> bool:
+        """E-stop the loop at its next tick; False if the loop has already ended."""
+        if self.report is not None or not self.device_alive:
+            return False
+        self.ring.control[0] = ESTOP
+        return True
+
+    @property
+    def ended(self) -> bool:
+        """Both children are done with this session (the log is finished or lost)."""
+        return not self.logger_alive and (self.report is not None or not self.device_alive)
+
+    def watched(self) -> list:
+        """The pipes to wait on for this session."""
+        out = [self.logger.conn] if self.logger_alive else []
+        if self.device_alive:
+            out.append(self.device.conn)
+        return out
+
+    def serve(self, ready: list) -> None:
+        """Take what the children said (``ready``: the pipes that have something)."""
+        device = self.device
+        while self.device_alive and device.pending:
+            self._on_device(device.pending.pop(0))
+        if self.device_alive and device.conn in ready:
+            try:
+                msg = device.conn.recv()
+            except EOFError:
+                self._device_gone()
+            else:
+                self._on_device(msg)
+        if self.logger_alive and self.logger.conn in ready:
+            self._on_logger()
+
+    def _on_device(self, msg: tuple) -> None:
+        if msg[0] == "done" and self.report is None:
+            self.report = msg[1]
+            extra = self.end_metadata(self.report) if self.end_metadata else None
+            self._tell_logger(("finish", self.report) + ((extra,) if extra else ()))
+            if self._own_device:  # its one session is over
+                try:
+                    self.device.send(("shutdown",))
+                except OSError:
+                    pass
+        elif msg[0] == "error":
+            self.rt_failure = f"the real-time process failed: {msg[1]}: {msg[2]}"
+
+    def _device_gone(self) -> None:
+        self.device_alive = False
+        self.device.child.join(5)
+        if self.report is None:
+            self.rt_failure = self.rt_failure or \
+                f"the real-time process {describe_exit(self.device.child.exitcode)}"
+            self._tell_logger(("died", self.rt_failure))
+
+    def _on_logger(self) -> None:
+        logger = self.logger
+        try:
+            msg = logger.conn.recv()
+        except EOFError:
+            self.logger_alive = False
+            logger.join(5)
+            if self.result is None:
+                self.log_failure = f"the logger process {describe_exit(logger.exitcode)}"
+                if self.ring.control[0] == RUN:  # the loop must not run without its logger
+                    self.ring.control[0] = CONSUMER_GONE
+            return
+        if msg[0] == "progress":
+            self.progress = msg[1]
+        elif msg[0] == "finished":
+            self.result = msg[1]
+            self.logger_alive = False
+            logger.join(10)
+
+    def _tell_logger(self, msg: tuple) -> None:
+        if self.logger_alive:
+            try:
+                self.logger.conn.send(msg)
+            except OSError:
+                pass
+
+    def kill_device(self) -> None:
+        """The loop is stuck or will not stop: kill the device process."""
+        self.device.child.kill()
+
+    def close(self) -> RealtimeOutcome:
+        """Release the session (after :attr:`ended`, or to give up on it)."""
+        if self.logger_alive:
+            self.logger.kill()
+            self.logger.join()
+            self.logger_alive = False
+        self.logger.close()
+        if self._own_device:
+            if self.device_alive:
+                self.device.child.join(STOP_GRACE)
+            self.device.child.close()
+        self.ring.close()
+        return self.outcome()
+
+    def outcome(self) -> RealtimeOutcome:
+        cause = self.report.get("fault") if self.report else None
+        failure = "; ".join(f for f in (self.rt_failure, self.log_failure) if f) or None
+        return RealtimeOutcome(self.log_path, self.report, self.result, cause, failure,
+                               self.warnings)
+
     def wait(self, timeout: float | None = None) -> RealtimeOutcome:
-        """Follow the run to its end (both children gone). Ctrl-C stops the loop cleanly.
+        """Follow the session to its end (both children done; a device process of its own
+        gone). Ctrl-C stops the loop cleanly.
 
         ``timeout`` (s, default: the run's length + 30 s): then stop the loop, and kill it
         10 s later."""
         expected = self.n_ticks / self.config.loop.rate_hz
         give_up = time.monotonic() + (expected + 30.0 if timeout is None else timeout)
-        rt_report = logger_result = None
-        rt_failure = log_failure = None
-        rt, logger = self.rt, self.logger
-        rt_alive = log_alive = True  # until its pipe reads end-of-file
         stopped_at = None
-        while rt_alive or log_alive:
-            watch = ([rt.conn] if rt_alive else []) + ([logger.conn] if log_alive else [])
+        while not self.ended or (self._own_device and self.device_alive):
             try:
-                ready = wait_for(watch, 0.5)
+                ready = wait_for(self.watched(), 0.5)
             except KeyboardInterrupt:
                 self.stop()
                 continue
-            if rt.conn in ready:
-                try:
-                    msg = rt.conn.recv()
-                except EOFError:  # it has exited
-                    rt_alive = False
-                    rt.join()
-                    if rt_report is None:
-                        rt_failure = rt_failure or \
-                            f"the real-time process {describe_exit(rt.exitcode)}"
-                        self._tell_logger(("died", rt_failure), log_alive)
-                else:
-                    if msg[0] == "done":
-                        rt_report = msg[1]
-                        self._tell_logger(("finish", rt_report), log_alive)
-                    elif msg[0] == "error":
-                        rt_failure = f"the real-time process failed: {msg[1]}: {msg[2]}"
-            if logger.conn in ready:
-                try:
-                    msg = logger.conn.recv()
-                except EOFError:
-                    log_alive = False
-                    logger.join()
-                    if logger_result is None:
-                        log_failure = f"the logger process {describe_exit(logger.exitcode)}"
-                        if self.ring.control[0] == RUN:
-                            self.ring.control[0] = CONSUMER_GONE
-                else:
-                    if msg[0] == "finished":
-                        logger_result = msg[1]
+            self.serve(ready)
             now = time.monotonic()
-            if rt_alive and now > give_up:
+            if self.device_alive and now > give_up:
                 if stopped_at is None:
                     stopped_at = now
                     self.stop()
-                elif now - stopped_at > 10.0:
-                    rt.kill()
-        rt.close()
-        logger.close()
-        self.ring.close()
-        fault = rt_report["fault"] if rt_report else None
-        failure = "; ".join(f for f in (rt_failure, log_failure) if f) or None
-        return RealtimeOutcome(self.log_path, rt_report, logger_result, fault, failure,
-                               self.warnings)
-
-    def _tell_logger(self, msg: tuple, alive: bool) -> None:
-        if alive:
-            try:
-                self.logger.conn.send(msg)
-            except OSError:
-                pass
+                elif now - stopped_at > STOP_GRACE:
+                    self.kill_device()
+        return self.close()

@@ -1,4 +1,5 @@
-"""``hapticd run --realtime``: one wall hit through a :class:`RealtimeRun`."""
+"""``hapticd run --realtime``: one wall hit as one session of the device process, through
+a :class:`hapticd.realtime.supervisor.RealtimeRun` (the supervisor the daemon uses too)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from typing import Callable
 
 from hapticd.config import Config
 from hapticd.plan import RunPlan
-from hapticd.realtime.supervisor import RealtimeRun
+from hapticd.realtime.supervisor import RealtimeRun, ring_description
 from hapticd.realtime.timing import TimingSummary
 from hapticd.runs.report import RunReport
 
@@ -30,25 +31,26 @@ def run_realtime_wall_hit(config: Config, pc: bool, out_dir: str | Path,
                           on_warning: Callable[[str], None] | None = None,
                           on_start: Callable[[RealtimeRun], None] | None = None
                           ) -> RealtimeRunReport:
-    """One wall hit paced by the real-time clock, logged into ``out_dir``.
+    """One wall hit paced in real time (by the host's clock, or the board's when the
+    driver paces the loop), logged into ``out_dir``.
 
     ``on_start(run)`` is called once the loop is under way (tests use it to kill a child).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     plan = RunPlan.build(config, pc, out_dir, "realtime", stamp)
-    path = plan.log_path
-    meter = plan.meter()
-    run = RealtimeRun(config, pc, path, plan.metadata, plan.n_ticks, plan.events, meter,
-                      on_warning)
+    realtime_meta = {"ring": ring_description(config),
+                     **{f"config.{k}": v for k, v in config.flat().items()
+                        if k.startswith("realtime.")}}
+    run = RealtimeRun.from_plan(plan, on_warning=on_warning, realtime_meta=realtime_meta)
     run.start()
     if on_start is not None:
         on_start(run)
     out = run.wait()
     rt = out.rt_report
-    metrics = out.logger.metrics if out.logger and out.logger.metrics else meter.result()
+    metrics = out.logger.metrics if out.logger and out.logger.metrics else run.meter.result()
     return RealtimeRunReport(
-        pc=pc, log_path=path, metrics=metrics,
+        pc=pc, log_path=plan.log_path, metrics=metrics,
         ticks=rt["ticks"] if rt else (out.logger.timing.ticks_covered if out.logger else 0),
         wall_time=rt["wall_time"] if rt else 0.0,
         fault=out.fault or out.failure, timing=out.timing, failure=out.failure,

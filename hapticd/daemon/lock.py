@@ -1,0 +1,53 @@
+"""One daemon per device: a lock file beside the control socket, held for the daemon's life."""
+
+from __future__ import annotations
+
+import fcntl
+import os
+from pathlib import Path
+
+__all__ = ["DeviceLock", "LockError"]
+
+
+class LockError(RuntimeError):
+    """The lock cannot be taken; the message says why and what to do."""
+
+
+class DeviceLock:
+    def __init__(self, path: Path, device: str, socket_path: Path):
+        self.path = path
+        self.device = device
+        self.socket_path = socket_path
+        self._fd: int | None = None
+
+    def acquire(self) -> None:
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        except OSError as exc:
+            raise LockError(
+                f"{self.path}: cannot create the daemon's lock file: {exc.strerror} "
+                f"(run as the hapticd service, see the README, or choose a directory you "
+                f"may write with --socket PATH)") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            other = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise LockError(
+                f"device {self.device!r} is already served by hapticd (pid "
+                f"{other}, socket {self.socket_path}); stop it first (`hapticd shutdown "
+                f"--socket {self.socket_path}`)") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._fd = fd
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        try:
+            self.path.unlink()
+        except FileNotFoundError:
+            pass
+        os.close(self._fd)
+        self._fd = None

@@ -1,0 +1,132 @@
+"""A daemon session and the daemon's latched fault, as ``hapticd status`` shows them.
+
+A :class:`Session` is one :class:`hapticd.realtime.supervisor.RealtimeRun` on the daemon's
+device process, with who started it and when; :func:`session_config` turns a
+``session.start`` request into the session's config (the daemon's, with the changes a
+session may make); :class:`Latched` is the daemon's latched
+:class:`~hapticd.control.fault.Fault` with when (and in which session) it was latched.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hapticd.config import Config, ConfigError, config_from_dict, parse_override
+from hapticd.control.fault import Fault
+from hapticd.daemon.protocol import ControlError
+from hapticd.realtime.supervisor import RealtimeRun
+from hapticd.units import utc_iso
+
+__all__ = ["Session", "Latched", "SESSION_SECTIONS", "session_config", "timing_brief"]
+
+# What a session may change with --set; the rest belongs to the device and the daemon.
+SESSION_SECTIONS = ("estimator", "wall", "passivity", "protocol")
+
+
+@dataclass
+class Session:
+    id: str
+    user: str
+    run: RealtimeRun
+    started: float = field(default_factory=time.time)
+    stop_asked: float | None = None
+    seq_seen: int = 0  # ring slots published when the watchdog last looked
+    seq_time: float = field(default_factory=time.monotonic)
+
+    @property
+    def config(self) -> Config:
+        return self.run.config
+
+    @property
+    def log_path(self) -> Path:
+        return self.run.log_path
+
+    def end(self) -> str:
+        """How it ended, in a word or the fault's line."""
+        fault = self.run.report.get("fault") if self.run.report else None
+        return str(fault) if fault else ("stopped" if self.stop_asked else "completed")
+
+    def summary(self) -> dict[str, Any]:
+        return {"id": self.id, "pc": "on" if self.run.pc else "off", "log": str(self.log_path),
+                "user": self.user, "started_utc": utc_iso(int(self.started * 1e9)),
+                "elapsed_s": round(time.time() - self.started, 3),
+                "duration_s": self.config.protocol.duration,
+                "ticks_planned": self.run.n_ticks, "progress": dict(self.run.progress)}
+
+    def ended(self) -> dict[str, Any]:
+        """The ``last_session`` record once it is over."""
+        run = self.run
+        out = run.outcome()
+        ended = {**self.summary(), "end": str(out.cause) if out.cause else out.failure or
+                 ("stopped" if self.stop_asked else "completed")}
+        result = out.logger
+        if result is not None:
+            ended["samples"] = result.samples
+            ended["timing"] = timing_brief(result.timing)
+            if result.metrics is not None:
+                ended["metrics"] = {k: v for k, v in result.metrics.as_strings().items()}
+        if out.failure:
+            ended["failure"] = out.failure
+        return ended
+
+
+@dataclass(frozen=True)
+class Latched:
+    """The daemon's latched fault: the Fault as found, when, and in which session."""
+
+    fault: Fault
+    time_utc: str
+    session: str | None = None
+
+    @property
+    def message(self) -> str:
+        return self.fault.message
+
+    def as_dict(self) -> dict[str, Any]:
+        out = {**self.fault.as_dict(), "time_utc": self.time_utc}
+        if self.session is not None:
+            out["session"] = self.session
+        return out
+
+
+def session_config(daemon_config: Config, args: dict) -> Config:
+    """The daemon's config with the session's changes, validated like the YAML."""
+    overrides = list(args.get("set") or [])
+    if not all(isinstance(o, str) for o in overrides):
+        raise ControlError("bad_request", "'set' must be a list of SECTION.KEY=VALUE")
+    for text in overrides:
+        try:
+            path, _ = parse_override(text)
+        except ConfigError as exc:
+            raise ControlError("invalid_config", str(exc)) from None
+        if path[0] not in SESSION_SECTIONS:
+            raise ControlError("invalid_config", (
+                f"--set {text}: a session may change {', '.join(SESSION_SECTIONS)}; "
+                f"'{path[0]}' is the device's and the daemon's (restart `hapticd serve` "
+                f"with a changed config to change it)"))
+    if args.get("pc") is not None:
+        if args["pc"] not in ("on", "off"):
+            raise ControlError("bad_request", f"pc must be 'on' or 'off', got {args['pc']!r}")
+        overrides.append(f"passivity.enabled={'true' if args['pc'] == 'on' else 'false'}")
+    if args.get("duration") is not None:
+        overrides.append(f"protocol.duration={args['duration']!r}")
+    if args.get("protocol") is not None:
+        kind = str(args["protocol"]).replace("-", "_")
+        overrides.append(f"protocol.kind={kind}")
+    try:
+        return config_from_dict(daemon_config.to_dict(),
+                                f"session (on {daemon_config.source})", overrides)
+    except ConfigError as exc:
+        raise ControlError("invalid_config", str(exc)) from None
+
+
+def timing_brief(t: Any) -> dict[str, Any]:
+    if t is None:
+        return {}
+    return {"ticks_run": t.ticks_run, "late": t.late_ticks, "missed": t.missed_periods,
+            "dropped": t.dropped, "lateness_p50_ns": t.lateness_p50,
+            "lateness_p99_ns": t.lateness_p99, "lateness_p999_ns": t.lateness_p999,
+            "lateness_max_ns": t.lateness_max, "compute_p50_ns": t.compute_p50}
