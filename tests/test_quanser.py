@@ -318,3 +318,60 @@ def test_the_bundled_config_is_the_papers_hardware():
     assert (config.estimator.alpha, config.estimator.lam) == (13000.0, 50.0)
     assert config.device.counts_per_m == 1e6
     assert config.device.current_limit * config.device.force_per_amp == 4.0
+
+
+def test_a_realtime_run_with_board_pacing_is_paced_by_the_board_alone(cli, tmp_path):
+    """`run --realtime` with `pacing: board` against a fake board whose clock is real
+    (CLOCK_MONOTONIC) and whose task read really blocks until each sample: the loop never
+    sleeps to host deadlines (each read is called right after the tick before it and
+    waits for the board), and each tick's lateness is the time from the board's sample to
+    the read's return, exactly as the board saw it; a stall is caught up from the task's
+    buffer, tick by tick, with no period missed."""
+    import json
+    import os
+
+    from hapticd.control.record import LATE
+    from hapticd.logs.reader import read_log
+
+    rate, n, stall_tick, stall = 1000, 600, 300, 0.005
+    trace = tmp_path / "trace.json"
+    env = {"PYTHONPATH": os.pathsep.join(p for p in (str(FAKE), os.environ.get("PYTHONPATH"))
+                                         if p),
+           "HAPTICD_FAKE_HIL": json.dumps([{"board": "q4", "identifier": "0", "realtime": True,
+                                            "stalls": {str(stall_tick): stall},
+                                            "trace_path": str(trace)}])}
+    p = cli("run", str(bundled_config("quanser-q4")), "--realtime", "--pc", "on",
+            "--duration", str(n / rate), "--out", str(tmp_path / "logs"),
+            "--set", f"loop.rate_hz={rate}", "--set", "realtime.overrun_lateness_ms=0",
+            "--set", "realtime.overrun_late_ticks=0",
+            # above other real-time tests that may share this CPU at the default priority
+            "--set", "realtime.priority=80", env=env)
+    assert p.returncode == 0, p.stdout + p.stderr
+    (path,) = (tmp_path / "logs").glob("*.mcap")
+    log = read_log(path)
+    assert log.metadata["hapticd.realtime"]["wait"].startswith("board")
+    timing = log.metadata["hapticd.realtime.timing"]
+    assert timing["missed_periods"] == "0" and timing["ticks_run"] == str(n)
+    np.testing.assert_array_equal(log["tick"], np.arange(n))  # every tick, none skipped
+
+    reads = np.array(json.loads(trace.read_text()), dtype=np.int64)  # k, sample, call, return
+    assert len(reads) == n and np.array_equal(reads[:, 0], np.arange(n))
+    period = 1_000_000
+    # No host deadline sleep: the next read is called as soon as the tick before it is done
+    # (its compute time), and it is the board's read that waits for the rest of the period.
+    gap = reads[1:, 2] - reads[:-1, 3]
+    blocked = reads[:, 3] - reads[:, 2]
+    assert np.median(gap) < 0.25 * period, np.median(gap)
+    assert np.median(blocked) > 0.5 * period, np.median(blocked)
+    # Lateness against the board's samples: the board's sample-to-return time, less the
+    # smallest seen so far (the read's own latency), as the loop logged it.
+    on_board = reads[:, 3] - reads[:, 1]
+    expected = on_board - np.minimum.accumulate(on_board)
+    assert np.all(np.abs(log["lateness_ns"] - expected) < 200_000), \
+        np.abs(log["lateness_ns"] - expected).max()
+    late = log["lateness_ns"][stall_tick]
+    assert late > stall * 1e9 - 1.5 * period and log["flags"][stall_tick] & LATE
+    # the ticks after the stall read the buffered samples back to back: each one period
+    # less late, until the loop is back on the board's clock
+    after = log["lateness_ns"][stall_tick:stall_tick + 3]
+    assert np.all(np.diff(after) < -0.8 * period), after

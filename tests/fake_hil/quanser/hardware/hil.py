@@ -7,6 +7,17 @@ where the real one would silently misread: every buffer must be of the C type th
 passes to ``ffi.from_buffer`` (channels ``t_uint32[]``, encoder counts ``t_int32[]``,
 voltages ``t_double[]``), long enough, and writable where the board writes into it.
 
+Real time (``realtime = True`` on a board): the board's clock is CLOCK_MONOTONIC (from
+when the board was installed) instead of a number the calls move on, and
+``task_read_encoder`` really blocks, as the SDK's does, until the board takes the sample,
+then returns at once; a read that comes after its sample returns at once with the
+buffered one. Such a board keeps a ``trace`` of every task read: (sample index, the
+sample's instant, when the read was called, when it returned), ns on CLOCK_MONOTONIC;
+``stalls`` (sample index -> s) makes the caller late, as if descheduled before that read.
+A board is installed in a fresh process (a device process started by a test) from the
+environment variable ``HAPTICD_FAKE_HIL``: a JSON list of {board, identifier, realtime,
+stalls, trace_path}; the trace is written to ``trace_path`` (JSON) when the card closes.
+
 Test hooks, not part of the SDK: :func:`install_board`, :data:`BOARDS`, and on a
 :class:`FakeBoard` ``advance(dt)`` (time passes without a read: a stalled process),
 ``fail`` (method name -> error code that method raises), ``plant`` (an object with
@@ -19,6 +30,9 @@ hapticd only ever shows ``get_error_message()``).
 
 from __future__ import annotations
 
+import json
+import os
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -114,6 +128,11 @@ class FakeBoard:
         self.tasks: list[_Task] = []
         self.opened = 0
         self.plant: Any = None
+        self.realtime = False  # the board's clock is CLOCK_MONOTONIC (see the module)
+        self.origin_ns = time.monotonic_ns()
+        self.stalls: dict[int, float] = {}
+        self.trace: list[tuple[int, int, int, int]] = []
+        self.trace_path: str | None = None
         self.fail: dict[str, int] = {}  # HIL method name -> error code it raises from now
 
     def check(self, method: str) -> None:
@@ -146,6 +165,20 @@ class FakeBoard:
                 self.counts[channel] = _wrap32(counts)
         return [self.counts[c] for c in channels]
 
+    def sync(self) -> None:
+        """A real-time board: its clock has moved on to now."""
+        if self.realtime:
+            self._set_time(max(self.time, (time.monotonic_ns() - self.origin_ns) * 1e-9))
+
+    def wait_until(self, t: float) -> None:
+        """A real-time board: block until its clock reads ``t`` (s)."""
+        while True:
+            left = t - (time.monotonic_ns() - self.origin_ns) * 1e-9
+            if left <= 0:
+                break
+            time.sleep(left)
+        self.sync()
+
     def clock_limit(self, clock: int) -> float | None:
         fast = "update_rate=fast" in self.options.replace(" ", "")
         if fast and clock in self.model.fast_clocks:
@@ -161,6 +194,14 @@ def install_board(card_type: str = "q4", identifier: str = "0") -> FakeBoard:
     board = FakeBoard(card_type, identifier, MODELS[card_type])
     BOARDS[(card_type, identifier)] = board
     return board
+
+
+def _install_from_env() -> None:
+    for spec in json.loads(os.environ.get("HAPTICD_FAKE_HIL") or "[]"):
+        board = install_board(spec.get("board", "q4"), spec.get("identifier", "0"))
+        board.realtime = bool(spec.get("realtime", False))
+        board.stalls = {int(k): float(v) for k, v in (spec.get("stalls") or {}).items()}
+        board.trace_path = spec.get("trace_path")
 
 
 def _wrap32(n: int) -> int:
@@ -200,6 +241,9 @@ class HIL:
     def close(self):
         if self._card is None:
             return
+        if self._card.trace_path:
+            with open(self._card.trace_path, "w") as f:
+                json.dump(self._card.trace, f)
         self._card.opened -= 1
         for task in list(self._card.tasks):
             task.running = False
@@ -295,6 +339,7 @@ class HIL:
 
     def task_start(self, task, clock, frequency, num_samples):
         t = self._task(task)
+        t.board.sync()
         limit = t.board.clock_limit(clock)
         if limit is None:
             raise HILError(QERR_INVALID_CLOCK)
@@ -323,6 +368,11 @@ class HIL:
         view = _buffer(buffer, "t_int32[]", num_samples * len(t.channels), writable=True)
         if not t.running:
             return 0
+        called = time.monotonic_ns()
+        stall = board.stalls.get(t.read)
+        if stall:  # the caller was descheduled just before this read
+            time.sleep(stall)
+        board.sync()
         period = 1.0 / t.frequency
         behind = int((board.time - t.t0) / period + 1e-9) + 1 - t.read
         if behind > t.samples_in_buffer:
@@ -330,7 +380,9 @@ class HIL:
         k = 0
         for _ in range(num_samples):
             sample_time = t.t0 + t.read * period
-            if sample_time > board.time:
+            if board.realtime:
+                board.wait_until(sample_time)  # blocks until the board takes it
+            elif sample_time > board.time:
                 board._set_time(sample_time)  # wait for the board's clock
             saved = board.time
             board.time = sample_time
@@ -339,6 +391,9 @@ class HIL:
             for value in values:
                 view[k] = value
                 k += 1
+            if board.realtime:
+                board.trace.append((t.read, board.origin_ns + round(sample_time * 1e9),
+                                    called, time.monotonic_ns()))
             t.read += 1
         return num_samples
 
@@ -353,6 +408,7 @@ class HIL:
 
     def watchdog_start(self, timeout):
         board = self._board()
+        board.sync()
         if timeout <= 0:
             raise HILError(QERR_OUT_OF_RANGE)
         board.watchdog_timeout = float(timeout)
@@ -365,6 +421,7 @@ class HIL:
     def watchdog_reload(self):
         board = self._board()
         board.check("watchdog_reload")
+        board.sync()
         board._set_time(board.time)
         if board.watchdog_expired:
             return False
@@ -379,3 +436,6 @@ class HIL:
 
     def watchdog_clear(self):
         self._board().watchdog_expired = False
+
+
+_install_from_env()
