@@ -194,11 +194,17 @@ def test_a_fault_zeroes_the_current_in_one_tick_latches_and_clears(served, injec
         assert int(log["tick"][-2]) < 2000 <= fault_tick
     (event,) = [e for e in log.events if e["kind"] == "fault"]
     assert event["tick"] == fault_tick
+    # one Fault value: the log's fault event, the daemon's latched state and the
+    # session's end all say the same reason, message and tick
+    f = s["fault"]
+    assert f["tick"] == fault_tick and f["kind"] in ("SafetyFault", "DriverFault", "Overrun")
+    assert event["message"] == f"safe state at tick {fault_tick}: {f['kind']}: {f['message']}"
+    assert s["last_session"]["end"] == f"{f['kind']}: {f['message']}"
     # latched: no session until cleared
     p = d.cli("session", "start")
     assert p.returncode == 1 and "a fault is latched" in p.stderr
     p = d.cli("status")
-    assert f"fault        {reason}:" in p.stdout
+    assert f"fault        {reason}:" in p.stdout and f"tick {fault_tick}" in p.stdout
     p = d.cli("fault", "clear")
     assert p.returncode == 0 and "cleared:" in p.stdout
     assert d.status()["state"] == "idle"

@@ -7,7 +7,9 @@ import time
 import numpy as np
 import pytest
 
+from hapticd.config import load_config
 from hapticd.drivers.sim import SimDriver
+from hapticd.realtime.clock import BoardClock
 from hapticd.control.controller import WallHitController
 from hapticd.realtime.loop import (CONSUMER_GONE, STOP, BatchSink, Overrun, RealtimeClock, TickFault,
                           run_loop)
@@ -234,3 +236,64 @@ def test_on_the_real_clock_a_stall_skips_periods_instead_of_bursting(sim_config)
     assert clk.missed >= 49 and result.ticks == 400
     # the plant followed the wall clock across the gap: it was read at the tick's deadline
     assert np.all(np.diff(rec["t_ns"]) == np.diff(rec["tick"]) * 100_000)
+
+
+class FakeBoard:
+    """A board-paced read on fake time: sample k is taken at ``s0 + k × P``; a read
+    blocks until its sample (time jumps there) plus a fixed read latency, or returns at
+    once if called after it; ``stalls[k] = ns`` delays the call of read k."""
+
+    def __init__(self, s0=5_000_000, latency=7_000):
+        self.t = 0
+        self.s0, self.latency = s0, latency
+        self.k = 0
+        self.stalls = {}
+
+    def now(self):
+        return self.t
+
+    def read(self, t_ns):
+        self.t += 10_000 + self.stalls.get(self.k, 0)  # the tick's compute, a stall
+        self.t = max(self.t, self.s0 + self.k * P + self.latency)  # blocks for the sample
+        self.k += 1
+        return 0
+
+
+def test_the_board_clock_never_waits_and_measures_lateness_from_the_boards_samples():
+    board = FakeBoard()
+    board.stalls = {50: 350_000}  # the call of read 50 comes 350 µs late
+    clock = BoardClock(1e9 / P, now=board.now)
+    read = clock.pace(board.read)
+    lateness, flags = [], []
+    for k in clock.ticks(100):
+        read(k * P)
+        lateness.append(clock.lateness_ns)
+        flags.append(clock.flags)
+    assert board.k == 100 and clock.ticks_run == 100 and clock.missed == 0
+    assert lateness[:50] == [0] * 50  # on the board's clock: the read latency is the floor
+    # sample 50 read 260 µs after the board took it (the stall, less the 90 µs the read
+    # would have waited anyway); the buffered ones after it back to back, one compute
+    # time each, until caught up
+    assert lateness[50] == 350_000 + 10_000 - P and flags[50] == LATE
+    assert lateness[51] == lateness[50] + 10_000 - P
+    assert lateness[55:] == [0] * 45 and clock.late == 2
+    assert clock.max_lateness_ns == lateness[50]
+
+
+def test_the_board_clocks_overrun_policy_ends_the_run_at_the_late_tick():
+    config_rate = 1e9 / P
+    board = FakeBoard()
+    board.stalls = {30: 3_000_000}
+    clock = BoardClock(config_rate, overrun_ns=2_000_000, now=board.now)
+    config = load_config(None, ["loop.rate_hz=10000"])
+    plant = SimDriver(config.device, SimDriver.Params(), config_rate)
+    plant.open()
+    plant.enable()
+    plant.read = board.read  # the board's blocking read, the sim's write
+    records = []
+    result = run_loop(plant, WallHitController(config, True), Safety.for_config(config),
+                      clock, BatchSink(10, [lambda r: records.append(r.copy())]), 100)
+    assert result.cause.reason == "overrun" and result.fault_tick == 30
+    assert result.fault.startswith("Overrun: tick 30 read its sample 2.9")
+    recs = np.concatenate(records)
+    assert recs["flags"][-1] & FAULT and recs["current"][-1] == 0.0 and len(recs) == 31

@@ -206,7 +206,8 @@ def format_status(r: dict) -> str:
                          f"{_ns(t['lateness_p99_ns'])}, max {_ns(t['lateness_max_ns'])}; "
                          f"{t['late']} late, {t['missed']} missed, {t['dropped']} dropped")
     f = r.get("fault")
-    lines.append(f"fault        {f['reason']}: {f['message']} ({f['time_utc']})" if f
+    at = f"tick {f['tick']}, " if f and f.get("tick") is not None else ""
+    lines.append(f"fault        {f['reason']}: {f['message']} ({at}{f['time_utc']})" if f
                  else "fault        none")
     return "\n".join(lines)
 
