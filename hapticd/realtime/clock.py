@@ -74,7 +74,35 @@ STOP_REASONS = {CONSUMER_GONE: "the logger process died: samples can no longer b
                 ESTOP: "e-stop"}
 
 
-class RealtimeClock:
+class _Policed:
+    """What a real-time clock keeps, whoever paces: the LATE threshold, the overrun
+    policy, the control word, and the counters of the run's timing summary."""
+
+    def __init__(self, rate_hz: float, late_ns: int | None, overrun_ns: int,
+                 overrun_ticks: int, control: memoryview | None, now: Callable[[], int],
+                 start_ns: int | None):
+        self.period_ns = _period_ns(rate_hz)
+        self.late_ns = self.period_ns if late_ns is None else int(late_ns)
+        self.overrun_ns = int(overrun_ns)
+        self.overrun_ticks = int(overrun_ticks)
+        self.control = control
+        self._now = now
+        self.start_ns = start_ns  # tick 0's deadline (None: see ticks())
+        self.lateness_ns = 0
+        self.flags = 0
+        self.ticks_run = self.late = self.missed = 0
+        self.max_lateness_ns = 0
+        self.max_late_run = 0
+        self.end_tick = 0
+
+
+def _stopped(code: int, tick: int, lateness: int) -> TickFault:
+    """The fault a control word other than RUN and STOP ends the run with."""
+    return TickFault(STOP_REASONS.get(code, f"stopped with control code {code}"), tick,
+                     lateness, code)
+
+
+class RealtimeClock(_Policed):
     """Hands out ticks at absolute CLOCK_MONOTONIC deadlines ``start_ns + tick × period``.
 
     Waiting (``wait``): ``hybrid`` calls ``sleep_until(deadline - guard_ns)`` and then
@@ -105,22 +133,11 @@ class RealtimeClock:
             raise ValueError(f"wait {wait!r}: allowed are hybrid, sleep, spin")
         if wait != "spin" and sleep_until is None:
             raise ValueError(f"wait {wait!r} needs a sleep_until function")
-        self.period_ns = _period_ns(rate_hz)
+        # start_ns None: tick 0 is one period after ticks() starts
+        super().__init__(rate_hz, late_ns, overrun_ns, overrun_ticks, control, now, start_ns)
         self.wait = wait
         self.guard_ns = int(guard_ns) if wait == "hybrid" else 0
         self._sleep_until = sleep_until if wait != "spin" else None
-        self.late_ns = self.period_ns if late_ns is None else int(late_ns)
-        self.overrun_ns = int(overrun_ns)
-        self.overrun_ticks = int(overrun_ticks)
-        self.control = control
-        self._now = now
-        self.start_ns = start_ns  # tick 0's deadline; None: one period after ticks() starts
-        self.lateness_ns = 0
-        self.flags = 0
-        self.ticks_run = self.late = self.missed = 0
-        self.max_lateness_ns = 0
-        self.max_late_run = 0
-        self.end_tick = 0
 
     def ticks(self, n_ticks: int) -> Iterable[int]:
         period, guard, now, sleep_until = self.period_ns, self.guard_ns, self._now, self._sleep_until
@@ -154,8 +171,7 @@ class RealtimeClock:
                     code = control[0]
                     if code == STOP:
                         return
-                    raise TickFault(STOP_REASONS.get(code, f"stopped with control code {code}"),
-                                    k, lateness, code)
+                    raise _stopped(code, k, lateness)
                 if lateness > self.max_lateness_ns:
                     self.max_lateness_ns = lateness
                 if lateness >= late_ns:
@@ -196,7 +212,7 @@ class RealtimeClock:
             self.end_tick = min(k, n_ticks)
 
 
-class BoardClock:
+class BoardClock(_Policed):
     """Ticks paced by the device's own clock: for a driver whose ``read`` blocks until
     the board takes the next sample (``Driver.paces_loop``; a Quanser HIL encoder reader
     task). It never waits itself; :meth:`pace` wraps the driver's ``read`` and times it.
@@ -220,19 +236,8 @@ class BoardClock:
     def __init__(self, rate_hz: float, *, late_ns: int | None = None, overrun_ns: int = 0,
                  overrun_ticks: int = 0, control: memoryview | None = None,
                  now: Callable[[], int] = time.monotonic_ns, start_ns: int | None = None):
-        self.period_ns = _period_ns(rate_hz)
-        self.late_ns = self.period_ns if late_ns is None else int(late_ns)
-        self.overrun_ns = int(overrun_ns)
-        self.overrun_ticks = int(overrun_ticks)
-        self.control = control
-        self._now = now
-        self.start_ns = start_ns  # when the run began (the supervisor's tick 0)
-        self.lateness_ns = 0
-        self.flags = 0
-        self.ticks_run = self.late = self.missed = 0
-        self.max_lateness_ns = 0
-        self.max_late_run = 0
-        self.end_tick = 0
+        # start_ns: when the run began (the supervisor's tick 0); None: when ticks() starts
+        super().__init__(rate_hz, late_ns, overrun_ns, overrun_ticks, control, now, start_ns)
         self._tick = 0
         self._run = 0
         self._base: int | None = None  # min over ticks of (read's return − k × period)
@@ -288,8 +293,7 @@ class BoardClock:
                     code = control[0]
                     if code == STOP:
                         return
-                    raise TickFault(STOP_REASONS.get(code, f"stopped with control code {code}"),
-                                    k, 0, code)
+                    raise _stopped(code, k, 0)
                 self._tick = k
                 self.ticks_run += 1
                 yield k
