@@ -202,7 +202,7 @@ class Daemon(Requests):
             if self.device.conn in ready:
                 try:
                     self.device.conn.recv()
-                except EOFError:
+                except (EOFError, ConnectionResetError):
                     self.device.child.join(5)
                     self._device_died()
 

@@ -105,7 +105,7 @@ class DeviceProcess:
                                   f"{timeout:g} s ({doing or kinds[0]})")
             try:
                 msg = self.child.conn.recv()
-            except EOFError:
+            except (EOFError, ConnectionResetError):
                 self.child.join(5)
                 raise EngineError(f"the real-time process {describe_exit(self.child.exitcode)}"
                                   f" ({doing or kinds[0]})") from None

@@ -258,7 +258,7 @@ class RealtimeRun:
         if self.device_alive and device.conn in ready:
             try:
                 msg = device.conn.recv()
-            except EOFError:
+            except (EOFError, ConnectionResetError):  # reset: it exited with words unread
                 self._device_gone()
             else:
                 self._on_device(msg)
@@ -290,7 +290,7 @@ class RealtimeRun:
         logger = self.logger
         try:
             msg = logger.conn.recv()
-        except EOFError:
+        except (EOFError, ConnectionResetError):
             self.logger_alive = False
             logger.join(5)
             if self.result is None:
