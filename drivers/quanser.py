@@ -20,7 +20,11 @@ SDK (not on PyPI) and is imported only when the driver opens.
   reload that finds it expired is a fault.
 * **Pacing.** ``pacing: board``: a one-sample encoder reader task on hardware clock
   ``clock`` at the loop rate; ``read`` returns the next sample, blocking until the board
-  takes it, so the board's clock paces the loop (``paces_loop``). ``pacing: host``:
+  takes it, so the board's clock paces the loop (``paces_loop``: the real-time loop then
+  runs on a :class:`hapticd.realtime.clock.BoardClock`, which never sleeps to a host
+  deadline and times each tick from the board's sample to this read's return; a read
+  that comes late gets the buffered sample at once, up to the task's 10 ms of backlog,
+  beyond which the task overflows: a fault). ``pacing: host``:
   immediate reads; the loop's clock paces. The rate is checked against what the board
   supports (the Q8-USB's clock: 1 kHz, 8 kHz with ``card_options: "update_rate=fast;"``).
 * Errors are ``HILError``; in ``read``/``write`` they become
