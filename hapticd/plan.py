@@ -23,7 +23,8 @@ from hapticd.control.metrics import WallHitMeter
 from hapticd.control.protocol import settle_position
 from hapticd.units import utc_iso
 
-__all__ = ["RunPlan", "tick_count", "period_ns", "log_name", "config_settle_position"]
+__all__ = ["RunPlan", "tick_count", "period_ns", "log_name", "config_settle_position",
+           "record_start"]
 
 _CLOCKS = {"offline": "virtual", "realtime": "CLOCK_MONOTONIC", "daemon": "CLOCK_MONOTONIC"}
 
@@ -119,5 +120,12 @@ class RunPlan:
 
     def started(self, wall_start_ns: int) -> None:
         """Record in the metadata when tick 0 really was (epoch ns)."""
-        self.metadata["hapticd"].update(start_ns=wall_start_ns,
-                                        start_utc=utc_iso(wall_start_ns))
+        record_start(self.metadata, wall_start_ns)
+
+
+def record_start(metadata: dict[str, dict[str, Any]], wall_start_ns: int) -> None:
+    """Record in a run's metadata (its ``hapticd`` record, if it has one) when tick 0
+    really was (epoch ns)."""
+    if "hapticd" in metadata:
+        metadata["hapticd"] = dict(metadata["hapticd"], start_ns=wall_start_ns,
+                                   start_utc=utc_iso(wall_start_ns))

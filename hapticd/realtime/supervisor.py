@@ -37,7 +37,7 @@ from typing import Any, Callable
 from hapticd.config import Config
 from hapticd.control.fault import Fault
 from hapticd.drivers.base import DriverError
-from hapticd.plan import RunPlan, period_ns
+from hapticd.plan import RunPlan, period_ns, record_start
 from hapticd.realtime.child import Child, describe_exit
 from hapticd.realtime.clock import CONSUMER_GONE, ESTOP, RUN, STOP
 from hapticd.realtime.device import SessionJob
@@ -48,7 +48,6 @@ from hapticd.realtime.logger import LoggerJob, LoggerResult
 from hapticd.realtime.ring import Ring, ring_geometry
 from hapticd.realtime.setup import plan_cpus
 from hapticd.realtime.timing import TimingSummary
-from hapticd.units import utc_iso
 
 __all__ = ["RealtimeRun", "RealtimeOutcome",  # and, from device_link, for its users:
            "DeviceProcess", "EngineError", "DeviceStartError", "SessionRefused",
@@ -182,9 +181,7 @@ class RealtimeRun:
         self.metadata["hapticd.realtime"] = {**setup, "wait": wait, **self.realtime_meta}
         self.start_ns = time.monotonic_ns() + START_LEAD_NS
         wall_start = time.time_ns() + START_LEAD_NS
-        if "hapticd" in self.metadata:  # the run's own record: when tick 0 really was
-            self.metadata["hapticd"] = dict(self.metadata["hapticd"], start_ns=wall_start,
-                                            start_utc=utc_iso(wall_start))
+        record_start(self.metadata, wall_start)  # when tick 0 really was
         events = [("warning", "realtime", w) for w in self.warnings] + self.events
         self.logger.conn.send(("start", self.metadata, wall_start, events, setup))
         device.send(("go", self.start_ns))
