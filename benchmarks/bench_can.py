@@ -6,8 +6,12 @@
   python-can's virtual bus, median and p99, timed apart from the simulated drive that
   answers in the same process (its cost is printed too, but a real drive is another
   machine);
+* the bus traffic per cycle as recorded on the bus by a third node during the run (every
+  frame, heartbeats included, in worst-case bit times), beside what ``check_rate``
+  assumes;
 * the worst-case bus load of the cycle at 1 Mbit/s, classical and FD (5 Mbit/s data),
-  for a few loop rates, and the highest rate each fits at 50 %.
+  for a few loop rates, with both 100 ms heartbeats, and the highest rate
+  ``check_rate`` permits at the default 50 % limit.
 """
 
 from __future__ import annotations
@@ -15,6 +19,8 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+
+import can
 
 from hapticd.drivers import cia402 as co
 from hapticd.drivers.can402 import Can402Driver
@@ -37,6 +43,7 @@ def main() -> None:
     drv = CanSimDriver(cfg.device, cfg.driver.params, cfg.loop.rate_hz)
     drv.open()
     drv.enable()
+    spy = can.Bus(interface="virtual", channel="bench-can")
     reads, writes, polls = [], [], []
     clock = time.perf_counter_ns
     for k in range(args.ticks):
@@ -50,16 +57,26 @@ def main() -> None:
         reads.append(t1 - t0)
         writes.append(t2 - t1)
         polls.append(t3 - t2)
+    recorded = []
+    while (msg := spy.recv(0.0)) is not None:
+        recorded.append(co.frame_bits(len(msg.data)))
+    spy.shutdown()
     drv.close()
     print(f"CAN driver on python-can's virtual bus, {args.ticks} ticks")
     print(f"  read  (recv until empty: 1 TPDO)  {q(reads)}")
     print(f"  write (RPDO + SYNC)               {q(writes)}")
     print(f"  simulated drive, per SYNC          {q(polls)}")
+    print(f"  recorded on the bus: {sum(recorded) / args.ticks:.1f} bits/cycle at worst "
+          f"with stuffing, all frames ({len(recorded) / args.ticks:.3f} frames/cycle); "
+          f"check_rate counts {drv.bus_load(drv.params).bits_per_cycle:.0f} + heartbeats")
     for fd, label in ((False, "classical CAN, 1 Mbit/s"), (True, "CAN FD, 1/5 Mbit/s")):
-        load = co.cycle_load(1_000_000, fd=fd, data_bitrate=5_000_000)
+        params = Can402Driver.Params(fd=fd, data_bitrate=5_000_000 if fd else 0)
+        load = Can402Driver.bus_load(params)
         rates = ", ".join(f"{r} Hz {load.load(r):.0%}" for r in (500, 1000, 2000, 10000))
+        why = Can402Driver.check_rate(params, 10000) or ""
+        best = why.rsplit("highest rate that fits is ", 1)[-1]
         print(f"{label}: {load.bits_per_cycle:.0f} bits/cycle; {rates}; "
-              f"fits at 50 %: {load.max_rate(0.5):.0f} Hz")
+              f"highest permitted at 50 %: {best}")
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ other. Nothing here touches a bus.
 * **COB-IDs** of the predefined connection set: NMT 0x000, SYNC 0x080, EMCY 0x080+node,
   TPDO1 0x180+node, RPDO1 0x200+node, SDO 0x580+node (server → client) and 0x600+node
   (client → server), heartbeat 0x700+node.
-* **SDO**: expedited transfers only (≤ 4 bytes), which is all the set-up needs.
+* **SDO**: abort codes (the client is :mod:`hapticd.drivers.can_sdo`).
 * **CiA 402**: controlword commands, statusword → state, the objects used.
 * **Bus load**: frame lengths in bits, worst case with bit stuffing, classical CAN and
   CAN FD, and the load of one control cycle.
@@ -24,8 +24,8 @@ __all__ = [
     "NMT", "SYNC_ID", "emcy_id", "tpdo_id", "rpdo_id", "sdo_tx_id", "sdo_rx_id",
     "heartbeat_id", "NMT_START", "NMT_STOP", "NMT_PRE_OPERATIONAL", "NMT_RESET_NODE",
     "NMT_RESET_COMMUNICATION", "HB_BOOTUP", "HB_STOPPED", "HB_OPERATIONAL",
-    "HB_PRE_OPERATIONAL", "NMT_STATE_NAMES", "SdoAbort", "sdo_download", "sdo_upload",
-    "parse_sdo_response", "ABORT_TEXT", "CW", "state_of", "STATES", "SW_FAULT",
+    "HB_PRE_OPERATIONAL", "NMT_STATE_NAMES", "SdoAbort", "ABORT_TEXT", "CW", "state_of",
+    "STATES", "SW_FAULT", "SW_FOLLOWING", "EMCY_WARNINGS",
     "OD", "map_entry", "PDO_INVALID", "PDO_NO_RTR", "EMCY", "emcy_text",
     "frame_bits", "CycleLoad", "cycle_load", "DEVICE_PROFILE_402",
 ]
@@ -78,9 +78,7 @@ HB_PRE_OPERATIONAL = 0x7F
 NMT_STATE_NAMES = {HB_BOOTUP: "BOOT-UP", HB_STOPPED: "STOPPED",
                    HB_OPERATIONAL: "OPERATIONAL", HB_PRE_OPERATIONAL: "PRE-OPERATIONAL"}
 
-# -- SDO (expedited) ---------------------------------------------------------------------
-_SDO = struct.Struct("<BHB4s")  # command, index, subindex, data
-
+# -- SDO ----------------------------------------------------------------------------------
 # Abort codes (CiA 301 table 22) the two sides use.
 ABORT_TEXT = {
     0x05030000: "toggle bit not alternated",
@@ -110,41 +108,6 @@ class SdoAbort(Exception):
         super().__init__(f"{self.reason} on 0x{index:04X}:{subindex:02X}")
 
 
-def sdo_download(index: int, subindex: int, data: bytes) -> bytes:
-    """Expedited download request (client writes 1-4 bytes)."""
-    n = len(data)
-    if not 1 <= n <= 4:
-        raise ValueError(f"expedited SDO carries 1-4 bytes, got {n}")
-    command = 0x23 | ((4 - n) << 2)  # ccs=1, e=1, s=1, n = unused bytes
-    return _SDO.pack(command, index, subindex, data.ljust(4, b"\0"))
-
-
-def sdo_upload(index: int, subindex: int) -> bytes:
-    """Upload request (client reads)."""
-    return _SDO.pack(0x40, index, subindex, b"\0\0\0\0")
-
-
-def parse_sdo_response(data: bytes) -> tuple[str, int, int, bytes | int]:
-    """An SDO server response: ("download", i, s, b"") after a write, ("upload", i, s,
-    data) with the expedited bytes after a read, ("abort", i, s, code); ValueError for
-    anything else (segmented transfers are not used here)."""
-    if len(data) != 8:
-        raise ValueError(f"SDO response must be 8 bytes, got {len(data)}")
-    command, index, subindex, payload = _SDO.unpack(data)
-    scs = command >> 5
-    if scs == 3:
-        return "download", index, subindex, b""
-    if scs == 4:
-        return "abort", index, subindex, int.from_bytes(payload, "little")
-    if scs == 2:
-        if not command & 0x02:
-            raise ValueError(f"segmented SDO upload of 0x{index:04X}:{subindex:02X} "
-                             f"is not supported (objects read here are <= 4 bytes)")
-        n = 4 - ((command >> 2) & 0x3) if command & 0x01 else 4
-        return "upload", index, subindex, payload[:n]
-    raise ValueError(f"unexpected SDO server command 0x{command:02X}")
-
-
 # -- CiA 402 -----------------------------------------------------------------------------
 DEVICE_PROFILE_402 = 402  # low 16 bits of 0x1000 device type
 
@@ -156,12 +119,14 @@ class OD:
     ERROR_REGISTER = 0x1001
     COB_ID_SYNC = 0x1005
     CYCLE_PERIOD = 0x1006  # µs
+    CONSUMER_HEARTBEAT = 0x1016  # sub n: node-id << 16 | ms
     PRODUCER_HEARTBEAT = 0x1017  # ms
     IDENTITY = 0x1018
     RPDO1_COMM = 0x1400
     RPDO1_MAP = 0x1600
     TPDO1_COMM = 0x1800
     TPDO1_MAP = 0x1A00
+    ABORT_CONNECTION = 0x6007  # i16: what the drive does when the master is lost
     ERROR_CODE = 0x603F
     CONTROLWORD = 0x6040  # u16
     STATUSWORD = 0x6041  # u16
@@ -173,6 +138,7 @@ class OD:
     TORQUE_ACTUAL = 0x6077  # i16, per thousand of rated torque
     RATED_CURRENT = 0x6075  # u32, mA
     RATED_TORQUE = 0x6076  # u32, mN·m
+    SUPPORTED_MODES = 0x6502  # u32, bit n-1 per mode n (bit 9: CST)
 
 
 MODE_CST = 10  # cyclic synchronous torque
@@ -198,6 +164,8 @@ class CW:
 
 
 SW_FAULT = 0x0008  # statusword bit 3
+#: Statusword bit 12 in the cyclic synchronous modes: the drive follows the command value.
+SW_FOLLOWING = 0x1000
 
 # Statusword masks and values per state (CiA 402).
 STATES: tuple[tuple[str, int, int], ...] = (
@@ -235,10 +203,15 @@ _EMCY_CLASSES = {
 }
 _EMCY_CODES = {
     0x2310: "continuous over-current", 0x3210: "DC link over-voltage",
-    0x4310: "drive temperature", 0x8110: "CAN overrun", 0x8120: "CAN in error passive",
+    0x4210: "excess temperature, device", 0x4310: "drive temperature", 0x8110: "CAN overrun", 0x8120: "CAN in error passive",
     0x8130: "life guard or heartbeat error", 0x8140: "recovered from bus-off",
     0x8210: "PDO not processed due to length error", 0x8611: "following error",
 }
+
+
+#: EMCY codes that are warnings by default (``driver.emcy_warnings``): the drive goes on
+#: running. A real fault shows in the statusword too, which is checked every cycle.
+EMCY_WARNINGS = "0x4210 0x8110 0x8120 0x8140"
 
 
 def emcy_text(code: int) -> str:
@@ -308,12 +281,14 @@ class CycleLoad:
 
 def cycle_load(bitrate: float, *, fd: bool = False, data_bitrate: float = 0.0,
                rpdo_bytes: int = 4, tpdo_bytes: int = 6,
-               heartbeat_ms: int = 0) -> CycleLoad:
+               heartbeat_ms: int = 0, master_heartbeat_ms: int = 0) -> CycleLoad:
     """Bus traffic of hapticd's cycle: SYNC (0 bytes) + RPDO (controlword, target torque)
-    + TPDO (statusword, position actual), plus the drive's heartbeat (1 byte)."""
+    + TPDO (statusword, position actual), plus the drive's and the master's heartbeats
+    (1 byte each)."""
     ratio = (data_bitrate / bitrate) if fd and data_bitrate > 0 else 1.0
     frames = (("SYNC", 0), ("RPDO", rpdo_bytes), ("TPDO", tpdo_bytes))
     bits = sum(frame_bits(n, fd=fd and name != "SYNC", brs_ratio=ratio)
                for name, n in frames)
-    background = frame_bits(1) * 1000.0 / heartbeat_ms if heartbeat_ms > 0 else 0.0
+    background = sum(frame_bits(1) * 1000.0 / ms for ms in (heartbeat_ms, master_heartbeat_ms)
+                     if ms > 0)
     return CycleLoad(frames, bits, background, float(bitrate))

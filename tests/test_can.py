@@ -107,7 +107,8 @@ def test_frame_lengths_match_the_classical_can_bit_count():
 
 def test_ten_khz_on_classical_can_is_refused_with_the_load_and_the_rate_that_fits():
     with pytest.raises(ConfigError) as err:
-        config_from_dict({"driver": {"kind": "can", "heartbeat_ms": 0},
+        config_from_dict({"driver": {"kind": "can", "heartbeat_ms": 0,
+                                     "master_heartbeat_ms": 0},
                           "loop": {"rate_hz": 10000}})
     text = str(err.value)
     assert ("loop.rate_hz: 10000 Hz over classical CAN at 1 Mbit/s would load the bus 265% "
@@ -115,8 +116,9 @@ def test_ten_khz_on_classical_can_is_refused_with_the_load_and_the_rate_that_fit
             "bit stuffing, 2.65 Mbit/s); the limit is 50% (driver.max_bus_load), so the "
             "highest rate that fits is 1886 Hz") in text
     config_from_dict({"driver": {"kind": "can"}, "loop": {"rate_hz": 1000}})
-    config_from_dict({"driver": {"kind": "can"}, "loop": {"rate_hz": 1884}})
-    with pytest.raises(ConfigError, match="highest rate that fits is 1884 Hz"):
+    # both heartbeats, 100 ms each, take 3 of the 1886 cycles
+    config_from_dict({"driver": {"kind": "can"}, "loop": {"rate_hz": 1881}})
+    with pytest.raises(ConfigError, match="highest rate that fits is 1881 Hz"):
         config_from_dict({"driver": {"kind": "can"}, "loop": {"rate_hz": 1885}})
 
 
@@ -137,16 +139,19 @@ def test_setup_mapping_state_machine_and_sync_as_seen_on_the_bus():
     sim = drv.sim
     master = [m for m in setup if m.arbitration_id in (co.NMT, co.sdo_rx_id(1))]
     assert (master[0].arbitration_id, bytes(master[0].data)) == (co.NMT, b"\x80\x01")
-    assert (master[-1].arbitration_id, bytes(master[-1].data)) == (co.NMT, b"\x01\x01")
-    writes = [(i, s, v) for kind, i, s, v in sdo_requests(setup) if kind == "write"]
+    requests = sdo_requests(setup)
+    assert requests[:2] == [("read", 0x1000, 0, None),  # a CiA 402 device?
+                            ("read", 0x6502, 0, None)]  # does it do CST?
+    writes = [(i, s, v) for kind, i, s, v in requests if kind == "write"]
     assert writes == [
         (0x6040, 0, 0x0000),  # disable voltage
         (0x6060, 0, 10),  # cyclic synchronous torque
         (0x6075, 0, 1000),  # rated current, mA
-        (0x6076, 0, 40),  # rated torque, mN·m (1 A × 0.04 N·m/A)
-        (0x6072, 0, 20000),  # max torque ‰: current_limit 20 A of 1 A rated
+        (0x6076, 0, 40),  # rated torque, mN·m (1 A × 0.04 N·m/A): 0x6071's ‰ refer to it
+        (0x6072, 0, 20000),  # max torque ‰: current_limit 20 A × 0.04 N·m/A of 0.04 N·m
         (0x1006, 0, 1000),  # cycle period, µs
         (0x1017, 0, 100),  # heartbeat, ms
+        (0x6007, 0, 1),  # abort connection option: fault
         (0x1400, 1, 0x80000201), (0x1400, 2, 1), (0x1600, 0, 0),
         (0x1600, 1, 0x60400010), (0x1600, 2, 0x60710010), (0x1600, 0, 2),
         (0x1400, 1, 0x00000201),
@@ -154,21 +159,33 @@ def test_setup_mapping_state_machine_and_sync_as_seen_on_the_bus():
         (0x1A00, 1, 0x60410010), (0x1A00, 2, 0x60640020), (0x1A00, 0, 2),
         (0x1800, 1, 0x40000181),
     ]
-    assert sim.nmt == co.HB_OPERATIONAL and sim[0x6061, 0] == 10
+    # the other PDOs are looked for, to be disabled (this drive has none)
+    assert [(i, s) for kind, i, s, _ in requests[-6:]] == \
+        [(0x1401, 1), (0x1402, 1), (0x1403, 1), (0x1801, 1), (0x1802, 1), (0x1803, 1)]
+    assert sim.nmt == co.HB_PRE_OPERATIONAL  # no PDO traffic until enable()
     assert sim.state == "SWITCH ON DISABLED"
-    assert not any(m.arbitration_id == co.SYNC_ID for m in setup)  # no SYNC before enable
+    assert not any(m.arbitration_id == co.SYNC_ID for m in setup)
 
     drv.enable()
     enabling = spy.frames()
-    cw = [v for kind, i, s, v in sdo_requests(enabling) if kind == "write" and i == 0x6040]
-    assert cw == [0x0006, 0x0007, 0x000F]  # shutdown, switch on, enable operation
+    assert (enabling[0].arbitration_id, bytes(enabling[0].data)) == (co.NMT, b"\x01\x01")
+    writes = [(i, s, v) for kind, i, s, v in sdo_requests(enabling) if kind == "write"]
+    assert writes[0] == (0x1016, 1, (127 << 16) | 350)  # the drive watches our heartbeat
+    assert [v for i, s, v in writes if i == 0x6040] == [0x0006, 0x0007, 0x000F]
     answers = [co.state_of(int.from_bytes(m.data[4:6], "little")) for m in enabling
                if m.arbitration_id == co.sdo_tx_id(1) and m.data[0] == 0x4B]
     assert answers[-3:] == ["READY TO SWITCH ON", "SWITCHED ON", "OPERATION ENABLED"]
     assert sim.state == "OPERATION ENABLED"
-    # the priming cycle: RPDO, SYNC, the drive's TPDO; its heartbeat starts with it
-    assert [m.arbitration_id for m in enabling if m.arbitration_id != 0x701][-3:] == \
-        [0x201, co.SYNC_ID, 0x181]
+    # SYNC runs from NMT start on: a cycle (RPDO, SYNC, TPDO) per SDO round trip here,
+    # the RPDO carrying the controlword just commanded by SDO
+    ids = [m.arbitration_id for m in enabling]
+    sdo_at = [k for k, i in enumerate(ids) if i == co.sdo_rx_id(1)]
+    assert all(co.SYNC_ID in ids[a:b] for a, b in zip(sdo_at, sdo_at[1:]))
+    rpdo_cw = {struct.unpack("<Hh", m.data)[0] for m in enabling if m.arbitration_id == 0x201}
+    assert rpdo_cw == {0x0000, 0x0006, 0x0007, 0x000F}
+    # the priming cycle ends it; the drive's heartbeat and the master's run
+    assert [i for i in ids if i not in (0x701, 0x77F)][-3:] == [0x201, co.SYNC_ID, 0x181]
+    assert bytes(enabling[ids.index(0x77F)].data) == b"\x05"
     assert [bytes(m.data) for m in enabling if m.arbitration_id == 0x701] == [b"\x05"]
 
     for k in range(3):
@@ -176,18 +193,20 @@ def test_setup_mapping_state_machine_and_sync_as_seen_on_the_bus():
         drv.write(0.5 * (k + 1))
     ticks = spy.frames()
     assert [(m.arbitration_id, len(m.data)) for m in ticks] == \
-        [(0x201, 4), (co.SYNC_ID, 0), (0x181, 6)] * 3
+        [(0x201, 4), (co.SYNC_ID, 0), (0x181, 6)] * 3  # exactly one TPDO per SYNC
     rpdo = [struct.unpack("<Hh", m.data) for m in ticks if m.arbitration_id == 0x201]
     assert rpdo == [(0x000F, 500), (0x000F, 1000), (0x000F, 1500)]  # ‰ of 1 A
     sw, pos = struct.unpack("<Hi", ticks[-1].data)
     assert co.state_of(sw) == "OPERATION ENABLED" and pos == sim[0x6064, 0]
-    assert sim.plant._current == 1.5 and sim.sync_count == 4
+    assert sim.plant._current == 1.5 and sim.sync_count == drv._syncs
 
     drv.safe()
     stopping = spy.frames()
     assert struct.unpack("<Hh", stopping[0].data) == (0x0000, 0)  # disable voltage, 0 ‰
     assert stopping[1].arbitration_id == co.SYNC_ID
     assert ("write", 0x6040, 0, 0) in sdo_requests(stopping)
+    assert ("write", 0x1016, 1, 0) in sdo_requests(stopping)  # stop watching the master
+    assert (stopping[-1].arbitration_id, bytes(stopping[-1].data)) == (co.NMT, b"\x80\x01")
     assert sim.state == "SWITCH ON DISABLED" and sim.plant._current == 0.0
     assert sim.plant.state == "open"  # the power stage is off
     drv.close()
@@ -256,13 +275,53 @@ def test_a_node_that_is_not_a_402_drive_is_refused():
 
 
 def test_an_sdo_abort_is_reported_with_its_code():
-    class ReadOnlyRated(Tweaked):
-        tweak = staticmethod(lambda sim: setattr(sim.od[(0x6075, 0)], "access", "ro"))
+    class ReadOnlyMapping(Tweaked):
+        tweak = staticmethod(lambda sim: setattr(sim.od[(0x1600, 0)], "access", "ro"))
 
-    drv, _ = make(cls=ReadOnlyRated)
+    drv, _ = make(cls=ReadOnlyMapping)
     with pytest.raises(DriverError, match=re.escape(
-            "node 1: SDO write 1000 to 0x6075:00 refused: SDO abort 0x06010002 (attempt to "
+            "node 1: SDO write 0 to 0x1600:00 refused: SDO abort 0x06010002 (attempt to "
             "write a read only object)")):
+        drv.open()
+
+
+def test_optional_objects_may_be_missing_or_read_only():
+    """0x1006, 0x1016, 0x6007, 0x6072, 0x6075 absent and 0x6076 read-only: the drive's
+    own rated torque scales the commands (‰ of 0x6076, not of the rated current)."""
+    def tweak(sim):
+        for key in ((0x1006, 0), (0x1016, 0), (0x1016, 1), (0x6007, 0), (0x6072, 0),
+                    (0x6075, 0), (0x6502, 0)):
+            del sim.od[key]
+        sim.od[(0x6076, 0)].access = "ro"
+        sim.od[(0x6076, 0)].value = 80  # mN·m: 2 A of this 0.04 N·m/A motor
+
+    class Sparse(Tweaked):
+        pass
+
+    Sparse.tweak = staticmethod(tweak)
+    drv, cfg = make(cls=Sparse)
+    spy = Spy(cfg.driver.params.channel)
+    drv.open()
+    drv.enable()
+    for amps in (1.0, -0.5):
+        drv.read(0)
+        drv.write(amps)
+    rpdo = [struct.unpack("<Hh", m.data)[1] for m in spy.frames()
+            if m.arbitration_id == 0x201]
+    assert rpdo[-2:] == [500, -250]  # 1 A × 0.04 N·m/A = 40 mN·m = 500 ‰ of 80 mN·m
+    assert drv.sim.plant._current == -0.5  # the drive turns it back into the same current
+    drv.close()
+    spy.close()
+
+
+def test_a_drive_without_cyclic_synchronous_torque_is_refused_with_its_modes():
+    class CspOnly(Tweaked):
+        tweak = staticmethod(lambda sim: setattr(sim.od[(0x6502, 0)], "value", 0xA5))
+
+    drv, _ = make(cls=CspOnly)
+    with pytest.raises(DriverError, match=re.escape(
+            "does not support cyclic synchronous torque (mode 10): its supported drive "
+            "modes 0x6502 = 0x000000A5 list PP, PV, HM, CSP")):
         drv.open()
 
 
@@ -288,8 +347,9 @@ def test_a_drive_that_will_not_enable_is_named_with_its_state():
 
 # -- faults ------------------------------------------------------------------------------
 FAULTS = [
-    ("silent", "the drive is silent: no TPDO 0x181 for 3 cycles"),
-    ("emcy", "EMCY 0x2310 (continuous over-current), error register 0x03"),
+    ("silent", "the drive is silent: no TPDO 0x181 for 3 cycles (3.0 ms)"),
+    ("emcy", "EMCY 0x2310 (continuous over-current), error register 0x03 (not listed in "
+             "driver.emcy_warnings)"),
     ("fault_bit", "the drive reports FAULT (statusword 0x0208)"),
     ("bus_off", "bus-off (error frame: bus-off)"),
     ("error_frame", "1 error frame(s) on the bus, more than driver.max_error_frames = 0 "
@@ -300,15 +360,24 @@ FAULTS = [
 
 @pytest.mark.parametrize("fault, message", FAULTS, ids=[f for f, _ in FAULTS])
 def test_every_fault_ends_the_run_in_the_safe_state_latched(fault, message):
+    twin, _ = make()  # the set-up is deterministic: count its SYNCs on a twin
+    twin.open()
+    twin.enable()
+    s0, e = twin._syncs, twin.sim._enabled_ns // 1_000_000
+    twin.close()
     drv, cfg = make(fault=fault, fault_at=0.2)
     result, records = run(drv, cfg, 1000)
     assert result.fault == f"DriverFault: can driver, node 1: {message}"
     assert drv.fault == message  # latched
-    # Tick k's write sends the SYNC of t = (k + 1) ms: the drive injects at the SYNC of
-    # 200 ms, sent by tick 199, and tick 200 reads the news; a silent drive is declared
-    # so 3 cycles later; the last heartbeat came at 100 ms, read by tick 100, and 0.35 s
-    # is 350 ticks.
-    assert result.fault_tick == {"silent": 202, "heartbeat_loss": 449}.get(fault, 200)
+    # The set-up sent s0 SYNCs, the first at simulated time 0, and the drive's fault clock
+    # started at its first enabled one, at e ms. Tick k's write sends the SYNC of
+    # (s0 + k) ms: the drive injects at the SYNC of e + 200 ms, sent by tick e + 200 - s0,
+    # and the next tick reads the news; a silent drive is declared 3 cycles after its
+    # last TPDO; the last heartbeat went at the last 100 ms before the fault, read by the
+    # next tick, and 0.35 s is 350 ticks.
+    hb = (e + 199) // 100 * 100
+    assert result.fault_tick == {"silent": e + 203 - s0,
+                                 "heartbeat_loss": hb - s0 + 350}.get(fault, e + 201 - s0)
     assert records["current"][-1] == 0.0 and len(records) == result.fault_tick + 1
     sim = drv.sim
     # The master's part, whatever the drive: zero torque with disable voltage.
@@ -410,7 +479,7 @@ def test_a_bus_that_fails_under_the_driver_faults_cleanly():
     bus._open = False  # the interface went away: python-can raises CanOperationError
     with pytest.raises(DriverFault, match="bus: receiving failed \\(CanOperationError"):
         drv.read(0)
-    with pytest.raises(DriverFault, match="bus: sending the RPDO/SYNC failed"):
+    with pytest.raises(DriverFault, match="bus: sending the RPDO/SYNC/heartbeat failed"):
         drv.write(0.0)
     drv.safe()  # logs, does not raise
     bus._open = True

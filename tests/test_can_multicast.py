@@ -105,8 +105,10 @@ def test_wall_hit_across_processes_pc_off_and_on(netns, config, tmp_path):
 def test_an_emcy_from_the_other_process_stops_the_master(netns, config, tmp_path):
     r = session(netns, config, "on", tmp_path, fault="emcy")
     assert r["fault"] == ("DriverFault: can driver, node 1: EMCY 0x2310 (continuous "
-                          "over-current), error register 0x03")
-    # injected at 0.4 s of the drive's clock: the master reads it near tick 400 -- earlier
+                          "over-current), error register 0x03 (not listed in "
+                          "driver.emcy_warnings)")
+    # injected 0.4 s after the drive's first enabled cycle: the master reads it near
+    # tick 400 -- earlier
     # by as many ticks as it ran late before, later by as long as either process was
     # stalled then (tens of ms on a loaded VM)
     assert 350 <= r["ticks"] <= 500
