@@ -14,10 +14,13 @@ SDK (not on PyPI) and is imported only when the driver opens.
   clipped to ± ``voltage_limit``; ``encoder_sign``/``output_sign`` flip directions so
   that x and the force point towards the wall.
 * **Start.** The encoder counter is zeroed (``set_encoder_counts``) and 0 V written at
-  ``open()``; the watchdog's analog expiration state is 0 V.
+  ``open()``; the watchdog's analog expiration state is 0 V, and on the Q8-series
+  (q4, q8, q8_usb) every digital line's is tristate: Quanser documents that these boards
+  put 0 V on the analog outputs at expiry only if the digital outputs go tristate too.
 * **Watchdog.** Started at ``enable()`` with ``watchdog`` s timeout and reloaded every
   ``read``: if the process dies or stalls, the board itself drops the output to 0 V. A
-  reload that finds it expired is a fault.
+  reload that finds it expired is a fault; ``safe()`` then clears the expiry (the card
+  refuses output until ``watchdog_clear``) before it writes 0 V and stops the task.
 * **Pacing.** ``pacing: board``: a one-sample encoder reader task on hardware clock
   ``clock`` at the loop rate; ``read`` returns the next sample, blocking until the board
   takes it, so the board's clock paces the loop (``paces_loop``). ``pacing: host``:
@@ -67,6 +70,11 @@ BOARD_RATES: dict[str, dict[str, float]] = {
 }
 
 _ENCODER_4X = 4  # EncoderQuadratureMode.X4
+_TRISTATE = 2  # DigitalState.TRISTATE
+
+#: Q8-series boards: digital lines, all of which must be set to go tristate on watchdog
+#: expiry for the analog outputs to go to 0 V (Quanser's watchdog documentation, HIL API).
+Q8_SERIES_DIGITAL_LINES: dict[str, int] = {"q4": 16, "q8": 32, "q8_usb": 8}
 
 
 def hil_api() -> Any:
@@ -126,6 +134,9 @@ class QuanserDriver(Driver):
                                doc="board watchdog timeout: output to 0 V if not reloaded")
         card_options: str = spec("", doc="board-specific options, e.g. "
                                          "\"update_rate=fast;\" on a Q8-USB")
+        digital_lines: int = spec(-1, ge=-1, doc="Q8-series: digital lines set to go "
+                                                 "tristate on watchdog expiry (-1: all "
+                                                 "the board has)")
 
     @classmethod
     def check_rate(cls, params: Any, rate_hz: float) -> str | None:
@@ -189,6 +200,7 @@ class QuanserDriver(Driver):
             card.set_encoder_counts(self._enc_ch, 1, array("i", [0]))
             card.write_analog(self._ao_ch, 1, self._zero)
             card.watchdog_set_analog_expiration_state(self._ao_ch, 1, self._zero)
+            self._set_digital_expiry(card, hw)
             if p.pacing == "board":
                 buffered = max(2, math.ceil(0.01 * self.rate_hz))  # 10 ms of backlog
                 self._task = card.task_create_encoder_reader(buffered, self._enc_ch, 1)
@@ -196,10 +208,25 @@ class QuanserDriver(Driver):
             self._release()
             raise DriverError(f"{self._who}: set-up failed: {self._message(exc)}") from exc
 
+    def _set_digital_expiry(self, card: Any, hw: Any) -> None:
+        """Q8-series: every digital line tristate on expiry, or the analog outputs keep
+        their last voltage when the watchdog expires."""
+        lines = Q8_SERIES_DIGITAL_LINES.get(self.params.board)
+        if lines is None:
+            return
+        if self.params.digital_lines >= 0:
+            lines = self.params.digital_lines
+        state = getattr(getattr(hw, "DigitalState", None), "TRISTATE", _TRISTATE)
+        card.watchdog_set_digital_expiration_state(_u32(list(range(lines))), lines,
+                                                   array("i", [state] * lines))
+
     def _enable(self) -> None:
         p = self.params
         card = self.card
         try:
+            if self._task_running:  # a safe() that could not stop it
+                card.task_stop(self._task)
+                self._task_running = False
             if card.watchdog_is_expired():
                 card.watchdog_clear()
             card.watchdog_start(p.watchdog)
@@ -212,17 +239,27 @@ class QuanserDriver(Driver):
         self._task_running = self._task is not None
 
     def _safe(self) -> None:
-        """0 V on the amplifier command; stop the watchdog only once 0 V is written."""
+        """0 V on the amplifier command, the watchdog and the task stopped; after an
+        expiry the card is cleared first (it refuses output until then). Each step
+        alone; the watchdog is stopped only once 0 V is written (else it stays armed,
+        to drop the output itself)."""
         card = self.card
         if card is None:
             return
         try:
+            if card.watchdog_is_expired():
+                # the board has put the expiration states (0 V); allow output again
+                card.watchdog_clear()
+        except self._HILError as exc:
+            log.warning("%s: safe(): clearing the expired watchdog failed: %s", self._who,
+                        self._message(exc))
+        zeroed = True
+        try:
             card.write_analog(self._ao_ch, 1, self._zero)
         except self._HILError as exc:
-            # e.g. the watchdog expired: the board has put the expiration state (0 V)
+            zeroed = False
             log.warning("%s: safe(): writing 0 V failed: %s", self._who, self._message(exc))
-            return
-        if self._watchdog_on:
+        if self._watchdog_on and zeroed:
             try:
                 card.watchdog_stop()
                 self._watchdog_on = False
@@ -232,10 +269,10 @@ class QuanserDriver(Driver):
         if self._task_running:
             try:
                 card.task_stop(self._task)
+                self._task_running = False
             except self._HILError as exc:
                 log.warning("%s: safe(): stopping the encoder task failed: %s", self._who,
                             self._message(exc))
-            self._task_running = False
 
     def _close(self) -> None:
         self._release()

@@ -240,7 +240,9 @@ def test_zero_volts_on_a_board_fault_mid_run(hil):
     board.plant = FailAt(board.plant, 0.02)
     result, records = run(drv, config, 1000)
     assert result.fault.startswith("DriverFault: quanser driver, q4 board '0': encoder "
-                                   "read failed: The task buffer overflowed")
+                                   "read failed: For a read operation, the buffer has "
+                                   "overflowed")
+    assert result.fault.endswith("(HIL error -111)")  # -QERR_BUFFER_OVERFLOW
     first = next(k for k in range(1000) if k * (1.0 / 10_000.0) >= 0.02)
     assert result.fault_tick == first + 1  # the read after the sample that broke it
     assert board.analog[0] == 0.0 and board.writes[-1][2] == 0.0
@@ -297,18 +299,83 @@ def test_the_fake_board_refuses_a_too_fast_task_as_the_board_would(hil):
     card.close()
 
 
-@pytest.mark.parametrize("bad", [array("d", [0.0]), array("h", [0]), np.zeros(1, np.int64),
-                                 [0], b"\0\0\0\0"])
-def test_the_fake_checks_buffer_types_like_the_sdk_cannot(hil, bad):
-    """The SDK hands buffers to cffi as t_int32[] etc. and would misread a wrong dtype:
-    the fake refuses them, so a driver bug shows up in tests."""
-    from quanser.hardware import HIL, HILError
-    hil.install_board("q4")
+def test_the_fake_takes_buffers_as_cffi_does(hil):
+    """The wrapper hands buffers to ``ffi.from_buffer``: a list is a TypeError, a wrong
+    dtype is read as raw bytes (misread, not refused), and where C would overrun or write
+    into a read-only buffer the fake raises BufferError (undefined on the real board)."""
+    from quanser.hardware import HIL
+    board = hil.install_board("q4")
+    board.counts[0] = 7
     card = HIL("q4", "0")
-    with pytest.raises(HILError):
-        card.read_encoder(array("I", [0]), 1, bad)
+    with pytest.raises(TypeError, match="from_buffer"):
+        card.read_encoder([0], 1, array("i", [0]))
+    with pytest.raises(TypeError):
+        card.read_encoder(array("I", [0]), 1, [0])
+    misread = array("d", [0.0])  # 8 bytes: the board writes the first 4 as an int32
+    card.read_encoder(array("I", [0]), 1, misread)
+    assert misread[0] != 0.0 and misread.tobytes()[:4] == (7).to_bytes(4, "little")
+    with pytest.raises(BufferError, match="undefined"):
+        card.read_encoder(array("I", [0]), 1, array("h", [0]))  # 2 bytes for 4
+    with pytest.raises(BufferError, match="read-only"):
+        card.read_encoder(array("I", [0]), 1, b"\0\0\0\0")
     card.read_encoder(np.array([0], np.uint32), 1, np.zeros(1, np.int32))  # the SDK's own
     card.close()
+
+
+def test_the_fake_raises_the_sdks_error_codes(hil):
+    from quanser.hardware import HIL, HILError
+    with pytest.raises(HILError) as err:
+        HIL("q8", "3")
+    assert err.value.error_code == -108  # -QERR_BOARD_NOT_FOUND
+    assert hil.QERR_BUFFER_OVERFLOW == 111 and hil.QERR_INVALID_CARD_HANDLE == 88
+
+
+def test_q8_series_boards_get_tristate_digital_expiry_or_keep_their_voltage(hil, monkeypatch):
+    """Quanser: a Q8-series card puts 0 V on its analog outputs at expiry only if its
+    digital outputs are set to go tristate too; without them, nothing is reconfigured."""
+    from hapticd.drivers.quanser import QuanserDriver
+    drv, board = make(hil, board="q8", pacing="host")
+    drv.open()
+    assert board.digital_expiration == {line: 2 for line in range(32)}  # TRISTATE
+    drv.close()
+    other, qpid = make(hil, board="qpid_e", pacing="host")
+    other.open()
+    assert qpid.digital_expiration == {}  # not a Q8-series board: not needed
+    other.close()
+    # the analog-only set-up hapticd had: the amplifier keeps its last command
+    monkeypatch.setattr(QuanserDriver, "_set_digital_expiry", lambda self, card, hw: None)
+    hil.BOARDS.clear()
+    drv, board = make(hil, board="q8", pacing="host", watchdog=0.01)
+    drv.open()
+    drv.enable()
+    drv.read(0)
+    drv.write(1.0)
+    board.advance(0.05)
+    assert board.watchdog_expired and board.analog[0] == 2.0
+    drv.close()
+
+
+def test_safe_after_an_expiry_clears_it_zeroes_and_stops_all_so_enable_works_again(
+        hil, caplog):
+    drv, board = make(hil, pacing="board", watchdog=0.002)
+    drv.open()
+    drv.enable()
+    (task,) = board.tasks
+    drv.read(0)
+    drv.write(1.0)
+    board.advance(0.005)  # stalled: the watchdog expires, the card locks its outputs
+    with pytest.raises(DriverFault, match="watchdog had expired"):
+        drv.read(1)
+    drv.safe()
+    assert not board.watchdog_expired  # cleared, so that 0 V could be written
+    assert board.writes[-1][1:] == (0, 0.0) and board.analog[0] == 0.0
+    assert not board.watchdog_started and not task.running
+    assert "failed" not in caplog.text
+    drv.enable()  # no task_start on a task that was never stopped
+    assert task.running and board.watchdog_started
+    drv.read(2)
+    drv.close()
+    assert board.tasks == [] and not board.watchdog_started
 
 
 def test_the_bundled_config_is_the_papers_hardware():

@@ -1,20 +1,31 @@
 """The fake ``HIL`` class and the simulated boards behind it.
 
-Faithful to the SDK's Python wrapper where hapticd uses it (signatures, ``HILError``
-on a negative result, ``watchdog_reload`` returning False after an expiry, tasks as
-handles, ``task_read_encoder`` "blocking" until the board's next sample) and stricter
-where the real one would silently misread: every buffer must be of the C type the SDK
-passes to ``ffi.from_buffer`` (channels ``t_uint32[]``, encoder counts ``t_int32[]``,
-voltages ``t_double[]``), long enough, and writable where the board writes into it.
+Faithful to the SDK's Python wrapper where hapticd uses it: signatures; ``HILError``
+carrying the negative Quanser error code (``-QERR_*``, the numbers of the SDK's
+quanser_errors.h) on a negative result; ``watchdog_reload`` returning False after an
+expiry; tasks as handles; ``task_read_encoder`` "blocking" until the board's next sample.
+
+Buffers go to C as the wrapper passes them, through ``ffi.from_buffer(ctype, obj)``: any
+object with the buffer protocol is taken **as it is**, its bytes read as the C type
+(channels ``t_uint32[]``, counts ``t_int32[]``, voltages ``t_double[]``), so a wrong dtype
+is misread, not refused; an object without the buffer protocol (a list) is a
+``TypeError``, as from cffi. Where the C side would read or write past the end of a
+buffer, or write into a read-only one (undefined behaviour on the real board), the fake
+raises ``BufferError`` so that a driver bug shows up in tests.
+
+The watchdog as Quanser documents it (python/hardware/Functions/Watchdog/watchdog.html,
+net/html/M_Quanser_Hardware_Hil_WatchdogClear.htm): on expiry the outputs go to their
+configured expiration states and the card refuses further output until
+``watchdog_clear``; the timer has fired, and runs again only from ``watchdog_start``. On the **Q8-series** (here q4, q8, q8_usb) the analog outputs can only
+go to 0 V, and only if the digital outputs are also configured to go tristate; with
+either missing, no output is reconfigured on expiry. Write access after an expiry fails
+with QERR_ANALOG_OUTPUT_LOCKED (our reading: the SDK documents the refusal, not its code).
 
 Test hooks, not part of the SDK: :func:`install_board`, :data:`BOARDS`, and on a
 :class:`FakeBoard` ``advance(dt)`` (time passes without a read: a stalled process),
 ``fail`` (method name -> error code that method raises), ``plant`` (an object with
 ``sample(t) -> {channel: counts}`` and ``output(channel, volts, t)``), and the records
-``writes``, ``reloads``.
-
-The error codes are this fake's own numbering (the SDK's come from its quanser_errors.h;
-hapticd only ever shows ``get_error_message()``).
+``writes``, ``reloads``. The messages are paraphrases; the codes are the SDK's.
 """
 
 from __future__ import annotations
@@ -22,43 +33,59 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from .enumerations import DigitalState
 from .exceptions import HILError
 
 MAX_STRING_LENGTH = 2147483647
 
-# -- errors ------------------------------------------------------------------------------
-QERR_INVALID_CARD_HANDLE = -1
-QERR_NO_SUCH_BOARD = -2
-QERR_INVALID_CHANNEL = -3
-QERR_INVALID_BUFFER = -4
-QERR_OUT_OF_RANGE = -5
-QERR_WATCHDOG_EXPIRED = -6
-QERR_INVALID_CLOCK = -7
-QERR_FREQUENCY_TOO_HIGH = -8
-QERR_BUFFER_OVERFLOW = -9
-QERR_TASK_NOT_RUNNING = -10
-QERR_INVALID_TASK = -11
-QERR_INVALID_OPTION = -12
+# -- errors: quanser_errors.h numbers; the wrapper raises HILError(-code) ------------------
+QERR_OUT_OF_RANGE = 3
+QERR_INVALID_CARD_HANDLE = 88
+QERR_INVALID_TASK_HANDLE = 105
+QERR_BOARD_NOT_FOUND = 108
+QERR_BUFFER_OVERFLOW = 111
+QERR_INVALID_ENCODER_INPUT_CHANNEL = 124
+QERR_INVALID_ANALOG_OUTPUT_CHANNEL = 133
+QERR_INVALID_DIGITAL_OUTPUT_CHANNEL = 139
+QERR_CLOCK_NOT_SUPPORTED = 144
+QERR_CLOCK_FREQUENCY_TOO_HIGH = 150
+QERR_ANALOG_OUTPUT_LOCKED = 431
+QERR_CARD_SPECIFIC_OPTION_NOT_RECOGNIZED = 573
+QERR_HIL_INVALID_DIGITAL_STATE = 600
+QERR_ANALOG_EXPIRATION_STATE_NOT_ZERO = 601
+QERR_DIGITAL_EXPIRATION_STATE_NOT_TRISTATE = 602
+QERR_INVALID_ANALOG_OUTPUT_RANGE = 398
 
 _MESSAGES = {
+    QERR_OUT_OF_RANGE: "A value is out of range.",
     QERR_INVALID_CARD_HANDLE: "An invalid card handle was passed as an argument.",
-    QERR_NO_SUCH_BOARD: "The specified board could not be found.",
-    QERR_INVALID_CHANNEL: "One of the channels specified is not a valid channel number.",
-    QERR_INVALID_BUFFER: "A buffer of the wrong type or size was passed as an argument.",
-    QERR_OUT_OF_RANGE: "A value is outside the range of the output.",
-    QERR_WATCHDOG_EXPIRED: "The watchdog timer has expired; outputs are in their "
-                           "expiration states. Call watchdog_clear.",
-    QERR_INVALID_CLOCK: "The clock is not supported by this board.",
-    QERR_FREQUENCY_TOO_HIGH: "The sampling frequency is too high for the clock.",
-    QERR_BUFFER_OVERFLOW: "The task buffer overflowed: samples were not read in time.",
-    QERR_TASK_NOT_RUNNING: "The task is not running.",
-    QERR_INVALID_TASK: "An invalid task handle was passed as an argument.",
-    QERR_INVALID_OPTION: "A board-specific option was not recognised.",
+    QERR_INVALID_TASK_HANDLE: "An invalid task handle was passed as an argument.",
+    QERR_BOARD_NOT_FOUND: "The specified board could not be found.",
+    QERR_BUFFER_OVERFLOW: "For a read operation, the buffer has overflowed: the sampling "
+                          "frequency is too fast for the rate at which data is read.",
+    QERR_INVALID_ENCODER_INPUT_CHANNEL: "An invalid encoder input channel was specified.",
+    QERR_INVALID_ANALOG_OUTPUT_CHANNEL: "An invalid analog output channel was specified.",
+    QERR_INVALID_DIGITAL_OUTPUT_CHANNEL: "An invalid digital output channel was specified.",
+    QERR_CLOCK_NOT_SUPPORTED: "The specified clock is not supported by this board.",
+    QERR_CLOCK_FREQUENCY_TOO_HIGH: "The clock frequency is too high for the clock.",
+    QERR_ANALOG_OUTPUT_LOCKED: "The analog outputs are locked: the watchdog expired. "
+                               "Call watchdog_clear.",
+    QERR_CARD_SPECIFIC_OPTION_NOT_RECOGNIZED: "A board-specific option was not recognized.",
+    QERR_HIL_INVALID_DIGITAL_STATE: "An invalid digital state was specified.",
+    QERR_ANALOG_EXPIRATION_STATE_NOT_ZERO: "This board can only set the analog outputs to "
+                                           "0 V on watchdog expiry.",
+    QERR_DIGITAL_EXPIRATION_STATE_NOT_TRISTATE: "This board can only make the digital "
+                                                "outputs tristate on watchdog expiry.",
+    QERR_INVALID_ANALOG_OUTPUT_RANGE: "The voltage is outside the analog output range.",
 }
 
 
 def error_message(code: int) -> str:
-    return _MESSAGES.get(code, f"Unknown error {code}.")
+    return _MESSAGES.get(-code, f"Unknown error {code}.")
+
+
+def _err(qerr: int) -> HILError:
+    return HILError(-qerr)
 
 
 # -- boards ------------------------------------------------------------------------------
@@ -66,17 +93,20 @@ def error_message(code: int) -> str:
 class BoardModel:
     encoders: int
     analog_outputs: int
+    digital_outputs: int
     voltage_range: float  # ± V
     clocks: dict[int, float]  # hardware clock -> highest frequency (Hz)
     fast_clocks: dict[int, float] = field(default_factory=dict)  # with update_rate=fast
     options: tuple[str, ...] = ()
+    q8_series: bool = False  # analog expiry to 0 V needs the digital lines tristate
 
 
 MODELS = {
-    "q4": BoardModel(4, 4, 10.0, {0: 1e6, 1: 1e6}),
-    "q8": BoardModel(8, 8, 10.0, {0: 1e6, 1: 1e6}),
-    "qpid_e": BoardModel(8, 8, 10.0, {0: 1e6, 1: 1e6}),
-    "q8_usb": BoardModel(8, 8, 10.0, {0: 1000.0}, {0: 8000.0}, ("update_rate",)),
+    "q4": BoardModel(4, 4, 16, 10.0, {0: 1e6, 1: 1e6}, q8_series=True),
+    "q8": BoardModel(8, 8, 32, 10.0, {0: 1e6, 1: 1e6}, q8_series=True),
+    "qpid_e": BoardModel(8, 8, 56, 10.0, {0: 1e6, 1: 1e6}),
+    "q8_usb": BoardModel(8, 8, 8, 10.0, {0: 1000.0}, {0: 8000.0}, ("update_rate",),
+                         q8_series=True),
 }
 
 
@@ -105,6 +135,7 @@ class FakeBoard:
         self.analog = [0.0] * model.analog_outputs
         self.options = ""
         self.expiration: dict[int, float] = {}
+        self.digital_expiration: dict[int, int] = {}
         self.watchdog_timeout: float | None = None
         self.watchdog_started = False
         self.watchdog_expired = False
@@ -119,7 +150,7 @@ class FakeBoard:
     def check(self, method: str) -> None:
         code = self.fail.get(method)
         if code is not None:
-            raise HILError(code)
+            raise _err(code)
 
     # time ------------------------------------------------------------------------------
     def advance(self, dt: float) -> None:
@@ -131,8 +162,17 @@ class FakeBoard:
         if self.watchdog_started and not self.watchdog_expired and \
                 t - self.last_reload > self.watchdog_timeout:
             self.watchdog_expired = True
+            self.watchdog_started = False  # the timer has fired; watchdog_start re-arms it
+            if self.model.q8_series and not self.q8_expiry_configured():
+                return  # "the analog and digital outputs will not be reconfigured"
             for channel, volts in self.expiration.items():
                 self._output(channel, volts)
+
+    def q8_expiry_configured(self) -> bool:
+        """Q8-series: analog expiry states set, and every digital line tristate."""
+        return bool(self.expiration) and all(
+            self.digital_expiration.get(line) == DigitalState.TRISTATE
+            for line in range(self.model.digital_outputs))
 
     def _output(self, channel: int, volts: float) -> None:
         self.analog[channel] = volts
@@ -167,24 +207,28 @@ def _wrap32(n: int) -> int:
     return ((int(n) + 0x80000000) & 0xFFFFFFFF) - 0x80000000
 
 
-_FORMATS = {"t_uint32[]": ("I", "L"), "t_uint[]": ("I", "L"), "t_int32[]": ("i", "l"),
-            "t_double[]": ("d",), "t_encoder_quadrature_mode[]": ("i", "l")}
+_CTYPES = {"t_uint32[]": "I", "t_uint[]": "I", "t_int32[]": "i", "t_double[]": "d",
+           "t_encoder_quadrature_mode[]": "i", "t_digital_state[]": "i"}
 
 
 def _buffer(obj: Any, ctype: str, n: int, writable: bool = False) -> memoryview:
-    """``obj`` as the SDK would pass it to ``ffi.from_buffer(ctype, obj)``, checked."""
+    """``obj`` as the C side sees it after ``ffi.from_buffer(ctype, obj)``: its bytes as
+    ``ctype`` (see the module); TypeError without the buffer protocol, BufferError where
+    the C side would overrun it or write into a read-only one."""
     try:
-        view = memoryview(obj)
+        raw = memoryview(obj).cast("B")
     except TypeError:
-        raise HILError(QERR_INVALID_BUFFER) from None
-    fmt = view.format.lstrip("<=@")
-    if fmt not in _FORMATS[ctype] or view.itemsize != (8 if ctype == "t_double[]" else 4):
-        raise HILError(QERR_INVALID_BUFFER)
-    if len(view) < n or (writable and view.readonly):
-        raise HILError(QERR_INVALID_BUFFER)
-    if view.ndim != 1:
-        raise HILError(QERR_INVALID_BUFFER)
-    return view
+        raise TypeError(f"from_buffer() cannot return the address of a "
+                        f"{type(obj).__name__} object") from None
+    fmt = _CTYPES[ctype]
+    size = 8 if fmt == "d" else 4
+    if raw.nbytes < n * size:
+        raise BufferError(f"{ctype} buffer of {raw.nbytes} bytes, {n} elements of {size} "
+                          f"bytes are accessed: undefined behaviour on the real board")
+    if writable and raw.readonly:
+        raise BufferError(f"read-only {ctype} buffer written by the board: undefined "
+                          f"behaviour on the real board")
+    return raw[:n * size].cast(fmt)
 
 
 # -- the HIL class -----------------------------------------------------------------------
@@ -210,7 +254,7 @@ class HIL:
         card_type.encode("UTF-8"), card_identifier.encode("UTF-8")  # as the SDK does
         board = BOARDS.get((card_type, card_identifier))
         if board is None:
-            raise HILError(QERR_NO_SUCH_BOARD)
+            raise _err(QERR_BOARD_NOT_FOUND)
         board.opened += 1
         self._card = board
 
@@ -219,15 +263,24 @@ class HIL:
 
     def _board(self) -> FakeBoard:
         if self._card is None:
-            raise HILError(QERR_INVALID_CARD_HANDLE)
+            raise _err(QERR_INVALID_CARD_HANDLE)
         return self._card
 
-    def _channels(self, channels, num_channels, limit, ctype="t_uint32[]") -> list[int]:
+    def _channels(self, channels, num_channels, limit, invalid,
+                  ctype="t_uint32[]") -> list[int]:
         view = _buffer(channels, ctype, num_channels)
         out = [view[i] for i in range(num_channels)]
         if any(c >= limit for c in out):
-            raise HILError(QERR_INVALID_CHANNEL)
+            raise _err(invalid)
         return out
+
+    def _encoders(self, channels, num_channels):
+        return self._channels(channels, num_channels, self._board().model.encoders,
+                              QERR_INVALID_ENCODER_INPUT_CHANNEL)
+
+    def _analog_outputs(self, channels, num_channels, ctype="t_uint32[]"):
+        return self._channels(channels, num_channels, self._board().model.analog_outputs,
+                              QERR_INVALID_ANALOG_OUTPUT_CHANNEL, ctype)
 
     def set_card_specific_options(self, options, options_size):
         board = self._board()
@@ -235,21 +288,21 @@ class HIL:
         for item in filter(None, (o.strip() for o in options.split(";"))):
             name = item.split("=")[0].strip()
             if name not in board.model.options:
-                raise HILError(QERR_INVALID_OPTION)
+                raise _err(QERR_CARD_SPECIFIC_OPTION_NOT_RECOGNIZED)
         board.options = options
 
     def set_encoder_quadrature_mode(self, channels, num_channels, modes):
         board = self._board()
-        chans = self._channels(channels, num_channels, board.model.encoders)
+        chans = self._encoders(channels, num_channels)
         view = _buffer(modes, "t_encoder_quadrature_mode[]", num_channels)
         for i, c in enumerate(chans):
             if view[i] not in (0, 1, 2, 4):
-                raise HILError(QERR_OUT_OF_RANGE)
+                raise _err(QERR_OUT_OF_RANGE)
             board.quadrature[c] = view[i]
 
     def set_encoder_counts(self, channels, num_channels, counts):
         board = self._board()
-        chans = self._channels(channels, num_channels, board.model.encoders)
+        chans = self._encoders(channels, num_channels)
         view = _buffer(counts, "t_int32[]", num_channels)
         for i, c in enumerate(chans):
             board.counts[c] = view[i]
@@ -260,7 +313,7 @@ class HIL:
     def read_encoder(self, channels, num_channels, buffer):
         board = self._board()
         board.check("read_encoder")
-        chans = self._channels(channels, num_channels, board.model.encoders)
+        chans = self._encoders(channels, num_channels)
         view = _buffer(buffer, "t_int32[]", num_channels, writable=True)
         for i, value in enumerate(board._sample(chans)):
             view[i] = value
@@ -268,38 +321,39 @@ class HIL:
     def write_analog(self, channels, num_channels, buffer):
         board = self._board()
         board.check("write_analog")
-        chans = self._channels(channels, num_channels, board.model.analog_outputs)
+        chans = self._analog_outputs(channels, num_channels)
         view = _buffer(buffer, "t_double[]", num_channels)
+        board._set_time(board.time)
         if board.watchdog_expired:
-            raise HILError(QERR_WATCHDOG_EXPIRED)
+            raise _err(QERR_ANALOG_OUTPUT_LOCKED)
         for i, c in enumerate(chans):
             if abs(view[i]) > board.model.voltage_range:
-                raise HILError(QERR_OUT_OF_RANGE)
+                raise _err(QERR_INVALID_ANALOG_OUTPUT_RANGE)
         for i, c in enumerate(chans):
             board._output(c, float(view[i]))
 
     # tasks -----------------------------------------------------------------------------
     def task_create_encoder_reader(self, samples_in_buffer, channels, num_channels):
         board = self._board()
-        chans = self._channels(channels, num_channels, board.model.encoders)
+        chans = self._encoders(channels, num_channels)
         if samples_in_buffer < 1:
-            raise HILError(QERR_OUT_OF_RANGE)
+            raise _err(QERR_OUT_OF_RANGE)
         task = _Task(board, samples_in_buffer, chans)
         board.tasks.append(task)
         return task
 
     def _task(self, task) -> _Task:
         if not isinstance(task, _Task) or task.deleted or task.board is not self._card:
-            raise HILError(QERR_INVALID_TASK)
+            raise _err(QERR_INVALID_TASK_HANDLE)
         return task
 
     def task_start(self, task, clock, frequency, num_samples):
         t = self._task(task)
         limit = t.board.clock_limit(clock)
         if limit is None:
-            raise HILError(QERR_INVALID_CLOCK)
+            raise _err(QERR_CLOCK_NOT_SUPPORTED)
         if frequency > limit:
-            raise HILError(QERR_FREQUENCY_TOO_HIGH)
+            raise _err(QERR_CLOCK_FREQUENCY_TOO_HIGH)
         t.running, t.clock, t.frequency = True, clock, float(frequency)
         t.num_samples = num_samples
         t.t0 = t.board.time
@@ -326,7 +380,7 @@ class HIL:
         period = 1.0 / t.frequency
         behind = int((board.time - t.t0) / period + 1e-9) + 1 - t.read
         if behind > t.samples_in_buffer:
-            raise HILError(QERR_BUFFER_OVERFLOW)
+            raise _err(QERR_BUFFER_OVERFLOW)
         k = 0
         for _ in range(num_samples):
             sample_time = t.t0 + t.read * period
@@ -345,16 +399,31 @@ class HIL:
     # watchdog --------------------------------------------------------------------------
     def watchdog_set_analog_expiration_state(self, channels, num_channels, voltages):
         board = self._board()
-        chans = self._channels(channels, num_channels, board.model.analog_outputs,
-                               "t_uint[]")
+        chans = self._analog_outputs(channels, num_channels, "t_uint[]")
         view = _buffer(voltages, "t_double[]", num_channels)
+        if board.model.q8_series and any(view[i] != 0.0 for i in range(num_channels)):
+            raise _err(QERR_ANALOG_EXPIRATION_STATE_NOT_ZERO)
         for i, c in enumerate(chans):
             board.expiration[c] = float(view[i])
+
+    def watchdog_set_digital_expiration_state(self, channels, num_channels, states):
+        board = self._board()
+        chans = self._channels(channels, num_channels, board.model.digital_outputs,
+                               QERR_INVALID_DIGITAL_OUTPUT_CHANNEL, "t_uint[]")
+        view = _buffer(states, "t_digital_state[]", num_channels)
+        for i in range(num_channels):
+            if view[i] not in (DigitalState.LOW, DigitalState.HIGH, DigitalState.TRISTATE,
+                               DigitalState.NO_CHANGE):
+                raise _err(QERR_HIL_INVALID_DIGITAL_STATE)
+            if board.model.q8_series and view[i] != DigitalState.TRISTATE:
+                raise _err(QERR_DIGITAL_EXPIRATION_STATE_NOT_TRISTATE)
+        for i, c in enumerate(chans):
+            board.digital_expiration[c] = view[i]
 
     def watchdog_start(self, timeout):
         board = self._board()
         if timeout <= 0:
-            raise HILError(QERR_OUT_OF_RANGE)
+            raise _err(QERR_OUT_OF_RANGE)
         board.watchdog_timeout = float(timeout)
         board.watchdog_started = True
         board.last_reload = board.time
