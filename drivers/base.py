@@ -53,6 +53,7 @@ BUILTIN_DRIVERS: dict[str, tuple[str, str]] = {
     "quanser": ("hapticd.drivers.quanser", "QuanserDriver"),
     "can": ("hapticd.drivers.can402", "Can402Driver"),
     "can_sim": ("hapticd.drivers.can_sim", "CanSimDriver"),
+    "nidaqmx": ("hapticd.drivers.daqmx", "NidaqmxDriver"),
 }
 
 

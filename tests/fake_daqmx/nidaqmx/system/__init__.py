@@ -1,0 +1,1 @@
+"""``nidaqmx.system`` (its watchdog module)."""
