@@ -43,7 +43,6 @@ def main() -> None:
     drv = CanSimDriver(cfg.device, cfg.driver.params, cfg.loop.rate_hz)
     drv.open()
     drv.enable()
-    spy = can.Bus(interface="virtual", channel="bench-can")
     reads, writes, polls = [], [], []
     clock = time.perf_counter_ns
     for k in range(args.ticks):
@@ -57,6 +56,12 @@ def main() -> None:
         reads.append(t1 - t0)
         writes.append(t2 - t1)
         polls.append(t3 - t2)
+    # then 1000 cycles recorded by a third node (apart: it copies every frame once more)
+    spy = can.Bus(interface="virtual", channel="bench-can")
+    recorded_ticks = 1000
+    for k in range(args.ticks, args.ticks + recorded_ticks):
+        drv.read(k * 1_000_000)
+        drv.write(0.01)
     recorded = []
     while (msg := spy.recv(0.0)) is not None:
         recorded.append(co.frame_bits(len(msg.data)))
@@ -66,8 +71,8 @@ def main() -> None:
     print(f"  read  (recv until empty: 1 TPDO)  {q(reads)}")
     print(f"  write (RPDO + SYNC)               {q(writes)}")
     print(f"  simulated drive, per SYNC          {q(polls)}")
-    print(f"  recorded on the bus: {sum(recorded) / args.ticks:.1f} bits/cycle at worst "
-          f"with stuffing, all frames ({len(recorded) / args.ticks:.3f} frames/cycle); "
+    print(f"  recorded on the bus: {sum(recorded) / recorded_ticks:.1f} bits/cycle at worst "
+          f"with stuffing, all frames ({len(recorded) / recorded_ticks:.3f} frames/cycle); "
           f"check_rate counts {drv.bus_load(drv.params).bits_per_cycle:.0f} + heartbeats")
     for fd, label in ((False, "classical CAN, 1 Mbit/s"), (True, "CAN FD, 1/5 Mbit/s")):
         params = Can402Driver.Params(fd=fd, data_bitrate=5_000_000 if fd else 0)
