@@ -6,21 +6,14 @@ Any python-can backend works (socketcan, pcan, kvaser, vector, virtual, udp_mult
 the driver speaks CANopen itself so that **no thread but the caller's ever runs**
 (canopen's ``Network`` would start a notifier thread: millisecond GIL stalls).
 
-Set-up (``open``: objects and PDO mapping, drive pre-operational; ``enable``: NMT start,
-the cycle kept running through the CiA 402 enable sequence, one priming cycle whose TPDO
-fixes the position origin) is :mod:`hapticd.drivers.can_setup`, over the CiA 301 SDO
-client of :mod:`hapticd.drivers.can_sdo`.
-
-The per tick path sends and receives raw frames only, never waits:
-
-* ``read(t_ns)`` drains the receive queue with ``bus.recv(timeout=0)``: the TPDO the
-  drive sent after the previous tick's SYNC (statusword, position), EMCY, heartbeat and
-  error frames. The position is therefore one cycle old, as on any CiA 402 drive run
-  this way: the loop runs with one sample of delay compared with the ``sim`` driver.
-* ``write(amps)`` sends the RPDO (controlword *enable operation*, target torque 0x6071
-  in ‰ of the rated torque 0x6076: amps × ``torque_constant`` / rated torque), then
-  SYNC, and the master's heartbeat when due: the drive applies the torque and samples
-  the position at that SYNC and answers with the TPDO that the next ``read`` picks up.
+Set-up (``open``: objects and PDOs, the drive pre-operational; ``enable``: NMT start,
+the cycle kept running through the 402 enable sequence) is :mod:`~hapticd.drivers.can_setup`.
+Per tick, raw frames only, never waiting: ``read(t_ns)`` drains the receive queue with
+``bus.recv(timeout=0)`` (the TPDO answering the previous tick's SYNC — statusword,
+position, so the position is one cycle old — EMCY, heartbeat, error frames);
+``write(amps)`` sends the RPDO (controlword, target torque 0x6071 in ‰ of the rated
+torque 0x6076: amps × ``torque_constant`` / rated torque), SYNC, and the master's
+heartbeat when due.
 
 Faults, raised as :class:`~hapticd.drivers.base.DriverFault` from ``read``/``write``,
 latched in ``fault``: no TPDO for ``silent_cycles`` cycles *and* as long in time (a loop
@@ -31,10 +24,9 @@ OPERATIONAL; bus-off (error frame, ``bus.state`` ERROR, a failed send); more tha
 ``max_error_frames`` error frames. Other nodes' frames, remote, extended and malformed
 frames are counted and ignored. ``safe()``: zero torque, *disable voltage* by PDO and SDO.
 
-Bus load: SYNC + RPDO + TPDO is 265 bit times per cycle at worst with stuffing (every
-other PDO of the drive is disabled at set-up, so nothing else rides on the SYNC), plus
-the two heartbeats; 1 Mbit/s carries 1.88 kHz at the default 50 % limit;
-``check_rate`` refuses faster loops with the load and the highest rate that fits.
+Bus load: SYNC + RPDO + TPDO, 265 bit times per cycle at worst (no other PDO: set-up
+disables them), plus two heartbeats; ``check_rate`` refuses what exceeds
+``max_bus_load`` (1881 Hz at 1 Mbit/s and 50 %), naming the rate that fits.
 """
 
 from __future__ import annotations

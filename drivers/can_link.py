@@ -84,6 +84,8 @@ class CanParams:
     data_bitrate: int = spec(0, unit="bit/s", ge=0,
                              doc="CAN FD data-phase bitrate (0: same as bitrate)")
     node_id: int = spec(1, ge=1, le=127, doc="the drive's CANopen node-id")
+    eds: str = spec("", doc="the drive's EDS/DCF file: which objects exist and are "
+                            "writable, known before set-up writes them (needs canopen)")
     rated_current: float = spec(1.0, unit="A", gt=0.0,
                                 doc="motor rated current, written to 0x6075 where "
                                     "the drive has it")

@@ -39,9 +39,10 @@ from typing import Any, Callable
 
 from hapticd.drivers import cia402 as co
 from hapticd.drivers.base import DriverError
+from hapticd.drivers.can_pdo import map_cycle
 from hapticd.drivers.can_sdo import ABSENT, READ_ONLY, SdoAborted, SdoClient
 
-__all__ = ["DriveSetup", "MODE_NAMES", "OTHER_PDOS", "TPDO"]
+__all__ = ["DriveSetup", "MODE_NAMES", "TPDO", "load_eds"]
 
 TPDO = struct.Struct("<Hi")  # statusword, position actual value
 
@@ -52,8 +53,21 @@ MODE_NAMES = {0: "PP", 1: "VL", 2: "PV", 3: "TQ", 5: "HM", 6: "IP", 7: "CSP", 8:
               9: "CST"}
 _CST_BIT = 1 << 9
 
-#: Communication parameters of the PDOs hapticd does not use: RPDO2-4, TPDO2-4.
-OTHER_PDOS = (0x1401, 0x1402, 0x1403, 0x1801, 0x1802, 0x1803)
+
+
+def load_eds(path: str, node_id: int, who: str) -> Any:
+    """The drive's object dictionary from its EDS/DCF, by the canopen package (a set-up
+    only import: its parser, not its Network)."""
+    try:
+        import canopen
+    except ImportError as exc:
+        raise DriverError(f"{who}: driver.eds needs the canopen package to read "
+                          f"{path}: python -m pip install 'hapticd[can]'") from exc
+    try:
+        return canopen.import_od(path, node_id)
+    except Exception as exc:
+        raise DriverError(f"{who}: driver.eds: cannot read {path}: "
+                          f"{type(exc).__name__}: {exc}") from exc
 
 
 def modes_text(supported: int) -> str:
@@ -79,6 +93,7 @@ class DriveSetup:
         self._next_ns = 0
         self.sdo = SdoClient(p.node_id, send, recv, p.sdo_timeout, self.who, where,
                              on_other=self._on_other, tick=self.tick)
+        self.od = load_eds(p.eds, p.node_id, self.who) if p.eds else None
 
     # -- waiting runs the cycle --------------------------------------------------------
     def tick(self) -> None:
@@ -97,8 +112,27 @@ class DriveSetup:
                             self.who, code, co.emcy_text(code), register)
 
     # -- objects -----------------------------------------------------------------------
+    def _known(self, index: int, sub: int) -> Any:
+        """The EDS/DCF entry of an object (None: absent); ``True`` without an EDS."""
+        if self.od is None:
+            return True
+        try:
+            obj = self.od[index]
+            return obj[sub] if hasattr(obj, "subindices") else (obj if sub == 0 else None)
+        except KeyError:
+            return None
+
+    def _absent(self, index: int, sub: int, what: str) -> DriverError:
+        return DriverError(f"{self.who}: the drive's EDS/DCF ({self.p.eds}) has no "
+                           f"0x{index:04X}:{sub:02X}, which hapticd must {what}")
+
     def read(self, index: int, sub: int, fmt: str, optional: bool = False) -> int | None:
         """An object's value; None if ``optional`` and the drive has no such object."""
+        entry = self._known(index, sub)
+        if entry is None:
+            if optional:
+                return None
+            raise self._absent(index, sub, "read")
         try:
             raw = self.sdo.upload(index, sub, struct.calcsize(fmt))
         except SdoAborted as exc:
@@ -113,7 +147,17 @@ class DriveSetup:
 
     def write(self, index: int, sub: int, fmt: str, value: int,
               optional: bool = False) -> str:
-        """Write an object: "written", or (``optional`` only) "absent" / "read-only"."""
+        """Write an object: "written", or (``optional`` only) "absent" / "read-only".
+        With an EDS/DCF, those are known without asking the drive."""
+        entry = self._known(index, sub)
+        if entry is None or (entry is not True and not entry.writable):
+            outcome = "absent" if entry is None else "read-only"
+            if optional:
+                return outcome
+            if entry is None:
+                raise self._absent(index, sub, "write")
+            raise DriverError(f"{self.who}: the drive's EDS/DCF ({self.p.eds}) has "
+                              f"0x{index:04X}:{sub:02X} read-only; hapticd must write it")
         try:
             self.sdo.download(index, sub, struct.pack(fmt, value), str(value))
         except SdoAborted as exc:
@@ -168,14 +212,7 @@ class DriveSetup:
             log.warning("%s: the drive has no writable abort connection option code "
                         "0x6007: what it does when the master stops is its own default",
                         self.who)
-        self.map_pdo(co.OD.RPDO1_COMM, co.OD.RPDO1_MAP, d._rpdo_id,
-                     [co.map_entry(co.OD.CONTROLWORD, 0, 16),
-                      co.map_entry(co.OD.TARGET_TORQUE, 0, 16)])
-        self.map_pdo(co.OD.TPDO1_COMM, co.OD.TPDO1_MAP, d._tpdo_id | co.PDO_NO_RTR,
-                     [co.map_entry(co.OD.STATUSWORD, 0, 16),
-                      co.map_entry(co.OD.POSITION_ACTUAL, 0, 32)])
-        for comm in OTHER_PDOS:
-            self.disable_pdo(comm)
+        map_cycle(self, d._rpdo_id, d._tpdo_id)
 
     def _torque_scale(self) -> float:
         """Rated torque (N·m) of 0x6076: written from the params if the drive allows,
@@ -201,30 +238,6 @@ class DriveSetup:
                         "torque_constant would be %d): torque is scaled by the drive's",
                         self.who, mnm, wanted)
         return mnm / 1000.0
-
-    def map_pdo(self, comm: int, mapping: int, cob_id: int, entries: list[int]) -> None:
-        """CiA 301 PDO mapping: invalidate, transmission type, clear, map, count, valid."""
-        self.write(comm, 1, "<I", cob_id | co.PDO_INVALID)
-        self.write(comm, 2, "<B", 1)  # synchronous, every SYNC
-        self.write(mapping, 0, "<B", 0)
-        for sub, entry in enumerate(entries, 1):
-            self.write(mapping, sub, "<I", entry)
-        self.write(mapping, 0, "<B", len(entries))
-        self.write(comm, 1, "<I", cob_id)
-
-    def disable_pdo(self, comm: int) -> None:
-        """Make a PDO hapticd does not use invalid (bit 31 of its COB-ID)."""
-        cob = self.read(comm, 1, "<I", optional=True)
-        if cob is None or cob & co.PDO_INVALID:
-            return
-        try:
-            self.write(comm, 1, "<I", cob | co.PDO_INVALID)
-        except SdoAborted as exc:
-            kind = "RPDO" if comm < 0x1800 else "TPDO"
-            raise DriverError(
-                f"{exc}: {kind}{(comm & 0xFF) + 1} (COB-ID 0x{cob & 0x7FF:03X}) is valid "
-                f"and cannot be disabled; its frames would load the bus beyond what "
-                f"check_rate counts") from None
 
     # -- enable() ------------------------------------------------------------------------
     def start(self) -> None:

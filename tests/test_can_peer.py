@@ -207,3 +207,51 @@ def test_a_stalled_loop_is_not_a_silent_drive_but_a_silent_drive_is():
     finally:
         drv.close()
         peer.close()
+
+
+def test_with_the_drives_eds_absent_and_read_only_objects_are_never_asked_for(tmp_path):
+    """driver.eds: the set-up knows from the file which objects exist and are writable,
+    so it sends no SDO request to an absent one and no write to a read-only one."""
+    import canopen
+
+    od = cst_dictionary(rated_torque=500)
+    eds = tmp_path / "drive.eds"
+    canopen.export_od(od, str(eds), doc_type="eds")
+    peer, drv = open_pair(od, eds=str(eds))
+    try:
+        drv.open()
+        drv.enable()
+        step(drv, peer, 1.0)
+        assert peer.torques[-1] == 80  # 1 A × 0.04 N·m/A in ‰ of 500 mN·m
+        requests = [(m.data[0] >> 5, int.from_bytes(m.data[1:3], "little"))
+                    for m in peer.frames() if m.arbitration_id == 0x601]
+        for absent in (0x1006, 0x6007, 0x6075):
+            assert not any(i == absent for _, i in requests), hex(absent)
+        assert (1, 0x6076) not in requests and (2, 0x6076) in requests  # read, not written
+    finally:
+        drv.close()
+        peer.close()
+
+
+def test_an_unreadable_eds_is_named():
+    peer, drv = open_pair(cst_dictionary(), eds="/nonexistent/drive.eds")
+    try:
+        with pytest.raises(DriverError, match="driver.eds: cannot read /nonexistent/drive.eds"):
+            drv.open()
+    finally:
+        drv.close()
+        peer.close()
+
+
+def test_a_pdo_that_cannot_be_disabled_is_named():
+    od = cst_dictionary()
+    od[0x1801][1].access_type = "ro"  # TPDO2 valid and synchronous, and fixed
+    peer, drv = open_pair(od)
+    try:
+        with pytest.raises(DriverError, match=re.escape(
+                "SDO abort 0x06010002 (attempt to write a read only object): TPDO2 (COB-ID "
+                "0x281) is valid and cannot be disabled")):
+            drv.open()
+    finally:
+        drv.close()
+        peer.close()
