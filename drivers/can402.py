@@ -82,8 +82,6 @@ class Can402Driver(Driver):
         self._rpdo_id = co.rpdo_id(node)
         self._emcy_id = co.emcy_id(node)
         self._hb_id = co.heartbeat_id(node)
-        self._sdo_tx = co.sdo_tx_id(node)
-        self._sdo_rx = co.sdo_rx_id(node)
         self._mhb_id = co.heartbeat_id(p.master_node_id)
         self._powered = False  # the drive was enabled since the last safe()
         self._cw = co.CW.DISABLE_VOLTAGE
@@ -120,11 +118,11 @@ class Can402Driver(Driver):
                 f"{self._who}: cannot open python-can bus interface={p.interface!r} "
                 f"channel={p.channel!r}: {type(exc).__name__}: {exc}") from exc
         self._make_frames()
-        self._setup = DriveSetup(
-            self, self._send_raw, self._recv_setup, self._setup_cycle, self._setup_now_ns,
-            f" on {p.interface} {p.channel!r}: is the drive powered, on this bus, at "
-            f"node-id {p.node_id} and {p.bitrate} bit/s?")
         try:
+            self._setup = DriveSetup(
+                self, self._send_raw, self._recv_setup, self._setup_cycle,
+                self._setup_now_ns, f" on {p.interface} {p.channel!r}: is the drive powered, "
+                f"on this bus, at node-id {p.node_id} and {p.bitrate} bit/s?")
             self._drain_setup()
             rated = self._setup.configure_objects()
             self._permille_per_amp = p.torque_constant * 1000.0 / rated
