@@ -134,7 +134,8 @@ class SdoClient:
                                   f"bytes, CiA 301 says 8")
             command = data[0]
             if command >> 5 == 4:  # abort: it ends this transfer, whatever index it names
-                code, i, s = struct.unpack_from("<I", data, 4)[0], *_HEAD.unpack(data[:4])[1:]
+                _, i, s = _HEAD.unpack(data[:4])
+                code = struct.unpack_from("<I", data, 4)[0]
                 where = "" if (i, s) == (index, sub) else \
                     f" (the abort names 0x{i:04X}:{s:02X})"
                 raise SdoAborted(f"{self.who}: SDO {what} refused: "
