@@ -50,7 +50,6 @@ log = logging.getLogger("hapticd.drivers.can")
 
 _TPDO = struct.Struct("<Hi")  # statusword, position actual value
 _RPDO = struct.Struct("<Hh")  # controlword, target torque
-_EMCY = co.EMCY
 
 # Frames read per tick at most: a flooded bus cannot keep ``read`` from returning.
 _MAX_FRAMES_PER_TICK = 256
@@ -274,7 +273,7 @@ class Can402Driver(Driver):
                 if len(data) != 8:
                     stats["malformed"] += 1
                     continue
-                code, register, _ = _EMCY.unpack_from(data)
+                code, register, _ = co.EMCY.unpack_from(data)
                 if not code:  # 0x0000: error reset / no error
                     continue
                 if code in self._emcy_warn or code & 0xFF00 in self._emcy_warn_class:
