@@ -141,6 +141,7 @@ class Peer:
             self._track_rpdo(n, self._raw(0x1400 + n, 1, "<I"))
 
     def close(self) -> None:
+        self.node.nmt.stop_heartbeat()  # its periodic-send thread
         self.network.disconnect()
         self.recorder.shutdown()
 

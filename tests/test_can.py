@@ -217,17 +217,17 @@ def test_setup_mapping_state_machine_and_sync_as_seen_on_the_bus():
 
 
 def test_no_thread_is_started_by_the_driver():
-    before = threading.active_count()
+    before = set(threading.enumerate())  # an earlier test's thread may still be ending
     drv, cfg = make()
-    seen = []
+    new = set()
     drv.open()
     drv.enable()
     for k in range(10):
         drv.read(k)
         drv.write(0.0)
-        seen.append(threading.active_count())
+        new |= set(threading.enumerate()) - before
     drv.close()
-    assert set(seen) == {before}
+    assert new == set()
 
 
 def test_a_drive_in_fault_is_reset_at_enable():

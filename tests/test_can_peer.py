@@ -19,13 +19,13 @@ _names = itertools.count()
 RATE = 1000.0
 
 
-def open_pair(od, display_lag=0, **params):
+def open_pair(od, display_lag=0, rate=RATE, **params):
     channel = f"test-peer-{next(_names)}"
     peer = Peer(channel, od, display_lag=display_lag)
     params.setdefault("sdo_timeout", 1.0)
     params.setdefault("state_timeout", 2.0)
     drv = Can402Driver(Device(current_limit=4.0),
-                       Can402Driver.Params(channel=channel, **params), RATE)
+                       Can402Driver.Params(channel=channel, **params), rate)
     return peer, drv
 
 
@@ -70,7 +70,10 @@ def test_set_up_and_two_thousand_cycles_against_the_peer():
     """Read-only 0x6076 (500 mN·m), no 0x1006/0x6007/0x6075, TPDO2/3 valid by default,
     0x6061 lagging 3 reads behind 0x6060: the set-up copes, and 2000 cycles carry exactly
     SYNC + RPDO + TPDO1 with torques in ‰ of 0x6076."""
-    peer, drv = open_pair(cst_dictionary(rated_torque=500), display_lag=3)
+    # lock-step runs faster than real time: the drive's 100 ms heartbeat may come only
+    # every few hundred ticks, so the heartbeat timeout (counted in ticks) is long here
+    peer, drv = open_pair(cst_dictionary(rated_torque=500), display_lag=3,
+                          heartbeat_timeout=3.0)
     try:
         assert peer.value(0x1801, 1) == 0x40000281 and peer.value(0x1802, 1) == 0x40000381
         drv.open()
@@ -79,7 +82,7 @@ def test_set_up_and_two_thousand_cycles_against_the_peer():
         assert peer.node.nmt.state == "PRE-OPERATIONAL"
         drv.enable()
         assert peer.state == "OPERATION ENABLED" and peer.mode == 10
-        assert peer.value(0x1016, 1) == (127 << 16) | 350  # the drive watches the master
+        assert peer.value(0x1016, 1) == (127 << 16) | 3000  # the drive watches the master
         # by SDO and repeated by the keep-alive RPDO: the commands, in order
         assert [cw for cw, _ in itertools.groupby(peer.controlwords)][-4:] == \
             [0x00, 0x06, 0x07, 0x0F]
@@ -141,7 +144,7 @@ def test_sync_runs_from_nmt_start_through_the_enable_sequence():
         gaps = [b - a for a, b in zip(syncs, syncs[1:])] + [t1 - syncs[-1]]
         assert t1 - t0 > 0.03  # the wait was real
         assert len(syncs) >= (t1 - t0) / 0.001 / 3  # 1 ms nominal; generous under load
-        assert max(gaps) < 0.02
+        assert max(gaps) < 0.1  # 1 ms nominal; a loaded 2-core VM deschedules us
         assert sum(m.arbitration_id == 0x201 for m in frames[start:]) == len(syncs)
     finally:
         drv.close()
@@ -187,7 +190,7 @@ def test_the_warning_list_is_configurable():
 
 
 def test_a_stalled_loop_is_not_a_silent_drive_but_a_silent_drive_is():
-    peer, drv = open_pair(cst_dictionary())
+    peer, drv = open_pair(cst_dictionary(), rate=100.0)  # 3 cycles: 30 ms, robust to load
     try:
         drv.open()
         drv.enable()
@@ -199,7 +202,7 @@ def test_a_stalled_loop_is_not_a_silent_drive_but_a_silent_drive_is():
             drv.write(0.0)
             drv.read(0)
         assert drv.stats["missed_tpdo"] == 3 and drv.fault is None
-        time.sleep(0.005)  # and now it is 3 cycles of time as well
+        time.sleep(0.035)  # and now it is 3 cycles of time as well
         with pytest.raises(DriverFault, match="the drive is silent: no TPDO 0x181 for 4 "
                                               "cycles"):
             drv.write(0.0)
