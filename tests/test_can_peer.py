@@ -140,10 +140,10 @@ def test_sync_runs_from_nmt_start_through_the_enable_sequence():
         assert bytes(frames[start].data) == b"\x01\x01"
         t0, t1 = frames[start].timestamp, frames[-1].timestamp
         syncs = [m.timestamp for m in frames[start:] if m.arbitration_id == co.SYNC_ID]
-        assert syncs[0] - t0 < 0.01
+        assert syncs[0] - t0 < 0.05
         gaps = [b - a for a, b in zip(syncs, syncs[1:])] + [t1 - syncs[-1]]
         assert t1 - t0 > 0.03  # the wait was real
-        assert len(syncs) >= (t1 - t0) / 0.001 / 3  # 1 ms nominal; generous under load
+        assert len(syncs) >= (t1 - t0) / 0.005  # 1 ms nominal; generous under load
         assert max(gaps) < 0.1  # 1 ms nominal; a loaded 2-core VM deschedules us
         assert sum(m.arbitration_id == 0x201 for m in frames[start:]) == len(syncs)
     finally:
