@@ -9,14 +9,36 @@ the logger. Signs are stated in :mod:`hapticd`.
 
 from __future__ import annotations
 
-from hapticd.control.estimators import make_estimator
-from hapticd.control.passivity import DeltaPPC
+from hapticd.control.estimators import Estimator, FiniteDifference, Levant
+from hapticd.control.implicit import ImplicitLevant
+from hapticd.control.linear import HighGainObserver, LowPassFDM
+from hapticd.control.passivity_variants import make_pc
 from hapticd.control.protocol import ConstantForce
 from hapticd.control.flags import CONTACT, PC_ON, VC_SATURATED
 from hapticd.control.params import ControlSettings
 from hapticd.control.wall import VirtualWall
 
-__all__ = ["WallHitController"]
+__all__ = ["WallHitController", "ESTIMATORS", "make_estimator"]
+
+# estimator.kind -> class; each builds itself from the estimator section (from_section).
+ESTIMATORS: dict[str, type] = {
+    "levant": Levant,
+    "fdm": FiniteDifference,
+    "implicit": ImplicitLevant,
+    "fdm_lowpass": LowPassFDM,
+    "hgo": HighGainObserver,
+}
+
+
+def make_estimator(section, period: float) -> Estimator:
+    """The estimator ``section.kind`` names, with its gains from ``section`` (an
+    :class:`~hapticd.control.params.EstimatorSection`), at sample period ``period`` (s)."""
+    try:
+        cls = ESTIMATORS[section.kind]
+    except KeyError:
+        raise ValueError(f"unknown estimator {section.kind!r}; allowed: "
+                         f"{', '.join(map(repr, ESTIMATORS))}") from None
+    return cls.from_section(section, period)
 
 
 class WallHitController:
@@ -28,10 +50,9 @@ class WallHitController:
     def __init__(self, config: ControlSettings, pc: bool | None = None):
         self.config = config
         period = config.period
-        est = config.estimator
-        self.estimator = make_estimator(est.kind, period, est.alpha, est.lam, est.output)
+        self.estimator = make_estimator(config.estimator, period)
         enabled = config.passivity.enabled if pc is None else bool(pc)
-        self.pc = DeltaPPC(period, config.passivity.dv, enabled)
+        self.pc = make_pc(config.passivity.variant, period, config.passivity.dv, enabled)
         proto = config.protocol
         self.protocol = ConstantForce(proto.force, proto.start_distance, proto.ramp)
         self.wall = VirtualWall(config.wall.stiffness, config.wall.damping,

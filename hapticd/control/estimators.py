@@ -38,6 +38,10 @@ class FiniteDifference(Estimator):
     Returns 0 for the first sample, which has no predecessor.
     """
 
+    @classmethod
+    def from_section(cls, section, period: float) -> "FiniteDifference":
+        return cls(period)
+
     def reset(self) -> None:
         self._x_prev = math.nan
 
@@ -85,6 +89,10 @@ class Levant(Estimator):
         self._use_u = output == "u"
         super().__init__(period)
         self._du1 = self.period * self.alpha  # |change of u1| per sample, eq. 5
+
+    @classmethod
+    def from_section(cls, section, period: float) -> "Levant":
+        return cls(section.alpha, section.lam, period, section.output)
 
     def reset(self) -> None:
         self._z = math.nan

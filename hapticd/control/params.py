@@ -50,12 +50,18 @@ class LoopSection:
 
 @dataclasses.dataclass(frozen=True)
 class EstimatorSection:
-    kind: str = spec("levant", choices=("levant", "fdm"),
-                     doc="velocity estimator: Levant's differentiator or finite differences")
+    kind: str = spec("levant", choices=("levant", "fdm", "implicit", "fdm_lowpass", "hgo"),
+                     doc="velocity estimator: Levant's differentiator (explicit), finite "
+                         "differences, Levant's implicit (Seeber), FDM + low-pass, "
+                         "high-gain observer")
     alpha: float = spec(12.0, unit="m/s²", gt=0.0, doc="Levant gain α (eq. 5)")
     lam: float = spec(5.0, unit="m^½/s", gt=0.0, doc="Levant gain λ (eq. 4); key 'lambda'")
     output: str = spec("u1", choices=("u1", "u"),
                        doc="which Levant signal is v_e: u1 (eq. 5 state) or u (eq. 4)")
+    cutoff_hz: float = spec(200.0, unit="Hz", gt=0.0,
+                            doc="fdm_lowpass: cut-off of the first-order low-pass")
+    epsilon: float = spec(5.0e-4, unit="s", gt=0.0,
+                          doc="hgo: Khalil's ε; both observer poles at -1/ε")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +74,9 @@ class WallSection:
 class PassivitySection:
     enabled: bool = spec(True, doc="ΔP-PC on; the observer E runs either way")
     dv: float = spec(0.1, unit="m/s", ge=0.0, doc="bound δv on the velocity correction (eq. 13)")
+    variant: str = spec("paper", choices=("paper", "ve"),
+                        doc="correction from: paper = ΔE of v_m (eq. 10); ve = ΔE of v_e "
+                            "(no period-two mode)")
 
 
 @dataclasses.dataclass(frozen=True)
