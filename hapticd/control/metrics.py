@@ -27,6 +27,12 @@ class WallHitMetrics:
     E_min: float  # J (0 if E never went negative)
     E_drift: float  # J/s over the last quarter of the run: ~0 once E has levelled off
     peak_wall_force: float  # N, largest f_e
+    # RMS of v_m's component alternating at half the sample rate, (v_m(k) - v_m(k-1)) / 2
+    # with v_m(-1) = 0: the ΔP-PC's period-two mode shows here (m/s)
+    vm_alt_rms: float = 0.0
+    # Σ T f_e v_c: the energy the PC's correction itself took out of E, i.e. made the
+    # wall inject (J; > 0: the PC injected energy, < 0: it dissipated)
+    pc_injected: float = 0.0
 
     def as_strings(self) -> dict[str, str]:
         return {k: ("" if v is None else repr(v)) for k, v in asdict(self).items()}
@@ -57,6 +63,9 @@ class WallHitMeter:
         self._E_final = 0.0
         self._E_min = 0.0
         self._f_peak = -np.inf
+        self._vm_prev = 0.0  # v_m before the first tick, as the ΔP-PC starts
+        self._alt_sq = 0.0  # Σ ((v_m(k) - v_m(k-1)) / 2)²
+        self._pc_sum = 0.0  # Σ f_e v_c (times T in result())
 
     def update(self, records: Mapping[str, np.ndarray]) -> None:
         """Take the next batch (consecutive ticks; record array or dict of columns)."""
@@ -87,7 +96,16 @@ class WallHitMeter:
         self._E_min = min(self._E_min, float(E.min()))
         self._f_peak = max(self._f_peak, float(records["f_e"].max()))
         self._last_t = float(t[-1])
+        self._diagnose(records)
         self.ticks += n
+
+    def _diagnose(self, records: Mapping[str, np.ndarray]) -> None:
+        """The PC diagnostics' running sums: v_m's alternating part, the PC's energy."""
+        v_m = records["v_m"]
+        alt = 0.5 * np.diff(v_m, prepend=self._vm_prev)
+        self._alt_sq += float(np.dot(alt, alt))
+        self._vm_prev = float(v_m[-1])
+        self._pc_sum += float(np.dot(records["f_e"], records["v_c"]))
 
     def result(self) -> WallHitMetrics:
         if not self.ticks:
@@ -109,6 +127,8 @@ class WallHitMeter:
             E_min=self._E_min,
             E_drift=drift,
             peak_wall_force=max(self._f_peak, 0.0),
+            vm_alt_rms=float(np.sqrt(self._alt_sq / self.ticks)),
+            pc_injected=self.period * self._pc_sum,
         )
 
 

@@ -42,6 +42,8 @@ def summary_table(reports: list[RunReport]) -> str:
     row("E min", lambda r: si(r.metrics.E_min, "J"))
     row("E drift, last quarter", lambda r: si(r.metrics.E_drift, "W"))
     row("peak wall force", lambda r: si(r.metrics.peak_wall_force, "N"))
+    row("v_m alternating, RMS", lambda r: si(r.metrics.vm_alt_rms, "m/s"))
+    row("energy the PC injected", lambda r: si(r.metrics.pc_injected, "J"))
     row("ticks simulated", lambda r: f"{r.ticks} ({r.metrics.duration:g} s)")
     row("wall time", lambda r: f"{r.wall_time:.3f} s ({r.speed:.0f}x real time)")
     row("fault", lambda r: r.fault or "none")

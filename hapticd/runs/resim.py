@@ -98,6 +98,8 @@ def resim_table(res: ResimResult) -> str:
                               ("E final", "E_final", "J"), ("E min", "E_min", "J"),
                               ("E drift, last quarter", "E_drift", "W"),
                               ("peak wall force", "peak_wall_force", "N"),
+                              ("v_m alternating, RMS", "vm_alt_rms", "m/s"),
+                              ("energy the PC injected", "pc_injected", "J"),
                               ("ticks", "ticks", None)):
         rows.append((label, fig(a, name, unit), fig(b, name, unit)))
     rows.append(("fault", "", res.report.fault or "none"))
