@@ -103,9 +103,9 @@ class WallHitMeter:
         """The PC diagnostics' running sums: v_m's alternating part, the PC's energy."""
         v_m = records["v_m"]
         alt = 0.5 * np.diff(v_m, prepend=self._vm_prev)
-        self._alt_sq += float(np.dot(alt, alt))
+        self._alt_sq = _sum_in_order(self._alt_sq, alt * alt)
         self._vm_prev = float(v_m[-1])
-        self._pc_sum += float(np.dot(records["f_e"], records["v_c"]))
+        self._pc_sum = _sum_in_order(self._pc_sum, records["f_e"] * records["v_c"])
 
     def result(self) -> WallHitMetrics:
         if not self.ticks:
@@ -130,6 +130,12 @@ class WallHitMeter:
             vm_alt_rms=float(np.sqrt(self._alt_sq / self.ticks)),
             pc_injected=self.period * self._pc_sum,
         )
+
+
+def _sum_in_order(start: float, values: np.ndarray) -> float:
+    """start + values[0] + values[1] + ..., left to right (np.add.accumulate sums in
+    order), so the figure does not depend on how a run was cut into batches."""
+    return float(np.add.accumulate(np.concatenate(([start], values)))[-1])
 
 
 def wall_hit_metrics(signals: Mapping[str, np.ndarray], period: float,
