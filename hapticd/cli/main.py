@@ -18,6 +18,7 @@ import click  # noqa: E402
 
 from hapticd import __version__  # noqa: E402
 from hapticd.cli.daemon import DAEMON_COMMANDS  # noqa: E402
+from hapticd.cli.estimators import ESTIMATOR_COMMANDS  # noqa: E402
 from hapticd.cli.logs import LOG_COMMANDS  # noqa: E402
 from hapticd.cli.run import RUN_COMMANDS  # noqa: E402
 
@@ -36,8 +37,8 @@ def main() -> None:
 
 # run, config, sim-drive; replay, resim, plot, info, export, recover: the commands that
 # work on logs; serve, and the clients of a running daemon: session, status, estop,
-# fault, shutdown.
-for _command in (*RUN_COMMANDS, *LOG_COMMANDS, *DAEMON_COMMANDS):
+# fault, shutdown; estimators, the estimator bench.
+for _command in (*RUN_COMMANDS, *LOG_COMMANDS, *DAEMON_COMMANDS, *ESTIMATOR_COMMANDS):
     main.add_command(_command)
 
 if __name__ == "__main__":

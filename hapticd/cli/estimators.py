@@ -1,0 +1,57 @@
+"""``hapticd estimators``: every velocity estimator on the same simulated signals."""
+
+from __future__ import annotations
+
+import click
+
+from hapticd.cli.common import CONFIG_ARG, SET_OPT, fail, load
+
+__all__ = ["ESTIMATOR_COMMANDS"]
+
+
+def _numbers(text: str, what: str, scale: float = 1.0) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) * scale for v in text.split(",") if v.strip())
+    except ValueError:
+        values = ()
+    if not values or any(not v > 0 for v in values):
+        fail(f"--{what} {text}: expected positive numbers separated by commas")
+    return values
+
+
+@click.command("estimators")
+@CONFIG_ARG
+@SET_OPT
+@click.option("--rates", default="1000,2000,5000,10000", show_default=True,
+              metavar="HZ,...", help="Loop rates to sample the signals at.")
+@click.option("--encoders", default="1,10", show_default=True, metavar="UM,...",
+              help="Encoder resolutions, in µm per count.")
+@click.option("-o", "--out", "figure", type=click.Path(dir_okay=False),
+              default="estimators.png", show_default=True,
+              help="The figure (PNG, SVG or PDF by its suffix).")
+@click.option("--no-figure", is_flag=True, help="Print the table only.")
+def estimators(config: str | None, overrides: tuple[str, ...], rates: str, encoders: str,
+               figure: str, no_figure: bool) -> None:
+    """Bench every velocity estimator on the wall hit and on a chirp of the simulated
+    handle, at each loop rate and encoder resolution: each estimate's error against the
+    plant's true velocity (RMS, largest, lag, noise), printed and drawn.
+
+    The gains are CONFIG's (with --set), plus eq. 7's for C = 200 m/s². Exit status 0,
+    or 2 for bad input.
+    """
+    cfg = load(config, overrides)
+    rate_list = _numbers(rates, "rates")
+    res_list = _numbers(encoders, "encoders", 1e-6)
+    from hapticd.runs.estimators import bench_figure, bench_table, run_bench
+
+    rows, traces = run_bench(cfg, rate_list, res_list)
+    click.echo(bench_table(rows))
+    if not no_figure:
+        try:
+            out = bench_figure(rows, traces, cfg, figure)
+        except (OSError, ValueError) as exc:
+            fail(f"{figure}: cannot write the figure: {exc}")
+        click.echo(f"figure: {out}")
+
+
+ESTIMATOR_COMMANDS = (estimators,)
