@@ -25,10 +25,12 @@ loop:
   rate_hz: 10000             # Hz (paper)
 
 estimator:
-  kind: levant               # levant | fdm
-  alpha: 12.0                # m/s², α (paper)
-  lambda: 5.0                # λ (paper)
-  output: u1                 # v_e = u1 (eq. 5's state) or u (eq. 4); see the README
+  kind: levant               # levant | fdm | implicit | fdm_lowpass | hgo (README: Estimators)
+  alpha: 12.0                # m/s², α (paper); levant and implicit
+  lambda: 5.0                # λ (paper); levant and implicit
+  output: u1                 # v_e = u1 (eq. 5's state) or u (eq. 4); levant and implicit
+  cutoff_hz: 200.0           # Hz: fdm_lowpass's first-order low-pass cut-off
+  epsilon: 0.0005            # s: hgo's ε, both observer poles at -1/ε
 
 wall:
   stiffness: 10000.0         # N/m, K_e (paper)
@@ -37,6 +39,7 @@ wall:
 passivity:
   enabled: true              # `hapticd run --pc off|on|both` overrides this
   dv: 0.1                    # m/s, δv: bound on the velocity correction (ours)
+  variant: paper             # paper (eq. 8-13) | ve (correction from v_e's energy error)
 
 protocol:
   kind: wall_hit

@@ -71,13 +71,17 @@ def log_info(log: Log) -> str:
                 f"{', ' + run['mode'] if run.get('mode') else ''}"
                 f"{', clock ' + run['clock'] if run.get('clock') else ''}")
     kind = cfg.get("estimator.kind", "?")
-    row("estimator", f"{kind}: α {_f(cfg.get('estimator.alpha'), 'm/s²')}, λ "
-                     f"{_f(cfg.get('estimator.lambda'))}, output "
-                     f"{cfg.get('estimator.output', '?')}" if kind == "levant" else kind)
+    gains = {"fdm_lowpass": f"cut-off {_f(cfg.get('estimator.cutoff_hz'), 'Hz')}",
+             "hgo": f"ε {_f(cfg.get('estimator.epsilon'), 's')}"}.get(kind)
+    if kind in ("levant", "implicit"):
+        gains = (f"α {_f(cfg.get('estimator.alpha'), 'm/s²')}, λ "
+                 f"{_f(cfg.get('estimator.lambda'))}, output {cfg.get('estimator.output', '?')}")
+    row("estimator", f"{kind}: {gains}" if gains else kind)
     row("wall", f"K_e {_f(cfg.get('wall.stiffness'), 'N/m')}, B_e "
                 f"{_f(cfg.get('wall.damping'), 'N·s/m')}")
     pc = run.get("pc") or ("on" if cfg.get("passivity.enabled") == "true" else "off")
-    row("passivity", f"PC {pc}, δv {_f(cfg.get('passivity.dv'), 'm/s')}")
+    row("passivity", f"PC {pc}, δv {_f(cfg.get('passivity.dv'), 'm/s')}, variant "
+                     f"{cfg.get('passivity.variant', 'paper')}")
     row("protocol", f"{cfg.get('protocol.kind', run.get('protocol', '?'))}: f_h "
                     f"{_f(cfg.get('protocol.force'), 'N')}, ramp "
                     f"{_f(cfg.get('protocol.ramp'), 's')}, start distance "

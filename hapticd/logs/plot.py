@@ -61,7 +61,8 @@ def run_label(log: Log, others: Sequence[Log] = ()) -> str:
     pc = {True: "PC on", False: "PC off", None: "PC ?"}[log.pc]
     cfg = log.metadata.get("hapticd.config", {})
     keys = ("estimator.kind", "estimator.alpha", "estimator.lambda", "estimator.output",
-            "passivity.dv", "wall.stiffness", "wall.damping", "driver.kind")
+            "estimator.cutoff_hz", "estimator.epsilon", "passivity.dv", "passivity.variant",
+            "wall.stiffness", "wall.damping", "driver.kind")
     differing = [k for k in keys if len({o.metadata.get("hapticd.config", {}).get(k)
                                          for o in (log, *others)}) > 1]
     extra = ", ".join(f"{k.split('.')[1]} {cfg.get(k, '?')}" for k in differing)

@@ -45,6 +45,8 @@ ESTIMATOR_SET: dict[str, dict] = {
     # deceleration (~130 m/s²): the explicit form chatters at ±Tα, the implicit does not
     "levant, α 220": {"kind": "levant", "alpha": 220.0, "lam": 14.14},
     "implicit, α 220": {"kind": "implicit", "alpha": 220.0, "lam": 14.14, "output": "u1"},
+    "implicit Euler (u), α 220": {"kind": "implicit", "alpha": 220.0, "lam": 14.14,
+                                  "output": "u"},
 }
 MAX_LAG_S = 0.01  # the lag search spans -MAX_LAG_S / 10 to this
 
