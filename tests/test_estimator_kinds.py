@@ -13,7 +13,7 @@ from hapticd.control.controller import ESTIMATORS, make_estimator
 from hapticd.control.estimators import Levant
 from hapticd.control.implicit import ImplicitLevant
 from hapticd.control.linear import HighGainObserver, LowPassFDM
-from hapticd.control.params import EstimatorSection
+from hapticd.control.params import ESTIMATOR_KINDS, EstimatorSection
 
 T = 1e-4
 
@@ -146,7 +146,7 @@ def test_batch_is_update_bit_for_bit_and_chains(make):
 
 def test_every_configurable_kind_builds_from_its_section():
     kinds = dataclasses.fields(EstimatorSection)[0].metadata["choices"]
-    assert set(kinds) == set(ESTIMATORS)
+    assert kinds == ESTIMATOR_KINDS and set(kinds) == set(ESTIMATORS)
     for kind in kinds:
         est = make_estimator(EstimatorSection(kind=kind), T)
         assert isinstance(est, ESTIMATORS[kind]) and est.period == T

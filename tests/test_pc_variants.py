@@ -7,7 +7,8 @@ import pytest
 
 from hapticd.config import load_config
 from hapticd.control.passivity import DeltaPPC
-from hapticd.control.passivity_variants import EstimateEnergyPC, make_pc
+from hapticd.control import params
+from hapticd.control.passivity_variants import PC_VARIANTS, EstimateEnergyPC, make_pc
 from hapticd.logs.reader import read_log
 from hapticd.runs.offline import run_wall_hit
 
@@ -64,6 +65,7 @@ def test_ve_has_no_state_of_its_own_to_alternate():
 
 
 def test_make_pc_knows_the_variants():
+    assert tuple(PC_VARIANTS) == params.PC_VARIANTS
     assert type(make_pc("paper", T, 0.1)) is DeltaPPC
     pc = make_pc("ve", T, 0.1, enabled=False)
     assert isinstance(pc, EstimateEnergyPC) and not pc.enabled

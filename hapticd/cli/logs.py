@@ -18,6 +18,7 @@ from typing import Iterator
 import click
 
 from hapticd.cli.common import fail
+from hapticd.control.params import ESTIMATOR_KINDS
 
 LOG_ARG = click.argument("log", metavar="LOG.mcap", type=click.Path(dir_okay=False))
 SET_OPT = click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
@@ -71,7 +72,7 @@ def default_out(log_path: str | Path, suffix: str) -> Path:
 
 @click.command()
 @LOG_ARG
-@click.option("--estimator", type=click.Choice(["levant", "fdm"]),
+@click.option("--estimator", type=click.Choice(ESTIMATOR_KINDS),
               help="Replay with this estimator (sets estimator.kind).")
 @click.option("--pc", type=click.Choice(["on", "off"]),
               help="Replay with the passivity controller on or off (default: as logged).")

@@ -32,53 +32,28 @@ Two outputs (``output``):
 
 from __future__ import annotations
 
-import math
 from array import array
 from math import sqrt
 
 import numpy as np
 
-from hapticd.control.estimators import Estimator
+from hapticd.control.estimators import Levant
 
 __all__ = ["ImplicitLevant"]
 
 
-class ImplicitLevant(Estimator):
-    """The implicit (backward-Euler) 2-sliding differentiator; gains as :class:`Levant`."""
+class ImplicitLevant(Levant):
+    """The implicit (backward-Euler) 2-sliding differentiator: :class:`Levant`'s gains,
+    output choice, state and reset; its own update and batch form."""
 
     kind = "implicit"
 
     def __init__(self, alpha: float, lam: float, period: float, output: str = "u1"):
-        if not alpha > 0.0:
-            raise ValueError(f"alpha must be > 0 m/s², got {alpha!r}")
-        if not lam > 0.0:
-            raise ValueError(f"lambda must be > 0, got {lam!r}")
-        if output not in ("u1", "u"):
-            raise ValueError(f"output must be 'u1' or 'u', got {output!r}")
-        self.alpha = float(alpha)
-        self.lam = float(lam)
-        self.output = output
-        self._use_u = output == "u"
-        super().__init__(period)
+        super().__init__(alpha, lam, period, output)
         T = self.period
-        self._du1 = T * self.alpha  # |change of u1| outside the sliding set, eq. 5
         self._tta = T * T * self.alpha  # half-width of the sliding set in b
         self._tl = T * self.lam
         self._tl2 = self._tl * self._tl
-
-    @classmethod
-    def from_section(cls, section, period: float) -> "ImplicitLevant":
-        return cls(section.alpha, section.lam, period, section.output)
-
-    def reset(self) -> None:
-        self._z = math.nan
-        self._u1 = 0.0
-        self._u = 0.0
-
-    @property
-    def state(self) -> tuple:
-        """(z, u1, u) after the last sample."""
-        return self._z, self._u1, self._u
 
     def update(self, f: float) -> float:
         z = self._z

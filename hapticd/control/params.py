@@ -11,8 +11,14 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Protocol
 
-__all__ = ["spec", "Device", "LoopSection", "EstimatorSection", "WallSection",
+__all__ = ["ESTIMATOR_KINDS", "PC_VARIANTS", "spec", "Device", "LoopSection", "EstimatorSection", "WallSection",
            "PassivitySection", "ProtocolSection", "ControlSettings"]
+
+
+# estimator.kind and passivity.variant: the names (the classes are in controller.ESTIMATORS
+# and passivity_variants.PC_VARIANTS; a test holds the two lists equal)
+ESTIMATOR_KINDS = ("levant", "fdm", "implicit", "fdm_lowpass", "hgo")
+PC_VARIANTS = ("paper", "ve")
 
 
 def spec(default: Any, *, unit: str = "", doc: str = "", gt: float | None = None,
@@ -50,7 +56,7 @@ class LoopSection:
 
 @dataclasses.dataclass(frozen=True)
 class EstimatorSection:
-    kind: str = spec("levant", choices=("levant", "fdm", "implicit", "fdm_lowpass", "hgo"),
+    kind: str = spec("levant", choices=ESTIMATOR_KINDS,
                      doc="velocity estimator: Levant's differentiator (explicit), finite "
                          "differences, Levant's implicit (Seeber), FDM + low-pass, "
                          "high-gain observer")
@@ -74,7 +80,7 @@ class WallSection:
 class PassivitySection:
     enabled: bool = spec(True, doc="ΔP-PC on; the observer E runs either way")
     dv: float = spec(0.1, unit="m/s", ge=0.0, doc="bound δv on the velocity correction (eq. 13)")
-    variant: str = spec("paper", choices=("paper", "ve"),
+    variant: str = spec("paper", choices=PC_VARIANTS,
                         doc="correction from: paper = ΔE of v_m (eq. 10); ve = ΔE of v_e "
                             "(no period-two mode)")
 
