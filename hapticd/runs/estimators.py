@@ -154,9 +154,11 @@ def estimator_error(v_est: np.ndarray, v_true: np.ndarray, period: float
     rms = float(np.sqrt(np.mean(err * err)))
     n = len(v_true)
     most = min(int(MAX_LAG_S / period), n // 4)
-    lags = np.arange(-max(most // 10, 2), most + 1)
-    fit = np.array([np.mean((v_est[d:] - v_true[:n - d]) ** 2) if d >= 0 else
-                    np.mean((v_est[:n + d] - v_true[-d:]) ** 2) for d in lags])
+    least = max(most // 10, 2)
+    lags = np.arange(-least, most + 1)
+    ks = slice(most, n - least)  # the same estimates for every lag: v_est[k] ~ v_true[k - d]
+    fit = np.array([np.mean((v_est[ks] - v_true[most - d:n - least - d]) ** 2)
+                    for d in lags])
     i = int(np.argmin(fit))
     lag = float(lags[i])
     if 0 < i < len(fit) - 1:
@@ -218,8 +220,8 @@ def bench_figure(rows: Sequence[BenchRow], traces: Sequence[Trace], config: Conf
             for label in estimators:
                 pts = sorted((r.rate_hz, r.rms) for r in rows
                              if (r.signal, r.resolution, r.estimator) == (signal, res, label))
-                ax.plot([p[0] / 1000 for p in pts], [p[1] * 1e3 for p in pts], "o-",
-                        label=label, ms=3)
+                ax.plot([p[0] / 1000 for p in pts], [p[1] * 1e3 for p in pts],
+                        "o--" if "α" in label else "o-", label=label, ms=3)
             ax.set(xscale="log", yscale="log", xlabel="loop rate (kHz)",
                    ylabel="RMS velocity error (mm/s)",
                    title=f"{signal}, {res * 1e6:g} µm encoder")
