@@ -121,3 +121,20 @@ def test_run_prints_the_diagnostics_and_takes_the_variant(cli, tmp_path):
     assert "v_m alternating, RMS" in res.stdout and "energy the PC injected" in res.stdout
     bad = cli("run", "--set", "passivity.variant=damped", "--out", str(tmp_path))
     assert bad.returncode == 2 and "passivity.variant" in bad.stderr
+
+
+def test_ve_leaks_per_sample_only_the_change_of_the_estimator_error(tmp_path):
+    # On a closed-loop log: wherever v_c(k) was not clipped and f_e(k-1) != 0,
+    # ΔE(k+1) = T f_e(k) (d(k+1) - d(k)) with d(k) = Δx(k)/T - v_e(k-1).
+    report = wall_hit(tmp_path, ["passivity.variant=ve", "estimator.kind=hgo"], True)
+    log = read_log(report.log_path)
+    x, v_e, f, dE = log["x"], log["v_e"], log["f_e"], log["dE"]
+    d = np.empty_like(x)
+    d[0] = 0.0
+    d[1:] = (x[1:] - x[:-1]) / T - v_e[:-1]
+    k = np.arange(1, len(x) - 1)
+    free = (f[k - 1] != 0.0) & (np.abs(log["v_c"][k]) < 0.1)
+    assert free.sum() > 5000  # most of the run is in contact
+    want = T * f[k] * (d[k + 1] - d[k])
+    np.testing.assert_allclose(dE[k + 1][free], want[free], rtol=1e-6, atol=1e-12)
+    assert np.abs(dE[k + 1][free]).max() <= np.abs(T * f[k] * d[k + 1])[free].max()
