@@ -93,8 +93,7 @@ def main() -> None:
     print(f"worst ratio {worst:.2f}x: {'met' if worst <= 2.0 else 'NOT met'} (bar: <= 2x)")
 
     wall = VirtualWall(cfg.wall.stiffness, cfg.wall.damping, cfg.protocol.start_distance)
-    ves = ests[BASE].batch(trace.x).tolist() if hasattr(ests[BASE], "batch") else \
-        [ests[BASE].update(x) for x in xs]
+    ves = ests[BASE].batch(trace.x).tolist()
     pcs = {name: cls(period, cfg.passivity.dv) for name, cls in PC_VARIANTS.items()}
     t = rounds({n: (lambda p=p: time_pc(p, wall, xs, ves)) for n, p in pcs.items()},
                args.repeat)
@@ -104,8 +103,6 @@ def main() -> None:
 
     print(f"\n{'batch form':<24}{'M samples/s':>12}")
     for n, e in ests.items():
-        if not hasattr(e, "batch"):
-            continue
         e.reset()
         t0 = time.perf_counter()
         e.batch(trace.x)

@@ -5,7 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from hapticd.control.estimators import FiniteDifference, Levant, make_estimator
+from hapticd.control.controller import make_estimator
+from hapticd.control.estimators import FiniteDifference, Levant
+from hapticd.control.params import EstimatorSection
 
 RATE = 10_000.0
 T = 1.0 / RATE
@@ -66,9 +68,9 @@ def test_fdm_is_exact_on_a_ramp():
 
 
 def test_make_estimator_refuses_unknown_kinds_and_bad_gains():
-    assert isinstance(make_estimator("fdm", T), FiniteDifference)
+    assert isinstance(make_estimator(EstimatorSection(kind="fdm"), T), FiniteDifference)
     with pytest.raises(ValueError, match="unknown estimator 'kalman'"):
-        make_estimator("kalman", T)
+        make_estimator(EstimatorSection(kind="kalman"), T)
     with pytest.raises(ValueError, match="alpha must be > 0"):
         Levant(0.0, 5.0, T)
     with pytest.raises(ValueError, match="output must be"):

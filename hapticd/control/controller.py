@@ -4,17 +4,20 @@
     current = (f_h - f_c) / force_per_amp          (f_h: the wall-hit protocol's push)
 
 Plain floats throughout; the values of the last tick stay readable as attributes for
-the logger. Signs are stated in :mod:`hapticd`.
+the logger. Signs are stated in :mod:`hapticd`. :meth:`WallHitController.batch` is the same
+for a block of ticks (arrays in, arrays out, bit for bit), from the boxes' batch forms.
 """
 
 from __future__ import annotations
+
+import numpy as np
 
 from hapticd.control.estimators import Estimator, FiniteDifference, Levant
 from hapticd.control.implicit import ImplicitLevant
 from hapticd.control.linear import HighGainObserver, LowPassFDM
 from hapticd.control.passivity_variants import make_pc
-from hapticd.control.protocol import ConstantForce
 from hapticd.control.flags import CONTACT, PC_ON, VC_SATURATED
+from hapticd.control.protocol import make_protocol
 from hapticd.control.params import ControlSettings
 from hapticd.control.wall import VirtualWall
 
@@ -54,7 +57,7 @@ class WallHitController:
         enabled = config.passivity.enabled if pc is None else bool(pc)
         self.pc = make_pc(config.passivity.variant, period, config.passivity.dv, enabled)
         proto = config.protocol
-        self.protocol = ConstantForce(proto.force, proto.start_distance, proto.ramp)
+        self.protocol = make_protocol(proto)  # the wall hit, or a chirp (no wall)
         self.wall = VirtualWall(config.wall.stiffness, config.wall.damping,
                                 self.protocol.wall_position)
         self._m_per_count = 1.0 / config.device.counts_per_m
@@ -83,7 +86,7 @@ class WallHitController:
         v_m = pc.velocity(x, v_e)  # eq. 8-10, 12, 13
         f_e = self.wall.force(x, v_m)
         f_c = pc.force(f_e)  # eq. 11
-        f_h = self.protocol.force_at(t)
+        f_h = self.protocol.push(t, x, v_e)
         current = (f_h - f_c) * self._amp_per_newton
         flags = self._flags_pc
         if pc.saturated:
@@ -99,3 +102,35 @@ class WallHitController:
         self.current = current
         self.flags = flags
         return current
+
+    #: The record's signals that :meth:`batch` returns (the controller's part of a tick).
+    SIGNALS = ("x", "v_e", "v_c", "v_m", "f_e", "f_c", "f_h", "current", "E", "dE", "flags")
+
+    def batch(self, counts: np.ndarray, t: np.ndarray | None = None,
+              f_h: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """``len(counts)`` calls of :meth:`step`, bit for bit, from and to this object's
+        state: :data:`SIGNALS` as arrays. ``t`` (s) gives f_h from the protocol; or pass
+        ``f_h`` (N) itself (a replay uses the recorded push). ``current`` is the request,
+        before the safety layer; ``flags`` the controller's bits."""
+        pc = self.pc
+        x = np.asarray(counts, np.int64) * self._m_per_count
+        v_e = self.estimator.batch(x)  # eq. 3-5 (or FDM)
+        blk = pc.batch(x, v_e, self.wall)  # eq. 8-13 and the wall
+        if f_h is None:
+            if t is None:
+                raise ValueError("WallHitController.batch needs t (s) or f_h (N)")
+            f_h = self.protocol.batch(t)
+        f_h = np.asarray(f_h, np.float64)
+        current = (f_h - blk.f_e) * self._amp_per_newton
+        flags = np.full(len(x), self._flags_pc, np.uint32)
+        if pc.enabled:
+            np.bitwise_or(flags, VC_SATURATED, out=flags, where=blk.saturated)
+        np.bitwise_or(flags, CONTACT, out=flags, where=x > self._x_wall)
+        if len(x):
+            self.x, self.v_e, self.v_m = float(x[-1]), float(v_e[-1]), float(blk.v_m[-1])
+            self.f_e = self.f_c = float(blk.f_e[-1])
+            self.f_h, self.current, self.flags = float(f_h[-1]), float(current[-1]), \
+                int(flags[-1])
+        return {"x": x, "v_e": v_e, "v_c": blk.v_c, "v_m": blk.v_m, "f_e": blk.f_e,
+                "f_c": blk.f_e, "f_h": f_h, "current": current, "E": blk.E, "dE": blk.dE,
+                "flags": flags}

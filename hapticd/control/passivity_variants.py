@@ -22,6 +22,11 @@ no period-two mode), and the energy the block leaks per sample is T f_e times th
 
 from __future__ import annotations
 
+from array import array
+
+import numpy as np
+
+from hapticd.control.arrays import shifted
 from hapticd.control.passivity import DeltaPPC
 
 __all__ = ["EstimateEnergyPC", "PC_VARIANTS", "make_pc"]
@@ -64,6 +69,42 @@ class EstimateEnergyPC(DeltaPPC):
         v_m = v_e + v_c  # eq. 12
         self._v_m = v_m
         return v_m
+
+    def batch(self, x, v_e, wall):
+        """``len(x)`` ticks of ``velocity(x, v_e)``, the wall, ``force(f_e)``, bit for bit
+        (:meth:`DeltaPPC.batch` with this variant's correction)."""
+        blk = super().batch(x, v_e, wall)
+        if len(blk.v_m):
+            self._v_e = float(v_e[-1])
+        return blk
+
+    def _correction_energy(self, dx, f_before, p_f, dE, v_e):
+        """Eq. 8 with v_e for v_m: the numerator of this variant's eq. 10."""
+        return dx * f_before - p_f * shifted(np.asarray(v_e, np.float64), self._v_e)
+
+    def _corrected_velocity(self, dx, v_e, d, wall):
+        """v_m, tick by tick: velocity()'s operations in order, the wall closing the loop."""
+        period, dv = self.period, self.dv
+        k_e, b_e = wall.stiffness, wall.damping
+        f_prev, ve_prev = self._f_e, self._v_e
+        out = array("d")
+        put = out.append
+        for dx_k, ve_k, d_k in zip(memoryview(dx), memoryview(np.ascontiguousarray(v_e)),
+                                   memoryview(d)):
+            if f_prev != 0.0:
+                p_f = period * f_prev
+                v_c = (dx_k * f_prev - p_f * ve_prev) / p_f  # eq. 8 with v_e, eq. 10
+                if v_c > dv:  # eq. 13
+                    v_c = dv
+                elif v_c < -dv:
+                    v_c = -dv
+            else:
+                v_c = 0.0
+            v_m = ve_k + v_c  # eq. 12
+            ve_prev = ve_k
+            f_prev = k_e * d_k + b_e * v_m if d_k > 0.0 else 0.0  # VirtualWall.force
+            put(v_m)
+        return np.frombuffer(out, np.float64)
 
 
 PC_VARIANTS = {"paper": DeltaPPC, "ve": EstimateEnergyPC}

@@ -11,6 +11,10 @@ Checks, in this order: e-stop, encoder jump (a change no handle can make in one 
 workspace, velocity (from the change in counts, independent of the estimator under test).
 A stalled loop is the real-time clock's overrun policy (``realtime:`` section), and a
 stalled real-time process the daemon's watchdog (``daemon.watchdog``).
+
+:meth:`Safety.batch` is :meth:`Safety.limit` over arrays of ticks (the same checks, the
+same fault, the same state after); :meth:`Safety.clip` is its current clipping alone, for
+an open-loop replay of recorded counts.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import dataclasses
 import math
 from typing import Any
 
+from hapticd.control.fault import Fault, FaultError
 from hapticd.control.flags import CURRENT_SATURATED
 from hapticd.control.params import Device, spec
 
@@ -46,25 +51,8 @@ class SafetySection:
         return out
 
 
-@dataclasses.dataclass(frozen=True)
-class Fault:
-    """Why the device was put in the safe state, and when."""
-
-    reason: str  # short kind: estop, encoder_jump, workspace, velocity, stall, driver, ...
-    message: str  # one line for people
-    tick: int | None = None
-    values: dict[str, Any] = dataclasses.field(default_factory=dict)
-
-    def as_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-
-class SafetyFault(Exception):
+class SafetyFault(FaultError):
     """Raised from the tick path when a limit is broken; carries the latched Fault."""
-
-    def __init__(self, fault: Fault):
-        self.fault = fault
-        super().__init__(fault.message)
 
 
 class Safety:
@@ -112,17 +100,19 @@ class Safety:
         fault, self.fault, self._estop, self._stop = self.fault, None, None, False
         return fault
 
-    def latch(self, reason: str, message: str, **values: Any) -> Fault:
-        """Latch a fault found outside the tick (a driver fault, an overrun, an e-stop
-        while idle); the first fault latched stays until :meth:`clear`."""
+    def latch(self, fault: Fault) -> Fault:
+        """Latch a fault found outside the safety layer (a driver fault, an overrun, an
+        e-stop while idle); the first fault latched stays until :meth:`clear`. A fault the
+        safety layer latched itself is the same value and stays as it is."""
         if self.fault is None:
-            self.fault = Fault(reason, message, None, values)
+            self.fault = fault
         self._stop = True
         return self.fault
 
     def trip(self, reason: str, message: str, **values: Any) -> None:
-        """Latch a fault and raise SafetyFault (also for faults found outside the tick)."""
-        self.fault = Fault(reason, message, None, values)
+        """Latch a fault found at the tick being limited and raise SafetyFault."""
+        tick = round(self._t_read / self._period_ns)  # t_ns is tick × period
+        self.fault = Fault(reason, message, tick, values, "SafetyFault")
         self._stop = True
         raise SafetyFault(self.fault)
 
@@ -149,6 +139,53 @@ class Safety:
             return -limit
         self.flags = 0
         return current
+
+    def batch(self, counts, current, t_ns):
+        """``len(counts)`` calls of :meth:`limit`: ``(currents, flags)`` as arrays.
+
+        The ticks up to the first one that fails the fast-path test are done in numpy;
+        that one goes through :meth:`limit` itself, which says what broke (and raises) or
+        lets it pass; then the rest in numpy again."""
+        import numpy as np  # here, not at the top: light commands import this module
+        counts = np.asarray(counts, np.int64)
+        t_ns = np.asarray(t_ns, np.int64)
+        current = np.asarray(current, np.float64)
+        n = len(counts)
+        outs, flags = [], []
+        i = 0
+        while True:
+            c = counts[i:]
+            if self._stop:
+                k = i
+            else:
+                d = np.diff(c, prepend=self._prev)
+                bad = (c < self._x_min) | (c > self._x_max) | (d < -self._dfast) | \
+                    (d > self._dfast)
+                k = i + int(np.argmax(bad)) if bad.any() else n
+            out, flag = self.clip(current[i:k])
+            outs.append(out)
+            flags.append(flag)
+            if k > i:
+                self._prev, self._t_read = int(counts[k - 1]), int(t_ns[k - 1])
+            if k == n:
+                break
+            outs.append(np.array([self.limit(int(counts[k]), float(current[k]),
+                                             int(t_ns[k]))]))
+            flags.append(np.array([self.flags], np.uint32))
+            i = k + 1
+        return np.concatenate(outs), np.concatenate(flags)
+
+    def clip(self, current):
+        """The current clipping of :meth:`limit` alone, over an array: ``(currents,
+        flags)``; ``flags`` are CURRENT_SATURATED where the request was clipped."""
+        import numpy as np  # as in batch
+        from hapticd.control.arrays import clip  # numpy at its top
+        limit = self.current_limit
+        out, saturated = clip(np.asarray(current, np.float64), -limit, limit)
+        flags = np.multiply(saturated, np.uint32(CURRENT_SATURATED), dtype=np.uint32)
+        if len(out):
+            self.flags = int(flags[-1])
+        return out, flags
 
     def _explain(self, counts: int, d: int, dt_ns: int) -> None:
         """Off the fast path: say which limit broke, latch it, raise."""

@@ -142,7 +142,7 @@ def estimate(config: Config, keys: dict, trace: Trace) -> np.ndarray:
     on ``trace``'s encoder positions (its batch form)."""
     section = dataclasses.replace(config.estimator, **keys)
     est = make_estimator(section, 1.0 / trace.rate_hz)
-    return np.array([est.update(x) for x in trace.x.tolist()])  # TODO batch after merge
+    return est.batch(trace.x)
 
 
 def estimator_error(v_est: np.ndarray, v_true: np.ndarray, period: float
