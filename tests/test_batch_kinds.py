@@ -8,7 +8,7 @@ import struct
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from hapticd.control.implicit import ImplicitLevant
@@ -16,12 +16,8 @@ from hapticd.control.linear import HighGainObserver, LowPassFDM
 from hapticd.control.passivity_variants import PC_VARIANTS
 from hapticd.control.wall import VirtualWall
 
-T = 1e-4
-SETTINGS = settings(max_examples=60, deadline=None)
-position = st.one_of(st.floats(-1e-3, 5e-3), st.sampled_from([0.0, -0.0, 2e-3, 2.5e-3]),
-                     st.sampled_from([math.nan, math.inf, -math.inf]))
-finite_position = st.one_of(st.floats(-1e-3, 5e-3), st.sampled_from([0.0, -0.0, 2e-3]))
-velocity = st.one_of(st.floats(-1.0, 1.0), st.sampled_from([0.0, -0.0]))
+from test_batch_forms import (SETTINGS, T, cuts, finite_position, pc_by_hand,
+                              position, velocity)
 
 
 def bits(values) -> bytes:
@@ -29,12 +25,6 @@ def bits(values) -> bytes:
     NaN is in a recursive state, an operation on two NaNs keeps one operand's sign, and
     which one CPython's generic and specialised float paths keep may differ."""
     return b"".join(struct.pack("<d", math.nan if v != v else float(v)) for v in values)
-
-
-def cuts(n: int, data) -> list[tuple[int, int]]:
-    points = sorted(data.draw(st.lists(st.integers(0, n), max_size=4)))
-    edges = [0] + points + [n]
-    return list(zip(edges[:-1], edges[1:]))
 
 
 ESTIMATORS = {
@@ -62,15 +52,6 @@ def test_estimator_batch_is_n_updates(name, xs, data, gains):
                           for i, j in cuts(len(xs), data)] + [np.empty(0)])
     assert bits(got) == bits(expect)
     assert state(blocks) == state(one)
-
-
-def pc_by_hand(pc, wall, xs, ves):
-    rows = []
-    for x, v_e in zip(xs, ves):
-        v_m = pc.velocity(x, v_e)
-        f_e = pc.force(wall.force(x, v_m))
-        rows.append((pc.v_c, v_m, f_e, pc.dE, pc.E, pc.saturated))
-    return rows
 
 
 @pytest.mark.parametrize("variant", list(PC_VARIANTS))
