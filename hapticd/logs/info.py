@@ -142,9 +142,10 @@ def log_info(log: Log) -> str:
             f"{label} {_f(summ.get(key), unit)}" for label, key, unit in (
                 ("first contact", "first_contact", "s"), ("bounces", "contact_exits", ""),
                 ("settling", "settling_time", "s"), ("E final", "E_final", "J"),
-                ("peak f_e", "peak_wall_force", "N"), ("v_m alternating RMS", "vm_alt_rms",
-                                                        "m/s"),
-                ("PC injected", "pc_injected", "J")) if summ.get(key)))
+                ("peak f_e", "peak_wall_force", "N")) if summ.get(key)))
+        if summ.get("vm_alt_rms"):
+            row("PC", f"v_m alternating {si(float(summ['vm_alt_rms']), 'm/s')} RMS, "
+                      f"energy the PC injected {_f(summ.get('pc_injected'), 'J')}")
     for problem in log.problems:
         row("problem", problem)
     width = max(len(label) for label, _ in rows)
