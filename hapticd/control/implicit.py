@@ -18,12 +18,11 @@ With ``b = f(k) - z(k-1) - T u1(k-1)`` (the sample minus the explicit prediction
 
 Two outputs (``output``):
 
-* ``"u1"`` (default): the state ``u1(k)``. This is Seeber's (2024) *proper* implicit
-  discretisation for this order: it computes the outputs as a linear combination of the
-  states, which for the first-order differentiator is the integral state itself (the
-  corrections that remove the unbounded bias of the naive form enter from the second
-  order on). In the sliding set it is ``(f(k) - f(k-1)) / T`` exactly: quasi-exact,
-  error ``<= C T / 2`` for ``|f̈| <= C < α``.
+* ``"u1"`` (default): the state ``u1(k)``, taken as Seeber's (2024) *proper* implicit
+  discretisation for this order: he computes the outputs as designed linear combinations
+  of the states; for the first order there is no higher state to combine, and ``u1`` is
+  already quasi-exact (README: how this reading was reached). In the sliding set it is
+  ``(f(k) - f(k-1)) / T`` exactly: error ``<= C T / 2`` for ``|f̈| <= C < α``.
 * ``"u"``: the increment of the observer position, ``(z(k) - z(k-1)) / T =
   u1(k) - λ⌈σ⌋^½``: the output of the plain implicit Euler differentiator of Mojallizadeh,
   Brogliato & Acary (2021, "I-STD"). It equals ``u1`` in the sliding set and carries the
