@@ -20,7 +20,7 @@ import numpy as np
 
 from hapticd.control.arrays import shifted
 
-__all__ = ["Estimator", "Levant", "FiniteDifference", "make_estimator"]
+__all__ = ["Estimator", "Levant", "FiniteDifference"]
 
 
 class Estimator:
@@ -50,6 +50,10 @@ class FiniteDifference(Estimator):
 
     Returns 0 for the first sample, which has no predecessor.
     """
+
+    @classmethod
+    def from_section(cls, section, period: float) -> "FiniteDifference":
+        return cls(period)
 
     def reset(self) -> None:
         self._x_prev = math.nan
@@ -111,6 +115,10 @@ class Levant(Estimator):
         super().__init__(period)
         self._du1 = self.period * self.alpha  # |change of u1| per sample, eq. 5
 
+    @classmethod
+    def from_section(cls, section, period: float) -> "Levant":
+        return cls(section.alpha, section.lam, period, section.output)
+
     def reset(self) -> None:
         self._z = math.nan
         self._u1 = 0.0
@@ -162,13 +170,3 @@ class Levant(Estimator):
             u1 = u1n
         self._z, self._u1, self._u = z, u1, u
         return np.frombuffer(out, np.float64)
-
-
-def make_estimator(kind: str, period: float, alpha: float = 0.0, lam: float = 0.0,
-                   output: str = "u1") -> Estimator:
-    """Build an estimator by its config name: ``"levant"`` or ``"fdm"``."""
-    if kind == "levant":
-        return Levant(alpha, lam, period, output)
-    if kind == "fdm":
-        return FiniteDifference(period)
-    raise ValueError(f"unknown estimator {kind!r}; allowed: 'levant', 'fdm'")
