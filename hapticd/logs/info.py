@@ -71,13 +71,17 @@ def log_info(log: Log) -> str:
                 f"{', ' + run['mode'] if run.get('mode') else ''}"
                 f"{', clock ' + run['clock'] if run.get('clock') else ''}")
     kind = cfg.get("estimator.kind", "?")
-    row("estimator", f"{kind}: α {_f(cfg.get('estimator.alpha'), 'm/s²')}, λ "
-                     f"{_f(cfg.get('estimator.lambda'))}, output "
-                     f"{cfg.get('estimator.output', '?')}" if kind == "levant" else kind)
+    gains = {"fdm_lowpass": f"cut-off {_f(cfg.get('estimator.cutoff_hz'), 'Hz')}",
+             "hgo": f"ε {_f(cfg.get('estimator.epsilon'), 's')}"}.get(kind)
+    if kind in ("levant", "implicit"):
+        gains = (f"α {_f(cfg.get('estimator.alpha'), 'm/s²')}, λ "
+                 f"{_f(cfg.get('estimator.lambda'))}, output {cfg.get('estimator.output', '?')}")
+    row("estimator", f"{kind}: {gains}" if gains else kind)
     row("wall", f"K_e {_f(cfg.get('wall.stiffness'), 'N/m')}, B_e "
                 f"{_f(cfg.get('wall.damping'), 'N·s/m')}")
     pc = run.get("pc") or ("on" if cfg.get("passivity.enabled") == "true" else "off")
-    row("passivity", f"PC {pc}, δv {_f(cfg.get('passivity.dv'), 'm/s')}")
+    row("passivity", f"PC {pc}, δv {_f(cfg.get('passivity.dv'), 'm/s')}, variant "
+                     f"{cfg.get('passivity.variant', 'paper')}")
     row("protocol", f"{cfg.get('protocol.kind', run.get('protocol', '?'))}: f_h "
                     f"{_f(cfg.get('protocol.force'), 'N')}, ramp "
                     f"{_f(cfg.get('protocol.ramp'), 's')}, start distance "
@@ -139,6 +143,9 @@ def log_info(log: Log) -> str:
                 ("first contact", "first_contact", "s"), ("bounces", "contact_exits", ""),
                 ("settling", "settling_time", "s"), ("E final", "E_final", "J"),
                 ("peak f_e", "peak_wall_force", "N")) if summ.get(key)))
+        if summ.get("vm_alt_rms"):
+            row("PC", f"v_m alternating {si(float(summ['vm_alt_rms']), 'm/s')} RMS, "
+                      f"energy the PC injected {_f(summ.get('pc_injected'), 'J')}")
     for problem in log.problems:
         row("problem", problem)
     width = max(len(label) for label, _ in rows)

@@ -43,10 +43,15 @@ PANELS = {
     "contact": ("in contact", 1.0),
 }
 DEFAULT_PANELS = ("x", "E", "contact")
-_GAINS = (("estimator.kind", "estimator", ""), ("estimator.alpha", "α", "m/s²"),
-          ("estimator.lambda", "λ", ""), ("wall.stiffness", "K_e", "N/m"),
-          ("wall.damping", "B_e", "N·s/m"), ("passivity.dv", "δv", "m/s"),
-          ("protocol.force", "f_h", "N"), ("loop.rate_hz", "rate", "Hz"))
+# (config key, name, unit, the estimator kinds it belongs to; None: every run)
+_GAINS = (("estimator.kind", "estimator", "", None),
+          ("estimator.alpha", "α", "m/s²", ("levant", "implicit")),
+          ("estimator.lambda", "λ", "", ("levant", "implicit")),
+          ("estimator.cutoff_hz", "cut-off", "Hz", ("fdm_lowpass",)),
+          ("estimator.epsilon", "ε", "s", ("hgo",)),
+          ("wall.stiffness", "K_e", "N/m", None), ("wall.damping", "B_e", "N·s/m", None),
+          ("passivity.dv", "δv", "m/s", None), ("passivity.variant", "PC variant", "", None),
+          ("protocol.force", "f_h", "N", None), ("loop.rate_hz", "rate", "Hz", None))
 
 
 def envelope(t: np.ndarray, y: np.ndarray, columns: int = _WIDTH_PX
@@ -87,7 +92,8 @@ def run_label(log: Log, others: Sequence[Log] = ()) -> str:
     pc = {True: "PC on", False: "PC off", None: "PC ?"}[log.pc]
     cfg = _config(log)
     keys = ("estimator.kind", "estimator.alpha", "estimator.lambda", "estimator.output",
-            "passivity.dv", "wall.stiffness", "wall.damping", "driver.kind")
+            "estimator.cutoff_hz", "estimator.epsilon", "passivity.dv", "passivity.variant",
+            "wall.stiffness", "wall.damping", "driver.kind")
     differing = [k for k in keys if len({_config(o).get(k) for o in (log, *others)}) > 1]
     extra = ", ".join(f"{k.split('.')[1]} {cfg.get(k, '?')}" for k in differing)
     same_pc = sum(1 for o in others if o.pc == log.pc and o is not log)
@@ -106,17 +112,13 @@ def _number(text: str) -> str:
 def gains_line(logs: Sequence[Log]) -> str:
     """The settings every run shares, in words: 'estimator levant, α 12 m/s², ...'."""
     parts = []
-    for key, name, unit in _GAINS:
+    kinds = {_config(log).get("estimator.kind", "levant") for log in logs}
+    for key, name, unit, only in _GAINS:
         values = {_config(log).get(key) for log in logs}
-        if len(values) == 1 and None not in values:
-            value = values.pop()
-            if key == "estimator.kind":
-                parts.append(f"{name} {value}")
-            elif key.startswith("estimator.") and _config(logs[0]).get(
-                    "estimator.kind") != "levant":
-                continue  # α and λ are the Levant differentiator's
-            else:
-                parts.append(f"{name} {_number(value)} {unit}".rstrip())
+        if len(values) != 1 or None in values or (only and not kinds <= set(only)):
+            continue  # differs between runs (see the labels), or not this estimator's
+        value = values.pop()
+        parts.append(f"{name} {_number(value)} {unit}".rstrip())
     return ", ".join(parts)
 
 
