@@ -88,9 +88,17 @@ def test_a_fault_s_text_leaves_the_panels_full_width_and_the_title_whole(pair):
 
 def test_labels_sit_in_the_legend_and_the_gains_under_the_title(pair, tmp_path):
     logs = [read_log(p) for p in pair]
+    from hapticd.logs.plot import gains_line
+
+    line = gains_line(logs)
+    assert line == ("estimator levant, α 12 m/s², λ 5, K_e 10000 N/m, B_e 10 N·s/m, "
+                    "δv 0.1 m/s, PC variant paper, f_h 2 N, rate 10000 Hz")
     svg = plot_logs(logs, tmp_path / "g.svg").read_text()
-    assert ("estimator levant, α 12 m/s², λ 5, K_e 10000 N/m, B_e 10 N·s/m, δv 0.1 m/s, "
-            "f_h 2 N, rate 10000 Hz") in svg
+    assert "estimator levant, α 12 m/s², λ 5, K_e 10000 N/m" in svg
+    hgo = read_log(pair[0])
+    hgo.metadata["hapticd.config"] = {**hgo.metadata["hapticd.config"],
+                                      "estimator.kind": "hgo"}
+    assert gains_line([hgo]).startswith("estimator hgo, ε 0.0005 s, K_e")  # no α, λ
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
