@@ -111,35 +111,35 @@ class Can402Driver(Driver):
                                              "kvaser, vector, virtual, udp_multicast, …")
         channel: str = spec("hapticd", doc="python-can channel: can0, PCAN_USBBUS1, a "
                                            "virtual channel name, a multicast group, …")
-        bitrate: int = spec(1_000_000, unit="bit/s", gt=0,
+        bitrate: int = spec(1_000_000, unit="bit/s", ge=1000, le=1_000_000,
                             doc="nominal (arbitration) bitrate")
         fd: bool = spec(False, doc="CAN FD: PDOs sent as FD frames with bitrate switch")
-        data_bitrate: int = spec(0, unit="bit/s", ge=0,
+        data_bitrate: int = spec(0, unit="bit/s", ge=0, le=16_000_000,
                                  doc="CAN FD data-phase bitrate (0: same as bitrate)")
         node_id: int = spec(1, ge=1, le=127, doc="the drive's CANopen node-id")
-        rated_current: float = spec(1.0, unit="A", gt=0.0,
+        rated_current: float = spec(1.0, unit="A", gt=0.0, le=1000.0,
                                     doc="motor rated current, 0x6075; the torque "
                                         "command is in ‰ of it")
-        torque_constant: float = spec(0.04, unit="N·m/A", gt=0.0,
+        torque_constant: float = spec(0.04, unit="N·m/A", gt=0.0, le=100.0,
                                       doc="motor torque constant: 0x6076 = rated_current "
                                           "× this")
         heartbeat_ms: int = spec(100, unit="ms", ge=0, le=65535,
                                  doc="the drive's heartbeat period, 0x1017 (0: none)")
-        heartbeat_timeout: float = spec(0.35, unit="s", gt=0.0,
+        heartbeat_timeout: float = spec(0.35, unit="s", gt=0.0, le=60.0,
                                         doc="no heartbeat for this long is a fault")
-        silent_cycles: int = spec(3, ge=1,
+        silent_cycles: int = spec(3, ge=1, le=1_000_000,
                                   doc="cycles without a TPDO before the drive is "
                                       "declared silent")
-        max_error_frames: int = spec(0, ge=0,
+        max_error_frames: int = spec(0, ge=0, le=1_000_000_000,
                                      doc="error frames tolerated in a session before "
                                          "it faults")
         max_bus_load: float = spec(0.5, gt=0.0, le=1.0,
                                    doc="highest bus load a loop rate may cause (0-1)")
-        sdo_timeout: float = spec(0.5, unit="s", gt=0.0,
+        sdo_timeout: float = spec(0.5, unit="s", gt=0.0, le=60.0,
                                   doc="wait for an SDO answer during set-up")
-        state_timeout: float = spec(1.0, unit="s", gt=0.0,
+        state_timeout: float = spec(1.0, unit="s", gt=0.0, le=60.0,
                                     doc="wait for each CiA 402 state during enable")
-        bus_state_poll: int = spec(100, unit="ticks", ge=0,
+        bus_state_poll: int = spec(100, unit="ticks", ge=0, le=1_000_000_000,
                                    doc="read bus.state every this many ticks (0: never)")
 
     # -- configuration -----------------------------------------------------------------

@@ -536,12 +536,12 @@ class CanSimDriver(Can402Driver):
                               doc="python-can's in-process virtual bus, always")
         channel: str = spec("hapticd-sim", doc="virtual channel name; the driver and the "
                                                "simulated drive are alone on it")
-        mass: float = spec(0.1, unit="kg", gt=0.0, doc="simulated handle mass M")
-        damping: float = spec(0.5, unit="N·s/m", ge=0.0, doc="simulated viscous friction B")
-        max_current: float = spec(20.0, unit="A", gt=0.0,
+        mass: float = spec(0.1, unit="kg", gt=0.0, le=1000.0, doc="simulated handle mass M")
+        damping: float = spec(0.5, unit="N·s/m", ge=0.0, le=1.0e5, doc="simulated viscous friction B")
+        max_current: float = spec(20.0, unit="A", gt=0.0, le=1000.0,
                                   doc="the simulated drive's current saturation")
         fault: str = spec("none", choices=FAULTS, doc="fault the drive injects")
-        fault_at: float = spec(0.5, unit="s", ge=0.0, doc="when the drive injects it")
+        fault_at: float = spec(0.5, unit="s", ge=0.0, le=604800.0, doc="when the drive injects it")
 
     def _make_bus(self, **kwargs: Any) -> Any:
         can = self._can

@@ -107,11 +107,11 @@ class QuanserDriver(Driver):
     class Params:
         board: str = spec("q4", doc="HIL board type: q4, q8, q8_usb, qpid_e, q2_usb, …")
         identifier: str = spec("0", doc="which board of that type: \"0\" is the first")
-        encoder_channel: int = spec(0, ge=0, doc="encoder input of the handle's encoder")
-        analog_channel: int = spec(0, ge=0, doc="analog output to the amplifier")
-        amp_gain: float = spec(1.0, unit="A/V", gt=0.0,
+        encoder_channel: int = spec(0, ge=0, le=255, doc="encoder input of the handle's encoder")
+        analog_channel: int = spec(0, ge=0, le=255, doc="analog output to the amplifier")
+        amp_gain: float = spec(1.0, unit="A/V", gt=0.0, le=1000.0,
                                doc="amplifier transconductance: motor amperes per volt")
-        voltage_limit: float = spec(10.0, unit="V", gt=0.0,
+        voltage_limit: float = spec(10.0, unit="V", gt=0.0, le=100.0,
                                     doc="largest |voltage| ever written")
         encoder_sign: int = spec(1, choices=(1, -1),
                                  doc="-1 if the encoder counts down towards the wall")
@@ -122,7 +122,7 @@ class QuanserDriver(Driver):
                                "host: the loop's clock does")
         clock: int = spec(0, ge=0, le=19, doc="hardware clock for board pacing "
                                               "(HARDWARE_CLOCK_n)")
-        watchdog: float = spec(0.01, unit="s", gt=0.0,
+        watchdog: float = spec(0.01, unit="s", gt=0.0, le=60.0,
                                doc="board watchdog timeout: output to 0 V if not reloaded")
         card_options: str = spec("", doc="board-specific options, e.g. "
                                          "\"update_rate=fast;\" on a Q8-USB")

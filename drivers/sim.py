@@ -53,15 +53,15 @@ class SimDriver(Driver):
 
     @dataclasses.dataclass(frozen=True)
     class Params:
-        mass: float = spec(0.1, unit="kg", gt=0.0, doc="moving mass M of the handle")
-        damping: float = spec(0.5, unit="N·s/m", ge=0.0, doc="viscous friction B")
-        max_current: float = spec(20.0, unit="A", gt=0.0,
+        mass: float = spec(0.1, unit="kg", gt=0.0, le=1000.0, doc="moving mass M of the handle")
+        damping: float = spec(0.5, unit="N·s/m", ge=0.0, le=1.0e5, doc="viscous friction B")
+        max_current: float = spec(20.0, unit="A", gt=0.0, le=1000.0,
                                   doc="amplifier saturation: largest current it delivers")
         inject: str = spec("none", choices=("none", "encoder_jump", "read_error", "stall"),
                            doc="a fault to inject, for tests")
-        inject_at: float = spec(0.1, unit="s", ge=0.0, doc="when, from the start of the run")
-        jump_size: float = spec(0.01, unit="m", doc="encoder_jump: how far the reading jumps")
-        stall_time: float = spec(0.2, unit="s", gt=0.0, doc="stall: how long read() blocks")
+        inject_at: float = spec(0.1, unit="s", ge=0.0, le=604800.0, doc="when, from the start of the run")
+        jump_size: float = spec(0.01, unit="m", ge=-10.0, le=10.0, doc="encoder_jump: how far the reading jumps")
+        stall_time: float = spec(0.2, unit="s", gt=0.0, le=60.0, doc="stall: how long read() blocks")
 
     def _open(self) -> None:
         p = self.params

@@ -15,6 +15,8 @@ of the driver it names.
 from __future__ import annotations
 
 import dataclasses
+import grp
+import pwd
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -25,6 +27,7 @@ from hapticd.control.params import (Device, EstimatorSection, LoopSection, Passi
 from hapticd.control.safety import SafetySection
 from hapticd.drivers.base import DriverError, load_driver
 from hapticd.schema import build_section, section_to_dict, yaml_scalar
+from hapticd.yamlsafe import YamlRefused, load_yaml, read_config_text, show
 
 __all__ = [
     "Config",
@@ -35,15 +38,25 @@ __all__ = [
     "bundled_config",
     "bundled_configs",
     "parse_override",
+    "MAX_TICKS",
+    "MAX_PROBLEMS",
 ]
+
+MAX_TICKS = 1_000_000_000  # ticks in one run: protocol.duration × loop.rate_hz (27.7 h at 10 kHz)
+MAX_PROBLEMS = 20  # problems a ConfigError shows; the rest are counted
+MAX_OVERRIDE = 4096  # characters in one --set
 
 
 class ConfigError(ValueError):
-    """A config was refused. ``str()`` is the whole message, one problem per line."""
+    """A config was refused. ``str()`` is the message: one problem per line, the first
+    :data:`MAX_PROBLEMS`, then how many more; ``problems`` holds them all."""
 
     def __init__(self, problems: list[str]):
         self.problems = list(problems)
-        super().__init__("\n".join(self.problems))
+        shown = self.problems[:MAX_PROBLEMS]
+        if len(self.problems) > MAX_PROBLEMS:
+            shown.append(f"and {len(self.problems) - MAX_PROBLEMS} more")
+        super().__init__("\n".join(shown))
 
 
 # -- sections --------------------------------------------------------------------------
@@ -54,7 +67,7 @@ class LogSection:
                       doc="samples per MCAP message")
     compression: str = spec("zstd", choices=("zstd", "lz4", "none"),
                             doc="MCAP chunk compression")
-    flush_interval: float = spec(0.1, unit="s", gt=0.0,
+    flush_interval: float = spec(0.1, unit="s", gt=0.0, le=60.0,
                                  doc="longest wall time between chunk flushes to disk")
 
 
@@ -71,7 +84,7 @@ class RealtimeSection:
     mlock: bool = spec(True, doc="lock the real-time process's memory (mlockall)")
     affinity: bool = spec(True, doc="pin the real-time process to `cpu` and the logger to "
                                     "the other CPUs")
-    cpu: int = spec(-1, ge=-1, doc="CPU for the real-time process; -1: the last one allowed")
+    cpu: int = spec(-1, ge=-1, le=4095, doc="CPU for the real-time process; -1: the last one allowed")
     timer_slack: bool = spec(True, doc="timer slack of 1 ns (prctl PR_SET_TIMERSLACK)")
     dma_latency: bool = spec(True, doc="hold /dev/cpu_dma_latency open at 0 µs")
     gc_freeze: bool = spec(True, doc="gc.freeze() and gc.disable() once set up")
@@ -81,16 +94,16 @@ class RealtimeSection:
     sleep: str = spec("clock_nanosleep", choices=("clock_nanosleep", "time_sleep"),
                       doc="the sleeping call: libc clock_nanosleep on an absolute "
                           "CLOCK_MONOTONIC deadline, or Python's time.sleep")
-    guard_us: float = spec(50.0, unit="µs", ge=0.0, doc="spin this long before each deadline")
-    late_periods: float = spec(1.0, unit="periods", gt=0.0,
+    guard_us: float = spec(50.0, unit="µs", ge=0.0, le=1.0e6, doc="spin this long before each deadline")
+    late_periods: float = spec(1.0, unit="periods", gt=0.0, le=1.0e6,
                                doc="a tick is late when it starts this long after its deadline")
-    overrun_lateness_ms: float = spec(50.0, unit="ms", ge=0.0,
+    overrun_lateness_ms: float = spec(50.0, unit="ms", ge=0.0, le=60000.0,
                                       doc="safe state and fault when a tick starts later "
                                           "than this; 0: off")
-    overrun_late_ticks: int = spec(100, ge=0,
+    overrun_late_ticks: int = spec(100, ge=0, le=1_000_000_000,
                                    doc="safe state and fault after this many ticks in a row "
                                        "late or after missed periods; 0: off")
-    ring_seconds: float = spec(2.0, unit="s", gt=0.0,
+    ring_seconds: float = spec(2.0, unit="s", gt=0.0, le=10.0,
                                doc="samples the shared-memory ring holds for the logger")
     ring_batch: int = spec(10, unit="samples", ge=1, le=10000,
                            doc="samples the loop hands to the ring at a time")
@@ -104,7 +117,7 @@ class DaemonSection:
                                                   "root and the daemon's own user")
     allowed_groups: tuple[str, ...] = spec((), doc="groups whose members may control it")
     socket_group: str = spec("", doc="group to own the socket file (empty: the daemon's)")
-    watchdog: float = spec(0.5, unit="s", gt=0.0,
+    watchdog: float = spec(0.5, unit="s", gt=0.0, le=60.0,
                            doc="the loop must report at least this often, or it is "
                                "declared stalled")
 
@@ -178,15 +191,20 @@ _SECTIONS: dict[str, Any] = {
 
 def parse_override(text: str) -> tuple[list[str], Any]:
     """``"section.key=value"`` -> (["section", "key"], value parsed as a YAML scalar)."""
+    if len(text) > MAX_OVERRIDE:
+        raise ConfigError([f"--set {text[:40]}…: longer than {MAX_OVERRIDE} characters"])
     key, sep, value = text.partition("=")
     key = key.strip()
     if not sep or not key or "." not in key or any(not p for p in key.split(".")):
         raise ConfigError([f"--set {text}: expected section.key=value, "
                            f"e.g. estimator.alpha=13"])
     try:
-        parsed = yaml.safe_load(value) if value.strip() else ""
-    except yaml.YAMLError:
-        parsed = value
+        parsed = load_yaml(value) if value.strip() else ""
+    except YamlRefused as exc:
+        if str(exc).startswith("not valid YAML"):
+            parsed = value  # plain text, e.g. a path with ': ' in it
+        else:
+            raise ConfigError([f"--set {text[:80]}: {exc}"]) from None
     return key.split("."), parsed
 
 
@@ -218,7 +236,8 @@ def config_from_dict(raw: Any, source: str = "<dict>",
         origins[f"{section}.{key}"] = f"--set {text}"
     for section in raw:
         if section not in _SECTIONS:
-            problems.append(f"{source}: {section}: unknown section "
+            name = section if isinstance(section, str) and len(section) <= 64 else show(section, 40)
+            problems.append(f"{source}: {name}: unknown section "
                             f"(sections: {', '.join(_SECTIONS)})")
     built: dict[str, Any] = {}
     for name, cls in _SECTIONS.items():
@@ -235,6 +254,10 @@ def config_from_dict(raw: Any, source: str = "<dict>",
             problems.append(f"{origins.get('loop.rate_hz', source)}: loop.rate_hz: {why}")
     if built["realtime"] is not None:
         _check_realtime(built["realtime"], origins, problems)
+    if built["protocol"] is not None and built["loop"] is not None:
+        _check_ticks(built["protocol"], built["loop"], origins, problems)
+    if built["daemon"] is not None:
+        _check_daemon(built["daemon"], origins, problems)
     if problems:
         raise ConfigError(problems)
     return Config(source=source, **built)
@@ -248,6 +271,33 @@ def _check_realtime(rt: RealtimeSection, origins: dict[str, str], problems: list
             f"{rt.priority}) is refused: the kernel's RT throttling "
             f"(kernel.sched_rt_runtime_us) would freeze the loop for ~50 ms every second; "
             f"use wait: hybrid, or priority: 0 to spin at normal priority")
+
+
+def _check_ticks(protocol: ProtocolSection, loop: LoopSection, origins: dict[str, str],
+                 problems: list[str]) -> None:
+    ticks = protocol.duration * loop.rate_hz
+    if ticks > MAX_TICKS:
+        where = origins.get("protocol.duration", origins.get("loop.rate_hz", origins["@file"]))
+        problems.append(f"{where}: protocol.duration: {protocol.duration:g} s at "
+                        f"loop.rate_hz {loop.rate_hz:g} Hz is {ticks:.4g} ticks; a run is at "
+                        f"most {MAX_TICKS:.0e} ticks ({MAX_TICKS / loop.rate_hz:.6g} s at this "
+                        f"rate)")
+
+
+def _check_daemon(d: DaemonSection, origins: dict[str, str], problems: list[str]) -> None:
+    """The users and groups named under ``daemon:`` exist here (before anything opens)."""
+    names = [("allowed_users", u, pwd.getpwnam, "user") for u in d.allowed_users]
+    names += [("allowed_groups", g, grp.getgrnam, "group") for g in d.allowed_groups]
+    if d.socket_group:
+        names.append(("socket_group", d.socket_group, grp.getgrnam, "group"))
+    for key, name, look_up, what in names:
+        try:
+            look_up(name)
+        except KeyError:
+            where = origins.get(f"daemon.{key}", origins["@file"])
+            problems.append(f"{where}: daemon.{key}: no {what} {name!r} on this host "
+                            f"(a {what} name from /etc/{'passwd' if what == 'user' else 'group'}"
+                            f" or NSS)")
 
 
 def _build_driver(raw: Any, origins: dict[str, str], problems: list[str]) -> Any:
@@ -277,13 +327,11 @@ def load_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -
         path = bundled_config("sim")
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = load_yaml(read_config_text(path))
     except OSError as exc:
         raise ConfigError([f"{path}: cannot read config: {exc.strerror or exc}"]) from None
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError([f"{path}: not valid YAML: {exc}"]) from None
+    except YamlRefused as exc:
+        raise ConfigError([f"{path}: {exc}"]) from None
     return config_from_dict(raw, str(path), overrides)
 
 

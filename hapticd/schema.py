@@ -12,11 +12,14 @@ from typing import Any
 
 import yaml
 
+from hapticd.yamlsafe import show
+
 __all__ = ["build_section", "section_to_dict", "yaml_scalar", "section_keys", "KEY_ALIASES"]
 
 # YAML keys that are Python keywords.
 KEY_ALIASES = {"lam": "lambda"}
 _FLOAT_TEXT = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+MAX_TEXT = 4096  # characters in one string value (a path, a name, an option string)
 
 
 def yaml_scalar(value: Any) -> str:
@@ -43,15 +46,19 @@ def _describe(f: dataclasses.Field, typ: type) -> str:
         return "one of " + ", ".join(repr(c) for c in m["choices"])
     parts = [{float: "a number", int: "an integer", bool: "true or false",
               str: "a string"}.get(typ, "a list of names" if _is_names(typ) else str(typ))]
-    if m.get("gt") is not None:
-        parts.append(f"> {m['gt']:g}")
-    if m.get("ge") is not None:
-        parts.append(f">= {m['ge']:g}")
-    if m.get("le") is not None:
-        parts.append(f"<= {m['le']:g}")
+    if m.get("pattern"):
+        parts.append(f"of {m['pattern'][1]}")
+    bounds = [f"{op} {_num(m[key])}" for key, op in (("gt", ">"), ("ge", ">="), ("le", "<="))
+              if m.get(key) is not None]
+    if bounds:
+        parts.append(" and ".join(bounds))
     if m.get("unit"):
         parts.append(f"({m['unit']})")
     return " ".join(parts)
+
+
+def _num(x: float) -> str:
+    return f"{x:g}".replace("e+0", "e").replace("e+", "e").replace("e-0", "e-")
 
 
 def _is_names(typ: Any) -> bool:
@@ -61,36 +68,43 @@ def _is_names(typ: Any) -> bool:
 def _coerce(value: Any, f: dataclasses.Field, typ: type) -> Any:
     """The value as the field's type, or raise ValueError saying what is allowed."""
     allowed = _describe(f, typ)
+    refused = ValueError(f"must be {allowed}, got {show(value)}")
     if typ is float:
-        if isinstance(value, str) and _FLOAT_TEXT.match(value.strip()):
+        if isinstance(value, str) and len(value) < 400 and _FLOAT_TEXT.match(value.strip()):
             value = float(value)  # YAML 1.1 reads "1e4" as a string; take it as meant
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"must be {allowed}, got {value!r}")
-        value = float(value)
+            raise refused
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond any double
+            raise refused from None
         if not math.isfinite(value):
-            raise ValueError(f"must be {allowed}, got {value!r}")
+            raise refused
     elif typ is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ValueError(f"must be {allowed}, got {value!r}")
+            raise refused
     elif typ is bool:
         if not isinstance(value, bool):
-            raise ValueError(f"must be {allowed}, got {value!r}")
+            raise refused
     elif typ is str:
-        if not isinstance(value, str):
-            raise ValueError(f"must be {allowed}, got {value!r}")
+        if not isinstance(value, str) or len(value) > MAX_TEXT or "\0" in value:
+            raise refused
     elif _is_names(typ):
         if isinstance(value, str):
             value = [value]
-        if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
-            raise ValueError(f"must be {allowed}, e.g. [alice, bob], got {value!r}")
+        if not isinstance(value, list) or len(value) > 256 or not all(
+                isinstance(v, str) and v and len(v) <= 256 for v in value):
+            raise ValueError(f"must be {allowed}, e.g. [alice, bob], got {show(value)}")
         value = tuple(value)
     m = f.metadata
     if m.get("choices") and value not in m["choices"]:
-        raise ValueError(f"must be {allowed}, got {value!r}")
+        raise refused
+    if m.get("pattern") and not re.fullmatch(m["pattern"][0], value):
+        raise refused
     if (m.get("gt") is not None and not value > m["gt"]) or \
             (m.get("ge") is not None and not value >= m["ge"]) or \
             (m.get("le") is not None and not value <= m["le"]):
-        raise ValueError(f"must be {allowed}, got {value!r}")
+        raise refused
     return value
 
 
@@ -106,7 +120,7 @@ def build_section(cls: Any, raw: Any, where: str, origins: dict[str, str],
     hints = typing.get_type_hints(cls)
     values: dict[str, Any] = {}
     for key, value in raw.items():
-        path = f"{where}.{key}"
+        path = f"{where}.{key if isinstance(key, str) and len(key) <= 64 else show(key, 40)}"
         if key in skip:
             continue
         if key not in keys:

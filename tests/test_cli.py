@@ -45,7 +45,7 @@ def test_a_bad_config_is_refused_and_nothing_runs(cli, tmp_path):
     p = cli("run", str(bad), cwd=tmp_path)
     assert p.returncode == 2
     assert f"{bad}: estimator.alpha: must be a number > 0" in p.stderr
-    assert f"{bad}: driver.mass: must be a number > 0 (kg)" in p.stderr
+    assert f"{bad}: driver.mass: must be a number > 0 and <= 1000 (kg)" in p.stderr
     assert "nothing was run" in p.stderr
     assert not (tmp_path / "hapticd-logs").exists()
     p = cli("run", "--set", "wall.stiffnes=1", cwd=tmp_path)

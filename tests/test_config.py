@@ -34,16 +34,16 @@ def test_an_empty_file_gives_the_defaults(tmp_path):
 
 @pytest.mark.parametrize("text, where, allowed", [
     ("estimator:\n  alpah: 3\n", "estimator.alpah", "unknown key (known keys: alpha,"),
-    ("estimator:\n  alpha: 0\n", "estimator.alpha", "must be a number > 0 (m/s²), got 0"),
+    ("estimator:\n  alpha: 0\n", "estimator.alpha", "must be a number > 0 and <= 1e6 (m/s²), got 0"),
     ("estimator:\n  alpha: fast\n", "estimator.alpha", "must be a number > 0"),
-    ("driver:\n  kind: sim\n  mass: -0.1\n", "driver.mass", "must be a number > 0 (kg)"),
-    ("loop:\n  rate_hz: 0\n", "loop.rate_hz", "must be a number > 0 (Hz)"),
+    ("driver:\n  kind: sim\n  mass: -0.1\n", "driver.mass", "must be a number > 0 and <= 1000 (kg)"),
+    ("loop:\n  rate_hz: 0\n", "loop.rate_hz", "must be a number >= 1 and <= 100000 (Hz)"),
     ("loop:\n  rate_hz: .nan\n", "loop.rate_hz", "got nan"),
     ("estimator:\n  kind: kalman\n", "estimator.kind", "one of 'levant', 'fdm'"),
     ("passivity:\n  enabled: 3\n", "passivity.enabled", "must be true or false"),
     ("log:\n  batch: 2.5\n", "log.batch", "must be an integer >= 1"),
     ("log:\n  batch: true\n", "log.batch", "must be an integer"),
-    ("wall:\n  damping: -1\n", "wall.damping", "must be a number >= 0 (N·s/m)"),
+    ("wall:\n  damping: -1\n", "wall.damping", "must be a number >= 0 and <= 1e5 (N·s/m)"),
     ("wal:\n  damping: 1\n", "wal", "unknown section"),
     ("wall: 3\n", "wall", "must be a mapping"),
     ("driver:\n  kind: warp\n", "driver.kind", "unknown driver 'warp'; available:"),
@@ -96,6 +96,6 @@ def test_bad_overrides_name_the_override(override, message):
 
 
 def test_the_flat_form_reads_back_to_the_same_config():
-    c = load_config(None, ["estimator.alpha=13000", "device.name=x y"])
+    c = load_config(None, ["estimator.alpha=13000", "device.name=x.y_z"])
     again = config_from_dict({}, "flat", [f"{k}={v}" for k, v in c.flat().items()])
     assert again.to_dict() == c.to_dict()

@@ -17,68 +17,78 @@ __all__ = ["spec", "Device", "LoopSection", "EstimatorSection", "WallSection",
 
 def spec(default: Any, *, unit: str = "", doc: str = "", gt: float | None = None,
          ge: float | None = None, le: float | None = None,
-         choices: tuple | None = None) -> Any:
+         choices: tuple | None = None, pattern: tuple[str, str] | None = None) -> Any:
     """Declare a config key: its default, unit, one-line doc and allowed values.
 
-    ``gt``/``ge``/``le`` bound numbers, ``choices`` lists the allowed values. Used for the
-    fields of a driver's ``Params`` and of every section of the hapticd config.
+    ``gt``/``ge``/``le`` bound numbers (every number has a finite range: a lower bound and
+    ``le``), ``choices`` lists the allowed values, ``pattern`` is (regex, what it allows
+    in words) for a string. Used for the fields of a driver's ``Params`` and of every
+    section of the hapticd config.
     """
-    meta = {"unit": unit, "doc": doc, "gt": gt, "ge": ge, "le": le, "choices": choices}
+    meta = {"unit": unit, "doc": doc, "gt": gt, "ge": ge, "le": le, "choices": choices,
+            "pattern": pattern}
     if isinstance(default, (list, dict)):
         return dataclasses.field(default_factory=lambda: type(default)(default),
                                  metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
 
 
+# A name that becomes part of a file name (logs, the control socket): never a path.
+NAME_PATTERN = (r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}",
+                "1-64 letters, digits, '_', '.' or '-', starting with a letter or digit")
+
+
 @dataclasses.dataclass(frozen=True)
 class Device:
     """The scales between SI units and what the driver speaks (the ``device:`` section)."""
 
-    name: str = spec("sim", doc="device name, used in log file names")
-    counts_per_m: float = spec(1.0e6, unit="counts/m", gt=0.0,
+    name: str = spec("sim", doc="device name, used in log file names and the socket path",
+                     pattern=NAME_PATTERN)
+    counts_per_m: float = spec(1.0e6, unit="counts/m", gt=0.0, le=1.0e10,
                                doc="encoder counts per metre of handle travel")
-    force_per_amp: float = spec(1.0, unit="N/A", gt=0.0,
+    force_per_amp: float = spec(1.0, unit="N/A", gt=0.0, le=1000.0,
                                 doc="handle force per ampere of motor current")
-    current_limit: float = spec(20.0, unit="A", gt=0.0,
+    current_limit: float = spec(20.0, unit="A", gt=0.0, le=1000.0,
                                 doc="largest current command ever sent")
 
 
 @dataclasses.dataclass(frozen=True)
 class LoopSection:
-    rate_hz: float = spec(10000.0, unit="Hz", gt=0.0, doc="control loop rate")
+    rate_hz: float = spec(10000.0, unit="Hz", ge=1.0, le=100000.0, doc="control loop rate")
 
 
 @dataclasses.dataclass(frozen=True)
 class EstimatorSection:
     kind: str = spec("levant", choices=("levant", "fdm"),
                      doc="velocity estimator: Levant's differentiator or finite differences")
-    alpha: float = spec(12.0, unit="m/s²", gt=0.0, doc="Levant gain α (eq. 5)")
-    lam: float = spec(5.0, unit="m^½/s", gt=0.0, doc="Levant gain λ (eq. 4); key 'lambda'")
+    alpha: float = spec(12.0, unit="m/s²", gt=0.0, le=1.0e6, doc="Levant gain α (eq. 5)")
+    lam: float = spec(5.0, unit="m^½/s", gt=0.0, le=1.0e4, doc="Levant gain λ (eq. 4); key 'lambda'")
     output: str = spec("u1", choices=("u1", "u"),
                        doc="which Levant signal is v_e: u1 (eq. 5 state) or u (eq. 4)")
 
 
 @dataclasses.dataclass(frozen=True)
 class WallSection:
-    stiffness: float = spec(10000.0, unit="N/m", ge=0.0, doc="virtual wall stiffness K_e")
-    damping: float = spec(10.0, unit="N·s/m", ge=0.0, doc="virtual wall damping B_e")
+    stiffness: float = spec(10000.0, unit="N/m", ge=0.0, le=1.0e7, doc="virtual wall stiffness K_e")
+    damping: float = spec(10.0, unit="N·s/m", ge=0.0, le=1.0e5, doc="virtual wall damping B_e")
 
 
 @dataclasses.dataclass(frozen=True)
 class PassivitySection:
     enabled: bool = spec(True, doc="ΔP-PC on; the observer E runs either way")
-    dv: float = spec(0.1, unit="m/s", ge=0.0, doc="bound δv on the velocity correction (eq. 13)")
+    dv: float = spec(0.1, unit="m/s", ge=0.0, le=100.0, doc="bound δv on the velocity correction (eq. 13)")
 
 
 @dataclasses.dataclass(frozen=True)
 class ProtocolSection:
     kind: str = spec("wall_hit", choices=("wall_hit",), doc="experiment protocol")
-    force: float = spec(2.0, unit="N", gt=0.0, doc="constant push f_h towards the wall")
-    ramp: float = spec(0.0, unit="s", ge=0.0, doc="time to ramp f_h up from 0 (0 = step)")
-    start_distance: float = spec(0.002, unit="m", ge=0.0,
+    force: float = spec(2.0, unit="N", gt=0.0, le=1000.0, doc="constant push f_h towards the wall")
+    ramp: float = spec(0.0, unit="s", ge=0.0, le=3600.0, doc="time to ramp f_h up from 0 (0 = step)")
+    start_distance: float = spec(0.002, unit="m", ge=0.0, le=1.0,
                                  doc="gap between the handle at rest and the wall")
-    duration: float = spec(1.0, unit="s", gt=0.0, doc="length of a run")
-    settle_band: float = spec(2.0e-5, unit="m", gt=0.0,
+    duration: float = spec(1.0, unit="s", gt=0.0, le=604800.0,
+                           doc="length of a run (at most 7 days, and 1e9 ticks at loop.rate_hz)")
+    settle_band: float = spec(2.0e-5, unit="m", gt=0.0, le=1.0,
                               doc="settled: in contact and within this of f_h/K_e deep")
 
 

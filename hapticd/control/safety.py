@@ -29,12 +29,12 @@ __all__ = ["Safety", "SafetySection", "Fault", "SafetyFault"]
 class SafetySection:
     """The ``safety:`` config section: the device's limits."""
 
-    workspace_min: float = spec(-0.05, unit="m", doc="lowest position allowed, from the "
+    workspace_min: float = spec(-0.05, unit="m", ge=-10.0, le=10.0, doc="lowest position allowed, from the "
                                                      "start position (x = 0)")
-    workspace_max: float = spec(0.10, unit="m", doc="highest position allowed")
-    velocity_limit: float = spec(2.0, unit="m/s", gt=0.0,
+    workspace_max: float = spec(0.10, unit="m", ge=-10.0, le=10.0, doc="highest position allowed")
+    velocity_limit: float = spec(2.0, unit="m/s", gt=0.0, le=1000.0,
                                  doc="fastest handle motion allowed (from encoder counts)")
-    max_jump: float = spec(0.002, unit="m", gt=0.0,
+    max_jump: float = spec(0.002, unit="m", gt=0.0, le=10.0,
                            doc="an encoder change larger than this in one tick is a fault")
 
     def problems(self) -> list[tuple[str, str]]:
