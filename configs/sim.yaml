@@ -1,6 +1,8 @@
 # The paper's simulation (Chawda & O'Malley 2012, section 3): a simulated 1-DOF handle
 # hitting a virtual wall under a constant push, at 10 kHz.
-# Every key is optional; leaving one out gives the value shown here.
+# Every key is optional; leaving one out gives the value shown here, except where a
+# comment says "default: X" (the built-in default, for a real device, is X).
+# Numbers have finite ranges (`hapticd config` refuses others; see the README).
 # `hapticd run` with no arguments runs this file, with the PC off and then on.
 
 device:
@@ -15,11 +17,13 @@ driver:
   damping: 0.5               # N·s/m, B_HI (paper)
   max_current: 20.0          # A: the simulated amplifier saturates here
 
-safety:                      # a simulation has no end stops: limits wide enough for
-  workspace_min: -1.0        # m from the start position; an unstable wall hit (1 kHz,
-  workspace_max: 1.0         # m  PC off) flings the handle tens of mm and several m/s.
-  velocity_limit: 20.0       # m/s, from encoder counts
-  max_jump: 0.05             # m: a larger encoder change in one tick is a fault
+safety:                      # a simulation has no end stops: limits wide enough for an
+                             # unstable wall hit (1 kHz, PC off), which flings the handle
+                             # tens of mm and several m/s
+  workspace_min: -1.0        # m from the start position; default: -0.05
+  workspace_max: 1.0         # m; default: 0.1
+  velocity_limit: 20.0       # m/s, from encoder counts; default: 2.0
+  max_jump: 0.05             # m: a larger encoder change in one tick is a fault; default: 0.002
 
 loop:
   rate_hz: 10000             # Hz (paper)

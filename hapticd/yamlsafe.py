@@ -183,8 +183,9 @@ def _expanded_size(node: Any, memo: dict[int, int], open_: set[int], total: int)
 def load_yaml(text: str) -> Any:
     """Parse ``text`` (one YAML document) within the limits; YamlRefused otherwise (the
     message of a syntax error included)."""
-    loader = BoundedLoader(text)
+    loader = None
     try:
+        loader = BoundedLoader(text)  # its reader refuses control characters at once
         return loader.get_single_data()
     except YamlRefused:
         raise
@@ -194,4 +195,5 @@ def load_yaml(text: str) -> Any:
         raise YamlRefused(f"cannot be read as YAML: {type(exc).__name__}: "
                           f"{show(str(exc), 200)}") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()

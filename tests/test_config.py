@@ -43,7 +43,7 @@ def test_an_empty_file_gives_the_defaults(tmp_path):
     ("passivity:\n  enabled: 3\n", "passivity.enabled", "must be true or false"),
     ("log:\n  batch: 2.5\n", "log.batch", "must be an integer >= 1"),
     ("log:\n  batch: true\n", "log.batch", "must be an integer"),
-    ("wall:\n  damping: -1\n", "wall.damping", "must be a number >= 0 and <= 1e5 (N·s/m)"),
+    ("wall:\n  damping: -1\n", "wall.damping", "must be a number >= 0 and <= 100000 (N·s/m)"),
     ("wal:\n  damping: 1\n", "wal", "unknown section"),
     ("wall: 3\n", "wall", "must be a mapping"),
     ("driver:\n  kind: warp\n", "driver.kind", "unknown driver 'warp'; available:"),
