@@ -9,8 +9,17 @@ One request per line, one response per request, in order::
 The server is single-threaded and never blocks: the daemon's control plane calls
 :meth:`ControlServer.poll` from its own loop. Each client's credentials are read with
 ``SO_PEERCRED`` when it connects and checked against the allowed users and groups; the
-socket file is created with mode 0660. A malformed, oversized or unknown request gets an
-error response and the server carries on.
+socket file is created with mode 0660. A malformed, oversized, too deeply nested or unknown
+request gets an error response (``bad_request``, ``too_large``, ``unknown_command``) and
+the server carries on; what a command's ``args`` may hold is declared in
+:mod:`hapticd.daemon.requests`.
+
+Memory is bounded per client and in all: a request line is at most :data:`MAX_REQUEST`
+bytes and :data:`MAX_DEPTH` levels of JSON nesting (checked before parsing), a client whose
+unread replies pass :data:`MAX_PENDING` bytes is disconnected, and at most
+:data:`MAX_CLIENTS` are connected at once (one more is told so and closed). The listen
+queue holds :data:`BACKLOG` connections; :func:`call` retries a full one for
+``connect_retry`` seconds.
 """
 
 from __future__ import annotations
@@ -20,26 +29,34 @@ import grp
 import json
 import os
 import pwd
+import re
 import selectors
 import socket
 import stat
 import struct
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-__all__ = ["PROTOCOL", "MAX_REQUEST", "ControlError", "Peer", "ControlServer", "call"]
+__all__ = ["PROTOCOL", "MAX_REQUEST", "MAX_DEPTH", "MAX_PENDING", "MAX_CLIENTS", "BACKLOG",
+           "ControlError", "Peer", "ControlServer", "call", "parse_request"]
 
 PROTOCOL = 1
 MAX_REQUEST = 64 * 1024  # bytes in one request line
+MAX_DEPTH = 8  # levels of JSON nesting in one request (a request needs 3)
+MAX_PENDING = 1 << 20  # bytes of replies a client may leave unread before it is dropped
+MAX_CLIENTS = 64  # connected at once
+BACKLOG = 128  # connections the kernel queues before accept()
 
 
 class ControlError(Exception):
     """A request failed; ``code`` is machine-readable, the message is for people."""
 
-    def __init__(self, code: str, message: str):
+    def __init__(self, code: str, message: str, rid: Any = None):
         self.code = code
         self.message = message
+        self.rid = rid  # the request's id, when the error is about a request
         super().__init__(message)
 
 
@@ -71,6 +88,51 @@ def _groups_of(uid: int, gid: int) -> set[int]:
 
 def _line(obj: dict) -> bytes:
     return json.dumps(obj, separators=(",", ":")).encode() + b"\n"
+
+
+_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')
+_NOT_BRACKETS = bytes(b for b in range(256) if b not in b"[]{}")
+
+
+def json_depth(line: bytes) -> int:
+    """The deepest nesting of ``[``/``{`` in JSON text, brackets inside strings left out
+    (linear time, no recursion: checked before ``json.loads`` ever sees the line)."""
+    depth = deepest = 0
+    for ch in _STRING.sub(b"", line).translate(None, _NOT_BRACKETS):
+        if ch in b"[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        else:
+            depth -= 1
+    return deepest
+
+
+def parse_request(line: bytes) -> tuple[Any, str, dict]:
+    """One request line -> (id, cmd, args), or ControlError naming what is wrong. The id
+    is returned where it could be read, for the error reply (``ControlError.rid``)."""
+    if json_depth(line) > MAX_DEPTH:
+        raise ControlError("bad_request", f"JSON nested deeper than {MAX_DEPTH} levels; a "
+                           f"request is {{\"v\", \"id\", \"cmd\", \"args\": {{...}}}}")
+    try:
+        req = json.loads(line)
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
+        raise ControlError("bad_request", f"not JSON: {str(exc)[:200]}") from None
+    if not isinstance(req, dict):
+        raise ControlError("bad_request", "a request is a JSON object")
+    rid = req.get("id")
+    if not isinstance(rid, (int, str, type(None))) or isinstance(rid, bool) or \
+            (isinstance(rid, int) and abs(rid) >= 1 << 63) or \
+            (isinstance(rid, str) and len(rid) > 128):
+        rid = None
+    if req.get("v") != PROTOCOL:
+        raise ControlError("unsupported_version", f"protocol version "
+                           f"{str(req.get('v'))[:40]!r}; this daemon speaks {PROTOCOL}", rid)
+    cmd, args = req.get("cmd"), req.get("args", {})
+    if args is None:
+        args = {}
+    if not isinstance(cmd, str) or not isinstance(args, dict):
+        raise ControlError("bad_request", "'cmd' must be a string and 'args' an object", rid)
+    return rid, cmd, args
 
 
 class _Client:
@@ -118,7 +180,7 @@ class ControlServer:
         os.chmod(self.path, 0o660)
         if self.socket_group:
             os.chown(self.path, -1, _gid(self.socket_group))
-        sock.listen(16)
+        sock.listen(BACKLOG)
         sock.setblocking(False)
         self._listener = sock
         self._sel.register(sock, selectors.EVENT_READ, None)
@@ -165,7 +227,11 @@ class ControlServer:
         client = _Client(sock, peer)
         self._clients[sock.fileno()] = client
         self._sel.register(sock, selectors.EVENT_READ, client)
-        if not self.allowed(peer):
+        if len(self._clients) > MAX_CLIENTS:
+            self._reply(client, None, error=("busy", f"{MAX_CLIENTS} clients are connected "
+                                             f"already; try again"))
+            client.closing = True
+        elif not self.allowed(peer):
             self._reply(client, None, error=("forbidden",
                         f"user {peer.user} (uid {peer.uid}) may not control this daemon; "
                         f"allowed: root, the daemon's user and the users/groups in "
@@ -199,37 +265,24 @@ class ControlServer:
             if len(line) > MAX_REQUEST:
                 self._reply(client, None, error=(
                     "too_large", f"request longer than {MAX_REQUEST} bytes"))
-                continue
-            if line.strip():
+            elif line.strip():
                 self._handle(client, line)
+            if client.sock.fileno() < 0 or client.closing:
+                return  # dropped (too many replies unread) or refused
 
     def _handle(self, client: _Client, line: bytes) -> None:
         try:
-            req = json.loads(line)
-        except (ValueError, UnicodeDecodeError) as exc:
-            self._reply(client, None, error=("bad_request", f"not JSON: {exc}"))
-            return
-        if not isinstance(req, dict):
-            self._reply(client, None, error=("bad_request", "a request is a JSON object"))
-            return
-        rid = req.get("id")
-        if not isinstance(rid, (int, str, type(None))) or isinstance(rid, bool):
-            rid = None
-        if req.get("v") != PROTOCOL:
-            self._reply(client, rid, error=("unsupported_version",
-                        f"protocol version {req.get('v')!r}; this daemon speaks {PROTOCOL}"))
-            return
-        cmd, args = req.get("cmd"), req.get("args", {})
-        if not isinstance(cmd, str) or not isinstance(args, dict):
-            self._reply(client, rid, error=("bad_request",
-                        "'cmd' must be a string and 'args' an object"))
+            rid, cmd, args = parse_request(line)
+        except ControlError as exc:
+            self._reply(client, exc.rid, error=(exc.code, exc.message))
             return
         try:
             result = self.handler(cmd, args, client.peer)
         except ControlError as exc:
             self._reply(client, rid, error=(exc.code, exc.message))
         except Exception as exc:  # a bug in a handler must not take the daemon down
-            self._reply(client, rid, error=("internal", f"{type(exc).__name__}: {exc}"))
+            self._reply(client, rid, error=("internal", f"{type(exc).__name__}: "
+                                                        f"{str(exc)[:500]}"))
         else:
             self._reply(client, rid, result=result)
 
@@ -240,7 +293,16 @@ class ControlServer:
             msg["result"] = result if result is not None else {}
         else:
             msg["error"] = {"code": error[0], "message": error[1]}
-        client.outbox += _line(msg)
+        try:
+            data = _line(msg)
+        except (TypeError, ValueError) as exc:  # a result that is not plain data: a bug
+            data = _line({"v": PROTOCOL, "id": rid, "ok": False, "error": {
+                "code": "internal", "message": f"reply not JSON: {str(exc)[:200]}"}})
+        client.outbox += data
+        if len(client.outbox) > MAX_PENDING:  # it sends but does not read: cut it off
+            client.outbox.clear()
+            self._drop(client)
+            return
         self._write(client)
 
     def _write(self, client: _Client) -> None:
@@ -286,24 +348,48 @@ def _gid(group: str) -> int:
         raise ControlError("bad_config", f"no such group {group!r}") from None
 
 
-def call(path: str | Path, cmd: str, args: dict | None = None,
-         timeout: float = 10.0) -> dict:
-    """Send one request to the daemon at ``path`` and return its result.
-
-    Raises :class:`ControlError` with the daemon's code and message, or ``not_running``,
-    ``forbidden`` and ``timeout`` when the daemon can't be reached.
-    """
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
-    sock.settimeout(timeout)
-    try:
+def _connect(path: str | Path, timeout: float, retry: float) -> socket.socket:
+    """A socket connected to ``path``; a full listen queue (EAGAIN) or a refusal (a
+    daemon restarting) is retried for ``retry`` s, with a growing pause."""
+    give_up = time.monotonic() + retry
+    pause = 0.005
+    while True:
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
+        sock.settimeout(timeout)
         try:
             sock.connect(str(path))
-        except (FileNotFoundError, ConnectionRefusedError):
+            return sock
+        except FileNotFoundError:
+            sock.close()
             raise ControlError("not_running", f"no hapticd daemon is listening at {path} "
                                f"(start one with `hapticd serve`)") from None
         except PermissionError:
+            sock.close()
             raise ControlError("forbidden", f"{path}: permission denied (ask for the "
                                f"daemon's group, see the README)") from None
+        except (BlockingIOError, ConnectionRefusedError, socket.timeout) as exc:
+            sock.close()
+            if time.monotonic() + pause > give_up:
+                if isinstance(exc, ConnectionRefusedError):
+                    raise ControlError("not_running", f"no hapticd daemon is listening at "
+                                       f"{path} (start one with `hapticd serve`)") from None
+                raise ControlError("unreachable", f"the daemon at {path} is not accepting "
+                                   f"connections: its queue stayed full for {retry:g} s "
+                                   f"(too many clients at once); try again") from None
+            time.sleep(pause)
+            pause = min(pause * 2, 0.1)
+
+
+def call(path: str | Path, cmd: str, args: dict | None = None,
+         timeout: float = 10.0, connect_retry: float = 3.0) -> dict:
+    """Send one request to the daemon at ``path`` and return its result.
+
+    Raises :class:`ControlError` with the daemon's code and message, or ``not_running``,
+    ``forbidden``, ``unreachable`` (its listen queue stayed full for ``connect_retry`` s)
+    and ``timeout`` when the daemon can't be reached.
+    """
+    sock = _connect(path, timeout, connect_retry)
+    try:
         sock.sendall(_line({"v": PROTOCOL, "id": 1, "cmd": cmd, "args": args or {}}))
         buf = bytearray()
         while b"\n" not in buf:
@@ -322,7 +408,14 @@ def call(path: str | Path, cmd: str, args: dict | None = None,
             buf += chunk
     finally:
         sock.close()
-    reply = json.loads(buf[:buf.index(b"\n")])
+    try:
+        reply = json.loads(buf[:buf.index(b"\n")])
+    except ValueError:
+        raise ControlError("disconnected", f"{path} answered with something that is not "
+                           f"JSON") from None
+    if not isinstance(reply, dict):
+        raise ControlError("disconnected", f"{path} answered with something that is not "
+                           f"a reply")
     if not reply.get("ok"):
         err = reply.get("error") or {}
         raise ControlError(err.get("code", "error"), err.get("message", "request failed"))

@@ -40,6 +40,7 @@ from typing import Any, Callable
 from hapticd import __version__
 from hapticd.config import Config, ConfigError, config_from_dict, parse_override
 from hapticd.daemon.protocol import ControlError, ControlServer, Peer
+from hapticd.daemon.requests import check_request
 from hapticd.daemon.sdnotify import notify, watchdog_interval
 from hapticd.plan import RunPlan
 from hapticd.realtime.child import Child, describe_exit
@@ -370,6 +371,7 @@ class Daemon:
 
     # -- requests ------------------------------------------------------------------------
     def _handle(self, cmd: str, args: dict, peer: Peer) -> dict:
+        args = check_request(cmd, args)  # types and ranges, as hapticd.daemon.requests declares
         handler = {
             "status": self._cmd_status, "session.start": self._cmd_start,
             "session.stop": self._cmd_stop, "estop": self._cmd_estop,
