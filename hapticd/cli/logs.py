@@ -19,7 +19,8 @@ import click
 
 from hapticd.cli.common import fail
 
-LOG_ARG = click.argument("log", metavar="LOG.mcap", type=click.Path(dir_okay=False))
+# Paths are checked by check_log_path, so that a directory gets hapticd's error line.
+LOG_ARG = click.argument("log", metavar="LOG.mcap")
 SET_OPT = click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
                        help="Change a setting of the logged run (repeatable), e.g. "
                             "--set estimator.alpha=20.")
@@ -48,9 +49,20 @@ def input_errors() -> Iterator[None]:
         fail(str(exc))
 
 
-def read(path: str, **kwargs):
-    """read_log with a bar, damage warnings on stderr and errors as exit status 2."""
+def check_log_path(path: str) -> None:
+    """A LOG argument that is a directory is an error line, exit 2 (a missing or
+    unreadable file is read_log's LogError)."""
+    p = Path(path)
+    if p.is_dir():
+        fail(f"{path}: is a directory; LOG is an MCAP log file, e.g. "
+             f"hapticd-logs/sim-...-pc-on.mcap")
+
+
+def read(path: str, need_samples: bool = True, **kwargs):
+    """read_log with a bar, damage warnings on stderr and errors as exit status 2;
+    ``need_samples``: a log with no sample that could be read is an error too."""
     from hapticd.logs.reader import LogDamagedWarning, read_log
+    check_log_path(path)
     try:
         size = os.path.getsize(path)
     except OSError:
@@ -61,6 +73,10 @@ def read(path: str, **kwargs):
             log = read_log(path, progress=update, **kwargs)
     for w in caught:
         click.echo(f"hapticd: warning: {w.message}", err=True)
+    if need_samples and not len(log):
+        fail(f"{path}: no sample could be read" + (
+            f" ({len(log.problems)} problem(s) above)" if log.problems else
+            " (the log holds none)") + "; nothing was written")
     return log
 
 
@@ -162,7 +178,7 @@ def info(log: str) -> None:
     events, session id, and what could not be read if the file is damaged."""
     from hapticd.logs.info import log_info
 
-    recorded = read(log)
+    recorded = read(log, need_samples=False)
     click.echo(log_info(recorded))
 
 
@@ -198,8 +214,7 @@ def export(log: str, fmt: str, out: str | None, signals: str | None) -> None:
 
 
 @click.command()
-@click.argument("logs", metavar="LOG.mcap [MORE.mcap ...]", nargs=-1, required=True,
-                type=click.Path(dir_okay=False))
+@click.argument("logs", metavar="LOG.mcap [MORE.mcap ...]", nargs=-1, required=True)
 @click.option("-o", "--out", type=click.Path(dir_okay=False), metavar="FIGURE",
               help="Figure file: .png, .svg or .pdf (default: the first LOG with .png).")
 @click.option("--title", help="Figure title (default: the device and what is shown).")
@@ -230,6 +245,7 @@ def recover(log: str, out: str | None) -> None:
     MCAP tool (Foxglove included) opens it. LOG itself is left as it is."""
     from hapticd.logs import recover as rc
 
+    check_log_path(log)
     with input_errors():
         read_log, path = rc.recover(log, out)
     for problem in read_log.problems:

@@ -39,7 +39,9 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
     Without --realtime the loop runs on a virtual clock, as fast as the machine allows;
     with it, at the configured rate on the wall clock, and the summary adds the loop's
     timing. Exit status: 0 when every run finished, 1 when a run ended in a fault,
-    2 for bad input.
+    2 for bad input. SIGTERM or Ctrl-C (SIGINT) offline stops the run after its current
+    tick: the log is finished, the summary printed (the runs not begun are skipped) and
+    the exit status is 0.
     """
     from hapticd.plan import tick_count
     from hapticd.runs.offline import run_wall_hit
@@ -63,18 +65,41 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
         _run_realtime(cfg, modes, out_dir)
         return
     reports = []
+    stop = _stop_on_signals()
     for on in modes:
+        if stop:
+            break
         # A bar only where someone watches and the run takes a while (~2 s and more).
         show = sys.stderr.isatty() and n_ticks >= 200_000
         with click.progressbar(length=n_ticks, label=f"PC {'on ' if on else 'off'}",
                                file=sys.stderr, hidden=not show) as bar:
             try:
-                reports.append(run_wall_hit(cfg, on, out_dir, progress=bar.update))
+                reports.append(run_wall_hit(cfg, on, out_dir, progress=bar.update,
+                                            stop=stop))
             except DriverError as exc:
                 fail(str(exc), code=1)
     click.echo(summary_table(reports))
+    if stop:
+        click.echo(f"hapticd: stopped by {stop[0]}" + (
+            f"; skipped: PC {'on' if modes[-1] else 'off'}" if len(reports) < len(modes)
+            else ""), err=True)
     if any(r.fault for r in reports):
         sys.exit(1)
+
+
+def _stop_on_signals() -> list:
+    """A list that SIGTERM and SIGINT append their name to, instead of ending the process
+    (the offline loop checks it before each tick)."""
+    import signal
+
+    stop: list = []
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stop.append(signal.Signals(signum).name)
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, on_signal)
+    return stop
 
 
 def _run_realtime(cfg: Config, modes: list[bool], out_dir: Path) -> None:

@@ -25,6 +25,9 @@ _ROWS = 50_000  # rows formatted per block
 
 
 def _select(log: Log, signals: Iterable[str] | None) -> dict[str, np.ndarray]:
+    if not len(log):  # e.g. its only chunk failed its CRC: an empty export would hide it
+        why = "; ".join(log.problems[:3]) if log.problems else "it holds none"
+        raise LogError(f"{log.path}: no sample could be read ({why}); nothing exported")
     if signals is None:
         return dict(log.signals)
     names = list(signals)

@@ -1,9 +1,14 @@
-"""One wall-hit run, offline: driver + controller + safety + loop + MCAP log + metrics."""
+"""One wall-hit run, offline: driver + controller + safety + loop + MCAP log + metrics.
+
+A run can be stopped from outside (a signal handler appending to ``stop``): the loop
+ends after the tick in progress, and the log, the metrics and the report cover the ticks
+run, as for a run that ended there.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 from hapticd.config import Config
 from hapticd.control.controller import WallHitController
@@ -14,19 +19,40 @@ from hapticd.realtime.loop import BatchSink, VirtualClock, run_loop
 from hapticd.plan import RunPlan
 from hapticd.runs.report import RunReport
 
-__all__ = ["run_wall_hit"]
+__all__ = ["run_wall_hit", "StoppableClock"]
 
 # Records the offline loop collects between hand-offs to the writer and the meter: large
 # enough that the numpy work per hand-off is spread thin over the ticks.
 SINK_BATCH = 4000
 
 
+class StoppableClock(VirtualClock):
+    """The virtual clock, ending the run before the next tick once ``stop`` is non-empty
+    (a list a signal handler appends the signal's name to)."""
+
+    def __init__(self, rate_hz: float, stop: list):
+        super().__init__(rate_hz)
+        self.stop = stop
+        self.end_tick = 0
+
+    def ticks(self, n_ticks: int) -> Iterator[int]:
+        stop = self.stop
+        for tick in range(n_ticks):
+            if stop:
+                self.end_tick = tick
+                return
+            yield tick
+        self.end_tick = n_ticks
+
+
 def run_wall_hit(config: Config, pc: bool, out_dir: str | Path,
                  progress: Callable[[int], None] | None = None,
-                 stamp: str | None = None) -> RunReport:
+                 stamp: str | None = None, stop: list | None = None) -> RunReport:
     """Run one offline wall hit with the PC ``pc`` and log it into ``out_dir``.
 
-    ``progress(n)`` is called after each logged batch of ``n`` ticks.
+    ``progress(n)`` is called after each logged batch of ``n`` ticks. ``stop``: a list;
+    once it holds something (e.g. "SIGTERM"), the run ends after the current tick and the
+    report's ``stopped`` says so.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -51,18 +77,24 @@ def run_wall_hit(config: Config, pc: bool, out_dir: str | Path,
             for level, kind, message in plan.events:
                 writer.add_event(0, level, kind, message)
             driver.enable()
-            result = run_loop(driver, controller, safety, VirtualClock(config.loop.rate_hz),
-                              sink, n_ticks)
+            clock = VirtualClock(config.loop.rate_hz) if stop is None else \
+                StoppableClock(config.loop.rate_hz, stop)
+            result = run_loop(driver, controller, safety, clock, sink, n_ticks)
         end_ns = result.ticks * period_ns
         if result.fault:
             writer.add_event(result.fault_tick * period_ns, "error", "fault",
                              f"safe state at tick {result.fault_tick}: {result.fault}",
                              result.fault_tick)
+        stopped = None
+        if stop and result.ticks < n_ticks and not result.fault:
+            stopped = f"by {stop[0]} after {result.ticks} of {n_ticks} ticks"
+            writer.add_event(end_ns, "warning", "stopped", f"stopped {stopped}", result.ticks)
         metrics = meter.result()
         writer.add_event(end_ns, "info", "stop",
                          f"{result.ticks} ticks in {result.wall_time:.3f} s wall time")
         summary = metrics.as_strings()
-        summary.update(wall_time_s=repr(result.wall_time), fault=result.fault or "")
+        summary.update(wall_time_s=repr(result.wall_time), fault=result.fault or "",
+                       stopped=stopped or "")
         writer.add_metadata("hapticd.summary", summary)
     except Exception as exc:
         writer.add_event(0, "error", "error", f"run failed: {type(exc).__name__}: {exc}")
@@ -70,4 +102,4 @@ def run_wall_hit(config: Config, pc: bool, out_dir: str | Path,
     finally:
         writer.finish()
     return RunReport(pc=pc, log_path=path, metrics=metrics, ticks=result.ticks,
-                     wall_time=result.wall_time, fault=result.fault)
+                     wall_time=result.wall_time, fault=result.fault, stopped=stopped)

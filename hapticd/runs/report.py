@@ -19,6 +19,7 @@ class RunReport:
     ticks: int
     wall_time: float  # s
     fault: str | None
+    stopped: str | None = None  # "by SIGTERM after N of M ticks": stopped from outside
 
     @property
     def speed(self) -> float:
@@ -45,6 +46,8 @@ def summary_table(reports: list[RunReport]) -> str:
     row("ticks simulated", lambda r: f"{r.ticks} ({r.metrics.duration:g} s)")
     row("wall time", lambda r: f"{r.wall_time:.3f} s ({r.speed:.0f}x real time)")
     row("fault", lambda r: r.fault or "none")
+    if any(getattr(r, "stopped", None) for r in reports):
+        row("stopped", lambda r: getattr(r, "stopped", None) or "no")
     width = max(len(label) for label, _ in rows)
     col = max(len(c) for _, cells in rows for c in cells) + 2
     lines = [f"{label:<{width}}  " + "".join(f"{c:<{col}}" for c in cells).rstrip()
