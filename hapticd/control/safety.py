@@ -27,14 +27,17 @@ __all__ = ["Safety", "SafetySection", "Fault", "SafetyFault"]
 
 @dataclasses.dataclass(frozen=True)
 class SafetySection:
-    """The ``safety:`` config section: the device's limits."""
+    """The ``safety:`` config section: the device's limits.
 
-    workspace_min: float = spec(-0.05, unit="m", ge=-10.0, le=10.0, doc="lowest position allowed, from the "
+    The ranges are wide enough to open the limits for a simulation (bench_realtime.py) yet
+    finite: ±1000 m × 1e10 counts/m stays far inside the int64 encoder counts."""
+
+    workspace_min: float = spec(-0.05, unit="m", ge=-1000.0, le=1000.0, doc="lowest position allowed, from the "
                                                      "start position (x = 0)")
-    workspace_max: float = spec(0.10, unit="m", ge=-10.0, le=10.0, doc="highest position allowed")
-    velocity_limit: float = spec(2.0, unit="m/s", gt=0.0, le=1000.0,
+    workspace_max: float = spec(0.10, unit="m", ge=-1000.0, le=1000.0, doc="highest position allowed")
+    velocity_limit: float = spec(2.0, unit="m/s", gt=0.0, le=1.0e6,
                                  doc="fastest handle motion allowed (from encoder counts)")
-    max_jump: float = spec(0.002, unit="m", gt=0.0, le=10.0,
+    max_jump: float = spec(0.002, unit="m", gt=0.0, le=1000.0,
                            doc="an encoder change larger than this in one tick is a fault")
 
     def problems(self) -> list[tuple[str, str]]:
