@@ -1,6 +1,7 @@
 """MCAP logs: lossless round trip, readable by mcap's own reader and Google's protobuf."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -103,3 +104,44 @@ def test_unknown_fields_of_a_later_version_are_skipped():
     extra = bytes([0x98, 0x06, 0x05]) + bytes([0xA1, 0x06]) + bytes(8)  # fields 99, 100
     out = decode_batch(encode_batch(rec) + extra)
     np.testing.assert_array_equal(out["x"], rec["x"])
+
+
+def test_the_writer_holds_no_memory_per_chunk(tmp_path):
+    """A chunk every flush: memory after 3000 more chunks is what it was (mcap's writer
+    held a chunk index entry per chunk, ~400 B each: ~35 MB an hour at a chunk per 0.1 s);
+    the finished file is indexed all the same."""
+    import tracemalloc
+
+    rec = some_records(20)
+    path = tmp_path / "long.mcap"
+
+    def chunk(k):
+        r = rec.copy()
+        r["tick"] += 20 * k
+        r["t_ns"] += 20 * k * 100_000
+        return r
+
+    with LogWriter(path, batch=10, flush_interval=0.0) as w:
+        w.start({"hapticd": {"version": "test"}}, start_ns=10**18)
+        for k in range(500):
+            w.add_batch(chunk(k))
+        tracemalloc.start()
+        before = tracemalloc.get_traced_memory()[0]
+        for k in range(500, 3500):
+            w.add_batch(chunk(k))
+        grown = tracemalloc.get_traced_memory()[0] - before
+        tracemalloc.stop()
+    assert grown < 60_000, f"{grown} bytes for 3000 chunks"
+    assert os.listdir(tmp_path) == ["long.mcap"]  # the spilled index is gone
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary.statistics.chunk_count == 3500 == len(summary.chunk_indexes)
+        starts = [c.chunk_start_offset for c in summary.chunk_indexes]
+        assert starts == sorted(starts) and len(set(starts)) == 3500
+        t0 = 10**18 + 1000 * 20 * 100_000  # chunk 1000: a query through the index
+        msgs = list(reader.iter_messages([SAMPLES_TOPIC], starting_at=t0,
+                                         ending_before=t0 + 20 * 100_000))
+        assert [m.log_time for _, _, m in msgs] == [t0, t0 + 10 * 100_000]
+    log = read_log(path)
+    assert len(log) == 3500 * 20 and log.finished and not log.problems

@@ -3,26 +3,74 @@
 The writer mirrors mcap's own lifecycle: ``start()`` -> ``add_batch()`` / ``add_event()``
 -> ``finish()``; times are integer nanoseconds. Chunks are flushed to disk at least every
 ``flush_interval`` seconds of wall time, so a crash loses at most that much.
+
+Memory stays flat however long the log. mcap's writer keeps one chunk index entry per
+chunk in a list until ``finish()`` writes the summary section — at a chunk every 0.1 s,
+~35 MB an hour (it keeps them even when told to write no chunk index). The log writer
+hands it a :class:`SpilledChunkIndex` instead: each entry goes to an unlinked temporary
+file beside the log as the chunk is written, and is read back one at a time by
+``finish()``. The file is the same standard, fully indexed MCAP as before (seekable by
+mcap's reader and Foxglove), one file per run however long.
 """
 
 from __future__ import annotations
 
 import json
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.records import ChunkIndex
 from mcap.writer import CompressionType, Writer
 
 from hapticd import __version__
 from hapticd.logs.format import (EVENTS_TOPIC, LOG_FORMAT, LOG_LEVELS, LOG_SCHEMA, SAMPLE_SCHEMA,
                                  SAMPLE_SCHEMA_DATA, SAMPLES_TOPIC, columns, encode_parts)
 
-__all__ = ["LogWriter"]
+__all__ = ["LogWriter", "SpilledChunkIndex"]
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}
+
+
+class SpilledChunkIndex:
+    """Stands in for the list of chunk indexes mcap's Writer holds in memory: ``append``
+    writes each entry, as an MCAP ChunkIndex record, to an unlinked temporary file in
+    ``directory``; iterating reads them back in order (what ``Writer.finish`` does)."""
+
+    def __init__(self, directory: str | Path):
+        self._file = tempfile.TemporaryFile(dir=directory, prefix=".hapticd-index-")
+        self._count = 0
+
+    def append(self, index: ChunkIndex) -> None:
+        builder = RecordBuilder()
+        index.write(builder)
+        self._file.write(builder.end())
+        self._count += 1
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __iter__(self):
+        self._file.flush()
+        self._file.seek(0)
+        stream = ReadDataStream(self._file)
+        for _ in range(self._count):
+            stream.read1()  # opcode
+            stream.read8()  # record length
+            yield ChunkIndex.read(stream)
+        self._file.seek(0, 2)
+
+    def close(self) -> None:
+        self._file.close()
+
+
+# Where mcap's Writer keeps its chunk indexes (a private attribute: if a later mcap moves
+# it, the writer keeps them in memory as before, and tests/test_log.py says so).
+_CHUNK_INDICES = "_Writer__chunk_indices"
 
 
 class LogWriter:
@@ -38,6 +86,10 @@ class LogWriter:
         self._file = open(self.path, "wb")
         self._writer = Writer(self._file, chunk_size=chunk_size,
                               compression=_COMPRESSION[compression])
+        self._index = None
+        if isinstance(getattr(self._writer, _CHUNK_INDICES, None), list):
+            self._index = SpilledChunkIndex(self.path.resolve().parent)
+            setattr(self._writer, _CHUNK_INDICES, self._index)
         self.batch = int(batch)  # samples per message
         self.flush_interval = float(flush_interval)
         self.start_ns = 0
@@ -116,6 +168,8 @@ class LogWriter:
             self._writer.finish()
         finally:
             self._file.close()
+            if self._index is not None:
+                self._index.close()
 
     def __enter__(self) -> "LogWriter":
         return self

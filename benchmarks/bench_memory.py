@@ -1,0 +1,150 @@
+"""Memory over a long session: RSS of every hapticd process, sampled, as growth per hour.
+
+    python benchmarks/bench_memory.py [--minutes 10] [--rate 10000] [--every 5]
+        [--warmup 30] [--set SECTION.KEY=VALUE ...] [--logs DIR]
+
+Starts ``hapticd serve`` on the sim driver (its own socket and log directory in a temp
+dir), starts one session of ``--minutes`` at ``--rate`` Hz and samples the resident set
+size (VmRSS, /proc/PID/status) of the supervisor, the device (real-time) process and the
+session's logger every ``--every`` s. After ``--warmup`` s (imports, the ring, the first
+chunks, the allocator settling) it fits a line to each process's RSS and prints, per
+process: RSS at the end of the warm-up and at the end, the largest, and the slope in
+MB per hour, against the bar of issue 10: at most 2 MB/h in any process at 10 kHz.
+
+The loop sleeps (``realtime.wait=sleep``, priority 0) so that a long run does not take a
+CPU from a shared machine; the memory paths (ring, logger, MCAP writer) are the same as
+with spinning.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+BAR_MB_PER_H = 2.0
+GENTLE = ["realtime.wait=sleep", "realtime.priority=0", "realtime.overrun_lateness_ms=0",
+          "realtime.overrun_late_ticks=0", "realtime.affinity=false",
+          "safety.workspace_min=-1000", "safety.workspace_max=1000",
+          "safety.velocity_limit=1000000", "safety.max_jump=1000"]
+
+
+def rss_kb(pid: int) -> int | None:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+def children(pid: int) -> list[int]:
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as f:
+            return [int(p) for p in f.read().split()]
+    except OSError:
+        return []
+
+
+def hapticd(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    exe = Path(sys.executable).with_name("hapticd")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "hapticd"]
+    return subprocess.run(cmd + list(args), capture_output=True, text=True, timeout=timeout)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--minutes", type=float, default=10.0, help="session length (default 10)")
+    ap.add_argument("--rate", type=float, default=10000.0, help="loop rate, Hz")
+    ap.add_argument("--every", type=float, default=5.0, help="s between RSS samples")
+    ap.add_argument("--warmup", type=float, default=30.0, help="s left out of the fit")
+    ap.add_argument("--set", dest="overrides", action="append", default=[],
+                    metavar="SECTION.KEY=VALUE")
+    ap.add_argument("--logs", help="log directory (default: a temp dir, removed)")
+    a = ap.parse_args()
+
+    tmp = tempfile.TemporaryDirectory(prefix="hapticd-mem-")
+    sock = Path(tmp.name) / "mem.sock"
+    logs = Path(a.logs or Path(tmp.name) / "logs")
+    sets = [f"loop.rate_hz={a.rate:g}", f"log.dir={logs}", *GENTLE, *a.overrides]
+    exe = Path(sys.executable).with_name("hapticd")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "hapticd"]
+    err = open(Path(tmp.name) / "serve.err", "w")
+    serve = subprocess.Popen([*cmd, "serve", "--socket", str(sock),
+                              *[x for s in sets for x in ("--set", s)]],
+                             stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+    try:
+        give_up = time.monotonic() + 60
+        while hapticd("status", "--socket", str(sock)).returncode != 0:
+            if serve.poll() is not None or time.monotonic() > give_up:
+                print(open(err.name).read(), file=sys.stderr)
+                return 1
+            time.sleep(0.2)
+        seconds = a.minutes * 60
+        device = children(serve.pid)  # before the session: the device process only
+        p = hapticd("session", "start", "--socket", str(sock), "--pc", "on",
+                    "--duration", f"{seconds + 30:g}")
+        if p.returncode:
+            print(p.stderr, file=sys.stderr)
+            return 1
+        print(p.stdout.strip())
+        t0 = time.monotonic()
+        series: dict[str, list[tuple[float, int]]] = {}
+        pids: dict[str, int] = {"supervisor": serve.pid}
+        while time.monotonic() - t0 < seconds:
+            kids = children(serve.pid)
+            # the device process was there before the session; the logger is the new one
+            for pid in kids:
+                pids.setdefault("device" if pid in device else "logger", pid)
+            now = time.monotonic() - t0
+            for name, pid in pids.items():
+                kb = rss_kb(pid)
+                if kb is not None:
+                    series.setdefault(name, []).append((now, kb))
+            time.sleep(a.every)
+        status = json.loads(hapticd("status", "--json", "--socket", str(sock)).stdout)
+        prog = (status.get("session") or {}).get("progress") or {}
+        hapticd("session", "stop", "--socket", str(sock))
+    finally:
+        serve.send_signal(signal.SIGTERM)
+        try:
+            serve.wait(60)
+        except subprocess.TimeoutExpired:
+            os.killpg(serve.pid, signal.SIGKILL)
+        err.close()
+
+    print(f"\nsession of {a.minutes:g} min at {a.rate:g} Hz: {prog.get('ticks_logged', '?')} "
+          f"ticks logged; RSS sampled every {a.every:g} s, the first {a.warmup:g} s left "
+          f"out of the fit")
+    print(f"{'process':<12}{'pid':>8}{'RSS after warm-up':>20}{'RSS at end':>13}"
+          f"{'max':>10}{'growth':>14}  bar <= {BAR_MB_PER_H:g} MB/h")
+    worst = 0.0
+    for name, pts in series.items():
+        t = np.array([p[0] for p in pts])
+        kb = np.array([p[1] for p in pts], float)
+        keep = t >= min(a.warmup, t[-1] / 2)
+        if keep.sum() < 3:
+            print(f"{name:<12} too few samples")
+            continue
+        slope_kb_s = np.polyfit(t[keep], kb[keep], 1)[0]
+        per_h = slope_kb_s * 3600 / 1024
+        worst = max(worst, per_h)
+        print(f"{name:<12}{pids[name]:>8}{kb[keep][0] / 1024:>17.1f} MB{kb[-1] / 1024:>10.1f} MB"
+              f"{kb.max() / 1024:>7.1f} MB{per_h:>+10.2f} MB/h  "
+              f"{'met' if per_h <= BAR_MB_PER_H else 'NOT MET'}")
+    print(f"worst growth {worst:+.2f} MB/h ({worst * 8:+.1f} MB over an 8-hour session)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
