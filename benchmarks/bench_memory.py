@@ -143,6 +143,10 @@ def main() -> int:
               f"{kb.max() / 1024:>7.1f} MB{per_h:>+10.2f} MB/h  "
               f"{'met' if per_h <= BAR_MB_PER_H else 'NOT MET'}")
     print(f"worst growth {worst:+.2f} MB/h ({worst * 8:+.1f} MB over an 8-hour session)")
+    print("RSS (MB) about every minute:")
+    for name, pts in series.items():
+        step = max(int(60 / a.every), 1)
+        print(f"  {name:<11}" + " ".join(f"{kb / 1024:.2f}" for _, kb in pts[::step]))
     return 0
 
 

@@ -313,7 +313,8 @@ def test_a_second_daemon_on_the_same_device_is_refused(served, tmp_path):
 def as_nobody(sock: Path, cmd: str) -> tuple[str, str]:
     """The CLI's client call, made from a process running as nobody:nogroup (forked,
     not exec'd, so the venv's files need not be readable to nobody)."""
-    from hapticd.daemon.protocol import ControlError, call
+    from hapticd.daemon.client import call
+    from hapticd.daemon.protocol import ControlError
     r, w = os.pipe()
     pid = os.fork()
     if pid == 0:  # the child: drop to nobody, ask, report through the pipe

@@ -14,8 +14,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from conftest import run_cli
-from hapticd.daemon.protocol import (MAX_PENDING, ControlError, ControlServer, call,
-                                     parse_request)
+from hapticd.daemon.client import call
+from hapticd.daemon.protocol import MAX_PENDING, ControlError, ControlServer, parse_request
 from hapticd.daemon.requests import REQUESTS, check_request
 from test_daemon import served  # noqa: F401 (the fixture)
 

@@ -18,7 +18,8 @@ from pathlib import Path
 import click
 
 from hapticd.cli.common import fail, load
-from hapticd.daemon.protocol import ControlError, call
+from hapticd.daemon.client import call
+from hapticd.daemon.protocol import ControlError
 
 RUN_DIR = Path("/run/hapticd")
 SOCKET_OPT = click.option("--socket", "socket_path", metavar="PATH", envvar="HAPTICD_SOCKET",

@@ -18,13 +18,12 @@ Memory is bounded per client and in all: a request line is at most :data:`MAX_RE
 bytes and :data:`MAX_DEPTH` levels of JSON nesting (checked before parsing), a client whose
 unread replies pass :data:`MAX_PENDING` bytes is disconnected, and at most
 :data:`MAX_CLIENTS` are connected at once (one more is told so and closed). The listen
-queue holds :data:`BACKLOG` connections; :func:`call` retries a full one for
-``connect_retry`` seconds.
+queue holds :data:`BACKLOG` connections; the client (:func:`hapticd.daemon.client.call`)
+retries a full one for a few seconds.
 """
 
 from __future__ import annotations
 
-import errno
 import grp
 import json
 import os
@@ -34,13 +33,12 @@ import selectors
 import socket
 import stat
 import struct
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
 __all__ = ["PROTOCOL", "MAX_REQUEST", "MAX_DEPTH", "MAX_PENDING", "MAX_CLIENTS", "BACKLOG",
-           "ControlError", "Peer", "ControlServer", "call", "parse_request"]
+           "ControlError", "Peer", "ControlServer", "parse_request", "json_depth"]
 
 PROTOCOL = 1
 MAX_REQUEST = 64 * 1024  # bytes in one request line
@@ -346,77 +344,3 @@ def _gid(group: str) -> int:
         return grp.getgrnam(group).gr_gid
     except KeyError:
         raise ControlError("bad_config", f"no such group {group!r}") from None
-
-
-def _connect(path: str | Path, timeout: float, retry: float) -> socket.socket:
-    """A socket connected to ``path``; a full listen queue (EAGAIN) or a refusal (a
-    daemon restarting) is retried for ``retry`` s, with a growing pause."""
-    give_up = time.monotonic() + retry
-    pause = 0.005
-    while True:
-        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
-        sock.settimeout(timeout)
-        try:
-            sock.connect(str(path))
-            return sock
-        except FileNotFoundError:
-            sock.close()
-            raise ControlError("not_running", f"no hapticd daemon is listening at {path} "
-                               f"(start one with `hapticd serve`)") from None
-        except PermissionError:
-            sock.close()
-            raise ControlError("forbidden", f"{path}: permission denied (ask for the "
-                               f"daemon's group, see the README)") from None
-        except (BlockingIOError, ConnectionRefusedError, socket.timeout) as exc:
-            sock.close()
-            if time.monotonic() + pause > give_up:
-                if isinstance(exc, ConnectionRefusedError):
-                    raise ControlError("not_running", f"no hapticd daemon is listening at "
-                                       f"{path} (start one with `hapticd serve`)") from None
-                raise ControlError("unreachable", f"the daemon at {path} is not accepting "
-                                   f"connections: its queue stayed full for {retry:g} s "
-                                   f"(too many clients at once); try again") from None
-            time.sleep(pause)
-            pause = min(pause * 2, 0.1)
-
-
-def call(path: str | Path, cmd: str, args: dict | None = None,
-         timeout: float = 10.0, connect_retry: float = 3.0) -> dict:
-    """Send one request to the daemon at ``path`` and return its result.
-
-    Raises :class:`ControlError` with the daemon's code and message, or ``not_running``,
-    ``forbidden``, ``unreachable`` (its listen queue stayed full for ``connect_retry`` s)
-    and ``timeout`` when the daemon can't be reached.
-    """
-    sock = _connect(path, timeout, connect_retry)
-    try:
-        sock.sendall(_line({"v": PROTOCOL, "id": 1, "cmd": cmd, "args": args or {}}))
-        buf = bytearray()
-        while b"\n" not in buf:
-            try:
-                chunk = sock.recv(65536)
-            except socket.timeout:
-                raise ControlError("timeout", f"no answer from {path} in {timeout:g} s") \
-                    from None
-            except OSError as exc:
-                if exc.errno == errno.ECONNRESET:
-                    chunk = b""
-                else:
-                    raise
-            if not chunk:
-                raise ControlError("disconnected", f"{path} closed the connection")
-            buf += chunk
-    finally:
-        sock.close()
-    try:
-        reply = json.loads(buf[:buf.index(b"\n")])
-    except ValueError:
-        raise ControlError("disconnected", f"{path} answered with something that is not "
-                           f"JSON") from None
-    if not isinstance(reply, dict):
-        raise ControlError("disconnected", f"{path} answered with something that is not "
-                           f"a reply")
-    if not reply.get("ok"):
-        err = reply.get("error") or {}
-        raise ControlError(err.get("code", "error"), err.get("message", "request failed"))
-    return reply.get("result", {})
