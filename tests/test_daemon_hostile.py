@@ -19,7 +19,7 @@ from hapticd.daemon.protocol import MAX_PENDING, ControlError, ControlServer, pa
 from hapticd.daemon.requests import REQUESTS, check_request
 from test_daemon import served  # noqa: F401 (the fixture)
 
-ANSWERS = {"bad_request", "too_large", "unknown_command", "unsupported_version",
+ANSWERS = {"bad_request", "too_large", "unknown_command", "unsupported_version", "busy",
            "invalid_config"}
 
 
@@ -234,6 +234,36 @@ def test_fuzz_a_live_server_answers_every_line(tmp_path):
                 assert a.get("ok") is True or a["error"]["code"] in ANSWERS, a
         check()
     finally:
+        stop.append(1)
+        thread.join()
+        server.close()
+
+
+def test_idle_clients_cannot_hold_every_place(tmp_path, monkeypatch):
+    import hapticd.daemon.protocol as protocol
+
+    monkeypatch.setattr(protocol, "IDLE_TIMEOUT", 1.0)
+    server = ControlServer(tmp_path / "i.sock", lambda cmd, args, peer: {"pong": 1})
+    server.open()
+    stop = []
+    thread = threading.Thread(target=lambda: [server.poll(0.01) for _ in iter(
+        lambda: bool(stop), True)])
+    thread.start()
+    idle = []
+    try:
+        for _ in range(protocol.MAX_CLIENTS):
+            c = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            c.connect(str(tmp_path / "i.sock"))
+            idle.append(c)
+        time.sleep(0.3)
+        extra = _exchange(tmp_path / "i.sock", [_req("status")])
+        assert extra[0]["error"]["code"] == "busy"
+        time.sleep(2.5)  # the idle ones are dropped
+        assert all(c.recv(10) == b"" for c in idle)
+        assert _exchange(tmp_path / "i.sock", [_req("status")])[0]["ok"] is True
+    finally:
+        for c in idle:
+            c.close()
         stop.append(1)
         thread.join()
         server.close()

@@ -17,7 +17,8 @@ the server carries on; what a command's ``args`` may hold is declared in
 Memory is bounded per client and in all: a request line is at most :data:`MAX_REQUEST`
 bytes and :data:`MAX_DEPTH` levels of JSON nesting (checked before parsing), a client whose
 unread replies pass :data:`MAX_PENDING` bytes is disconnected, and at most
-:data:`MAX_CLIENTS` are connected at once (one more is told so and closed). The listen
+:data:`MAX_CLIENTS` are connected at once (one more is told so and closed; a client silent
+for :data:`IDLE_TIMEOUT` s is dropped, so idle ones cannot hold every place). The listen
 queue holds :data:`BACKLOG` connections; the client (:func:`hapticd.daemon.client.call`)
 retries a full one for a few seconds.
 """
@@ -33,6 +34,7 @@ import selectors
 import socket
 import stat
 import struct
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -45,6 +47,7 @@ MAX_REQUEST = 64 * 1024  # bytes in one request line
 MAX_DEPTH = 8  # levels of JSON nesting in one request (a request needs 3)
 MAX_PENDING = 1 << 20  # bytes of replies a client may leave unread before it is dropped
 MAX_CLIENTS = 64  # connected at once
+IDLE_TIMEOUT = 30.0  # s a client may stay connected without sending anything
 BACKLOG = 128  # connections the kernel queues before accept()
 
 
@@ -140,6 +143,7 @@ class _Client:
         self.inbox = bytearray()
         self.outbox = bytearray()
         self.closing = False
+        self.active = time.monotonic()  # when it last sent or was answered
 
 
 class ControlServer:
@@ -160,6 +164,7 @@ class ControlServer:
         self._sel = selectors.DefaultSelector()
         self._listener: socket.socket | None = None
         self._clients: dict[int, _Client] = {}
+        self._swept = time.monotonic()
 
     # -- life cycle ----------------------------------------------------------------
     def open(self) -> None:
@@ -204,7 +209,14 @@ class ControlServer:
         return peer.uid in self._uids or bool(self._gids & _groups_of(peer.uid, peer.gid))
 
     def poll(self, timeout: float = 0.0) -> None:
-        """Accept, read, answer and write whatever is ready within ``timeout`` s."""
+        """Accept, read, answer and write whatever is ready within ``timeout`` s; drop
+        the clients idle for :data:`IDLE_TIMEOUT` s (they would hold a place)."""
+        now = time.monotonic()
+        if now - self._swept > 1.0:
+            self._swept = now
+            for client in [c for c in self._clients.values()
+                           if now - c.active > IDLE_TIMEOUT]:
+                self._drop(client)
         for key, events in self._sel.select(timeout):
             if key.data is None:
                 self._accept()
@@ -248,6 +260,7 @@ class ControlServer:
             return
         if client.closing:
             return
+        client.active = time.monotonic()
         client.inbox += data
         while True:
             end = client.inbox.find(b"\n")
