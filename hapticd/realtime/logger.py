@@ -57,6 +57,7 @@ class LoggerJob:
     meter: Any = None  # optional: .update(records) per chunk, .result() at the end
     drain_interval: float = 0.01  # s between looks at the ring when it is empty
     progress_interval: float = 0.25  # s between progress reports to the supervisor
+    trim_interval: float = 30.0  # s between handing freed heap back to the OS (trim_heap)
     producer_grace: float = 2.0  # s to wait for the supervisor's word once the loop is gone
 
 
@@ -106,6 +107,27 @@ def logger_main(job: LoggerJob, conn) -> None:
     ring.close()
 
 
+def trim_heap() -> None:
+    """Hand freed heap pages back to the OS (glibc's ``malloc_trim``; a no-op elsewhere).
+
+    The logger allocates record arrays of every size as the ring drains; without this,
+    glibc keeps the freed pages and the process's RSS creeps up for the first minutes of
+    a session (bench_memory.py: ~2 MB over 10 minutes, then slower), with it it is flat.
+    """
+    global _malloc_trim
+    if _malloc_trim is None:
+        try:
+            import ctypes
+            _malloc_trim = ctypes.CDLL(None).malloc_trim
+        except (OSError, AttributeError):
+            _malloc_trim = False
+    if _malloc_trim:
+        _malloc_trim(0)
+
+
+_malloc_trim: Any = None
+
+
 def _progress(stats: TimingStats, latest: np.void) -> dict[str, Any]:
     """What the supervisor may show while the run goes on (plain data)."""
     return {"ticks_logged": stats.ticks, "late": stats.late,
@@ -126,7 +148,7 @@ def _drain(job: LoggerJob, ring: Ring, reader: RingReader, writer: LogWriter, co
     end: tuple | None = None  # the supervisor's word
     parent = True  # the pipe to the supervisor still works
     gone_at = None  # when the producer was first seen gone
-    last_progress = time.monotonic()
+    last_progress = last_trim = time.monotonic()
     latest = None  # the newest record received
 
     def write(records: np.ndarray | None, force: bool = False) -> None:
@@ -167,6 +189,9 @@ def _drain(job: LoggerJob, ring: Ring, reader: RingReader, writer: LogWriter, co
                 conn.send(("progress", _progress(stats, latest)))
             except OSError:
                 parent = False
+            if last_progress - last_trim >= job.trim_interval:
+                last_trim = last_progress
+                trim_heap()
         if terminate and ring.control[0] == RUN:
             ring.control[0] = STOP
         if parent and end is None:
