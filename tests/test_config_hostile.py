@@ -231,3 +231,11 @@ def test_fuzz_config_bytes_are_a_config_or_a_config_error(tmp_path_factory, data
         load_config(path)
     except ConfigError:
         pass
+
+
+@pytest.mark.parametrize("command", [["config"], ["run"], ["info"], ["export", "--format",
+                                                                     "csv"], ["recover"]])
+def test_a_path_too_long_is_an_error_line(cli, tmp_path, command):
+    p = cli(*command, "a" * 5000, cwd=tmp_path, timeout=30)
+    assert p.returncode == 2 and p.stderr.startswith("hapticd: error: aaaa")
+    assert "Traceback" not in p.stderr and os.listdir(tmp_path) == []

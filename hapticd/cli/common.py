@@ -25,7 +25,12 @@ def load(config: str | None, overrides: tuple[str, ...]) -> Config:
     from hapticd.config import ConfigError, bundled_configs, load_config
 
     path = config
-    if config is not None and not Path(config).exists():
+    try:
+        exists = config is None or Path(config).exists()
+    except (OSError, ValueError) as exc:  # a name too long, a NUL byte
+        fail(f"{config[:200]}: cannot read config: {getattr(exc, 'strerror', None) or exc}"
+             f"\nnothing was run")
+    if not exists:
         bundled = bundled_configs()
         if config in bundled:
             path = str(bundled[config])

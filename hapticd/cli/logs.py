@@ -53,7 +53,11 @@ def check_log_path(path: str) -> None:
     """A LOG argument that is a directory is an error line, exit 2 (a missing or
     unreadable file is read_log's LogError)."""
     p = Path(path)
-    if p.is_dir():
+    try:
+        is_dir = p.is_dir()
+    except (OSError, ValueError) as exc:  # a name too long, a NUL byte
+        fail(f"{path[:200]}: cannot read: {getattr(exc, 'strerror', None) or exc}")
+    if is_dir:
         fail(f"{path}: is a directory; LOG is an MCAP log file, e.g. "
              f"hapticd-logs/sim-...-pc-on.mcap")
 
