@@ -45,6 +45,7 @@ __all__ = [
 MAX_TICKS = 1_000_000_000  # ticks in one run: protocol.duration × loop.rate_hz (27.7 h at 10 kHz)
 MAX_PROBLEMS = 20  # problems a ConfigError shows; the rest are counted
 MAX_OVERRIDE = 4096  # characters in one --set
+MAX_SOCKET_PATH = 107  # bytes in a Unix socket's path (sun_path, less its NUL)
 
 
 class ConfigError(ValueError):
@@ -257,7 +258,7 @@ def config_from_dict(raw: Any, source: str = "<dict>",
     if built["protocol"] is not None and built["loop"] is not None:
         _check_ticks(built["protocol"], built["loop"], origins, problems)
     if built["daemon"] is not None:
-        _check_daemon(built["daemon"], origins, problems)
+        _check_daemon(built["daemon"], built["device"], origins, problems)
     if problems:
         raise ConfigError(problems)
     return Config(source=source, **built)
@@ -284,8 +285,15 @@ def _check_ticks(protocol: ProtocolSection, loop: LoopSection, origins: dict[str
                         f"rate)")
 
 
-def _check_daemon(d: DaemonSection, origins: dict[str, str], problems: list[str]) -> None:
-    """The users and groups named under ``daemon:`` exist here (before anything opens)."""
+def _check_daemon(d: DaemonSection, device: Device | None, origins: dict[str, str],
+                  problems: list[str]) -> None:
+    """The users and groups named under ``daemon:`` exist here, and the socket path fits
+    a Unix socket address (checked before anything opens)."""
+    path = d.socket_path(device.name if device is not None else "")
+    if len(path.encode()) > MAX_SOCKET_PATH:
+        problems.append(f"{origins.get('daemon.socket', origins['@file'])}: daemon.socket: "
+                        f"{len(path.encode())} bytes once {{device}} is filled in; a Unix "
+                        f"socket path is at most {MAX_SOCKET_PATH} bytes")
     names = [("allowed_users", u, pwd.getpwnam, "user") for u in d.allowed_users]
     names += [("allowed_groups", g, grp.getgrnam, "group") for g in d.allowed_groups]
     if d.socket_group:

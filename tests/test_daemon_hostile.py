@@ -267,3 +267,12 @@ def test_idle_clients_cannot_hold_every_place(tmp_path, monkeypatch):
         stop.append(1)
         thread.join()
         server.close()
+
+
+def test_a_socket_path_too_long_is_bad_input_for_serve_and_the_clients(tmp_path):
+    long = tmp_path / ("s" * 120 + ".sock")
+    p = run_cli("serve", "--socket", str(long), cwd=tmp_path, timeout=30)
+    assert p.returncode == 2 and "daemon.socket" in p.stderr and "at most 107" in p.stderr
+    p = run_cli("status", "--socket", str(long), cwd=tmp_path, timeout=30)
+    assert p.returncode == 2 and p.stderr.startswith("hapticd: error:")
+    assert "Traceback" not in p.stderr

@@ -47,7 +47,8 @@ def _call(socket_path: str | None, cmd: str, args: dict | None = None) -> dict:
         return call(path, cmd, args)
     except ControlError as exc:
         code = {"not_running": 3, "forbidden": 1, "invalid_config": 2, "bad_request": 2,
-                "timeout": 3, "disconnected": 3, "unreachable": 3}.get(exc.code, 1)
+                "timeout": 3, "disconnected": 3, "unreachable": 3,
+                "bad_socket": 2}.get(exc.code, 1)
         fail(exc.message + ("\nnothing was started" if cmd == "session.start" else ""), code)
     raise AssertionError
 

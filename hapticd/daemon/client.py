@@ -17,8 +17,9 @@ __all__ = ["call"]
 
 def _connect(path: str | Path, timeout: float, retry: float) -> socket.socket:
     """A socket connected to ``path``; a full listen queue (EAGAIN) or a refusal (a
-    daemon restarting) is retried for ``retry`` s, with a growing pause."""
-    give_up = time.monotonic() + retry
+    daemon restarting: at most half a second) is retried for ``retry`` s, with a growing
+    pause."""
+    start = time.monotonic()
     pause = 0.005
     while True:
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
@@ -36,7 +37,8 @@ def _connect(path: str | Path, timeout: float, retry: float) -> socket.socket:
                                f"daemon's group, see the README)") from None
         except (BlockingIOError, ConnectionRefusedError, socket.timeout) as exc:
             sock.close()
-            if time.monotonic() + pause > give_up:
+            window = min(retry, 0.5) if isinstance(exc, ConnectionRefusedError) else retry
+            if time.monotonic() + pause > start + window:
                 if isinstance(exc, ConnectionRefusedError):
                     raise ControlError("not_running", f"no hapticd daemon is listening at "
                                        f"{path} (start one with `hapticd serve`)") from None
@@ -45,6 +47,10 @@ def _connect(path: str | Path, timeout: float, retry: float) -> socket.socket:
                                    f"(too many clients at once); try again") from None
             time.sleep(pause)
             pause = min(pause * 2, 0.1)
+        except OSError as exc:  # e.g. a path longer than AF_UNIX allows
+            sock.close()
+            raise ControlError("bad_socket", f"{str(path)[:200]}: cannot connect: "
+                               f"{exc.strerror or exc}") from None
 
 
 def call(path: str | Path, cmd: str, args: dict | None = None,
