@@ -16,7 +16,7 @@ from hypothesis import given, settings, strategies as st
 from conftest import run_cli
 from hapticd.daemon.client import call
 from hapticd.daemon.protocol import MAX_PENDING, ControlError, ControlServer, parse_request
-from hapticd.daemon.requests import REQUESTS, check_request
+from hapticd.daemon.arguments import REQUESTS, check_request
 from test_daemon import served  # noqa: F401 (the fixture)
 
 ANSWERS = {"bad_request", "too_large", "unknown_command", "unsupported_version", "busy",

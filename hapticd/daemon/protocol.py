@@ -12,7 +12,7 @@ The server is single-threaded and never blocks: the daemon's control plane calls
 socket file is created with mode 0660. A malformed, oversized, too deeply nested or unknown
 request gets an error response (``bad_request``, ``too_large``, ``unknown_command``) and
 the server carries on; what a command's ``args`` may hold is declared in
-:mod:`hapticd.daemon.requests`.
+:mod:`hapticd.daemon.arguments`.
 
 Memory is bounded per client and in all: a request line is at most :data:`MAX_REQUEST`
 bytes and :data:`MAX_DEPTH` levels of JSON nesting (checked before parsing), a client whose

@@ -40,7 +40,7 @@ from typing import Any, Callable
 from hapticd import __version__
 from hapticd.config import Config, ConfigError, config_from_dict, parse_override
 from hapticd.daemon.protocol import ControlError, ControlServer, Peer
-from hapticd.daemon.requests import check_request
+from hapticd.daemon.arguments import check_request
 from hapticd.daemon.sdnotify import notify, watchdog_interval
 from hapticd.plan import RunPlan
 from hapticd.realtime.child import Child, describe_exit
