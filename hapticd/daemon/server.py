@@ -371,7 +371,7 @@ class Daemon:
 
     # -- requests ------------------------------------------------------------------------
     def _handle(self, cmd: str, args: dict, peer: Peer) -> dict:
-        args = check_request(cmd, args)  # types and ranges, as hapticd.daemon.requests declares
+        args = check_request(cmd, args)  # types and ranges, as hapticd.daemon.arguments declares
         handler = {
             "status": self._cmd_status, "session.start": self._cmd_start,
             "session.stop": self._cmd_stop, "estop": self._cmd_estop,
