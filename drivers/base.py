@@ -53,11 +53,14 @@ BUILTIN_DRIVERS: dict[str, tuple[str, str]] = {
     "quanser": ("hapticd.drivers.quanser", "QuanserDriver"),
     "can": ("hapticd.drivers.can402", "Can402Driver"),
     "can_sim": ("hapticd.drivers.can_sim", "CanSimDriver"),
+    "nidaqmx": ("hapticd.drivers.daqmx", "NidaqmxDriver"),
 }
 
 
 class DriverError(Exception):
     """A driver could not do what was asked. The message names the driver and the cause."""
+
+    reason = "driver"  # the Fault's reason when one ends a tick (hapticd.control.fault)
 
 
 class DriverUnavailable(DriverError):
@@ -75,7 +78,9 @@ class Driver(ABC):
     #: Name in the config's ``driver.kind``; set by each subclass.
     kind: ClassVar[str] = ""
     #: True when ``read`` itself waits for the device's clock (a board-paced DAQ): the
-    #: loop's clock must then not wait as well. May be set per instance.
+    #: loop's clock must then not wait as well, and a tick's lateness is measured from
+    #: the device's sample to ``read``'s return (hapticd.realtime.clock.BoardClock).
+    #: May be set per instance.
     paces_loop: bool = False
 
     @dataclasses.dataclass(frozen=True)

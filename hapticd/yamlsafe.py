@@ -24,7 +24,7 @@ __all__ = ["MAX_BYTES", "MAX_DEPTH", "MAX_ALIASES", "MAX_NODES", "MAX_DIGITS",
 MAX_BYTES = 1 << 20  # a config file, 1 MiB (the bundled ones are ~4 kB)
 MAX_DEPTH = 16  # nested collections (a config has 2 levels, a list value 3)
 MAX_ALIASES = 100  # *alias references in one document
-MAX_NODES = 10_000  # values in one document, every alias expanded (a config has ~100)
+MAX_NODES = 5_000  # values in one document, every alias expanded (a config has ~100)
 MAX_DIGITS = 30  # digits of one integer
 
 

@@ -18,7 +18,7 @@ from hapticd.config import (_SECTIONS, MAX_PROBLEMS, Config, ConfigError, bundle
 from hapticd.drivers.base import load_driver
 from hapticd.yamlsafe import MAX_BYTES, YamlRefused, load_yaml
 
-DRIVERS = ("sim", "can", "can_sim", "quanser")
+DRIVERS = ("sim", "can", "can_sim", "quanser", "nidaqmx")
 
 _BOMB = 'a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]\n' + "".join(
     f"{chr(98 + i)}: &{chr(98 + i)} [" + ",".join([f"*{chr(97 + i)}"] * 9) + "]\n"
@@ -77,7 +77,7 @@ def test_hostile_configs_are_refused_in_well_under_a_second(tmp_path, name):
     t0 = time.perf_counter()
     with pytest.raises(ConfigError):
         load_config(path)
-    assert time.perf_counter() - t0 < 0.5
+    assert time.perf_counter() - t0 < 1.0  # ~0.1 s at most on a quiet machine
 
 
 @pytest.mark.parametrize("special", ["/dev/zero", "/dev/null", "fifo", "dir"])

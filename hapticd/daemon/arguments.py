@@ -71,11 +71,17 @@ def _range_of(cls: Any, name: str) -> dict[str, float]:
     return {"gt": meta["gt"] if meta["gt"] is not None else meta["ge"], "le": meta["le"]}
 
 
+def _protocols() -> tuple[str, ...]:
+    """protocol.kind's choices, also spelt with '-' (``wall-hit``) as the CLI does."""
+    kinds = {f.name: f.metadata for f in dataclasses.fields(ProtocolSection)}["kind"]["choices"]
+    return tuple(kinds) + tuple(k.replace("_", "-") for k in kinds if "_" in k)
+
+
 # command -> {argument: Arg}
 REQUESTS: dict[str, dict[str, Arg]] = {
     "status": {},
     "session.start": {
-        "protocol": Arg("choice", choices=("wall-hit", "wall_hit")),
+        "protocol": Arg("choice", choices=_protocols()),
         "pc": Arg("choice", choices=("on", "off")),
         "duration": Arg("number", **_range_of(ProtocolSection, "duration")),
         "set": Arg("texts"),
