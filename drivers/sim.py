@@ -48,31 +48,31 @@ class SimDriver(Driver):
 
     @dataclasses.dataclass(frozen=True)
     class Params:
-        mass: float = spec(0.1, unit="kg", gt=0.0, doc="moving mass M of the handle")
-        damping: float = spec(0.5, unit="N·s/m", ge=0.0, doc="viscous friction B")
-        max_current: float = spec(20.0, unit="A", gt=0.0,
+        mass: float = spec(0.1, unit="kg", gt=0.0, le=1000.0, doc="moving mass M of the handle")
+        damping: float = spec(0.5, unit="N·s/m", ge=0.0, le=1.0e5, doc="viscous friction B")
+        max_current: float = spec(20.0, unit="A", gt=0.0, le=1000.0,
                                   doc="amplifier saturation: largest current it delivers")
         inject: str = spec("none", choices=("none", "encoder_jump", "read_error", "stall"),
                            doc="a fault to inject, for tests")
-        inject_at: float = spec(0.1, unit="s", ge=0.0, doc="when, from the start of the run")
-        jump_size: float = spec(0.01, unit="m", doc="encoder_jump: how far the reading jumps")
-        stall_time: float = spec(0.2, unit="s", gt=0.0, doc="stall: how long read() blocks")
-        coulomb: float = spec(0.0, unit="N", ge=0.0,
+        inject_at: float = spec(0.1, unit="s", ge=0.0, le=604800.0, doc="when, from the start of the run")
+        jump_size: float = spec(0.01, unit="m", ge=-10.0, le=10.0, doc="encoder_jump: how far the reading jumps")
+        stall_time: float = spec(0.2, unit="s", gt=0.0, le=60.0, doc="stall: how long read() blocks")
+        coulomb: float = spec(0.0, unit="N", ge=0.0, le=1000.0,
                               doc="Coulomb friction F_c against the motion; 0: none")
-        stiction: float = spec(0.0, unit="N", ge=0.0,
+        stiction: float = spec(0.0, unit="N", ge=0.0, le=1000.0,
                                doc="static friction F_s: the push the handle resists at rest "
                                    "(taken as at least coulomb)")
-        stiction_band: float = spec(1.0e-3, unit="m/s", gt=0.0,
+        stiction_band: float = spec(1.0e-3, unit="m/s", gt=0.0, le=100.0,
                                     doc="Karnopp band: slower than this the handle sticks "
                                         "unless pushed harder than F_s")
-        amp_bandwidth: float = spec(0.0, unit="Hz", ge=0.0,
+        amp_bandwidth: float = spec(0.0, unit="Hz", ge=0.0, le=1.0e6,
                                     doc="current amplifier bandwidth (first order, -3 dB); "
                                         "0: ideal")
         delay: int = spec(0, unit="samples", ge=0, le=10000,
                           doc="transport delay of the current command (DAQ), whole samples")
-        noise: float = spec(0.0, unit="m", ge=0.0,
+        noise: float = spec(0.0, unit="m", ge=0.0, le=1.0,
                             doc="std of Gaussian noise on the position read; 0: none")
-        noise_seed: int = spec(0, ge=0, doc="seed of the position noise (same every run)")
+        noise_seed: int = spec(0, ge=0, le=2**32 - 1, doc="seed of the position noise (same every run)")
 
     @property
     def model_on(self) -> bool:

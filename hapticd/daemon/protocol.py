@@ -9,37 +9,55 @@ One request per line, one response per request, in order::
 The server is single-threaded and never blocks: the daemon's control plane calls
 :meth:`ControlServer.poll` from its own loop. Each client's credentials are read with
 ``SO_PEERCRED`` when it connects and checked against the allowed users and groups; the
-socket file is created with mode 0660. A malformed, oversized or unknown request gets an
-error response and the server carries on.
+socket file is created with mode 0660. A malformed, oversized, too deeply nested or unknown
+request gets an error response (``bad_request``, ``too_large``, ``unknown_command``) and
+the server carries on; what a command's ``args`` may hold is declared in
+:mod:`hapticd.daemon.arguments`.
+
+Memory is bounded per client and in all: a request line is at most :data:`MAX_REQUEST`
+bytes and :data:`MAX_DEPTH` levels of JSON nesting (checked before parsing), a client whose
+unread replies pass :data:`MAX_PENDING` bytes is disconnected, and at most
+:data:`MAX_CLIENTS` are connected at once (one more is told so and closed; a client silent
+for :data:`IDLE_TIMEOUT` s is dropped, so idle ones cannot hold every place). The listen
+queue holds :data:`BACKLOG` connections; the client (:func:`hapticd.daemon.client.call`)
+retries a full one for a few seconds.
 """
 
 from __future__ import annotations
 
-import errno
 import grp
 import json
 import os
 import pwd
+import re
 import selectors
 import socket
 import stat
 import struct
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-__all__ = ["PROTOCOL", "MAX_REQUEST", "ControlError", "Peer", "ControlServer", "call"]
+__all__ = ["PROTOCOL", "MAX_REQUEST", "MAX_DEPTH", "MAX_PENDING", "MAX_CLIENTS", "BACKLOG",
+           "ControlError", "Peer", "ControlServer", "parse_request", "json_depth"]
 
 PROTOCOL = 1
 MAX_REQUEST = 64 * 1024  # bytes in one request line
+MAX_DEPTH = 8  # levels of JSON nesting in one request (a request needs 3)
+MAX_PENDING = 1 << 20  # bytes of replies a client may leave unread before it is dropped
+MAX_CLIENTS = 64  # connected at once
+IDLE_TIMEOUT = 30.0  # s a client may stay connected without sending anything
+BACKLOG = 128  # connections the kernel queues before accept()
 
 
 class ControlError(Exception):
     """A request failed; ``code`` is machine-readable, the message is for people."""
 
-    def __init__(self, code: str, message: str):
+    def __init__(self, code: str, message: str, rid: Any = None):
         self.code = code
         self.message = message
+        self.rid = rid  # the request's id, when the error is about a request
         super().__init__(message)
 
 
@@ -73,6 +91,51 @@ def _line(obj: dict) -> bytes:
     return json.dumps(obj, separators=(",", ":")).encode() + b"\n"
 
 
+_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')
+_NOT_BRACKETS = bytes(b for b in range(256) if b not in b"[]{}")
+
+
+def json_depth(line: bytes) -> int:
+    """The deepest nesting of ``[``/``{`` in JSON text, brackets inside strings left out
+    (linear time, no recursion: checked before ``json.loads`` ever sees the line)."""
+    depth = deepest = 0
+    for ch in _STRING.sub(b"", line).translate(None, _NOT_BRACKETS):
+        if ch in b"[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        else:
+            depth -= 1
+    return deepest
+
+
+def parse_request(line: bytes) -> tuple[Any, str, dict]:
+    """One request line -> (id, cmd, args), or ControlError naming what is wrong. The id
+    is returned where it could be read, for the error reply (``ControlError.rid``)."""
+    if json_depth(line) > MAX_DEPTH:
+        raise ControlError("bad_request", f"JSON nested deeper than {MAX_DEPTH} levels; a "
+                           f"request is {{\"v\", \"id\", \"cmd\", \"args\": {{...}}}}")
+    try:
+        req = json.loads(line)
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
+        raise ControlError("bad_request", f"not JSON: {str(exc)[:200]}") from None
+    if not isinstance(req, dict):
+        raise ControlError("bad_request", "a request is a JSON object")
+    rid = req.get("id")
+    if not isinstance(rid, (int, str, type(None))) or isinstance(rid, bool) or \
+            (isinstance(rid, int) and abs(rid) >= 1 << 63) or \
+            (isinstance(rid, str) and len(rid) > 128):
+        rid = None
+    if req.get("v") != PROTOCOL:
+        raise ControlError("unsupported_version", f"protocol version "
+                           f"{str(req.get('v'))[:40]!r}; this daemon speaks {PROTOCOL}", rid)
+    cmd, args = req.get("cmd"), req.get("args", {})
+    if args is None:
+        args = {}
+    if not isinstance(cmd, str) or not isinstance(args, dict):
+        raise ControlError("bad_request", "'cmd' must be a string and 'args' an object", rid)
+    return rid, cmd, args
+
+
 class _Client:
     def __init__(self, sock: socket.socket, peer: Peer):
         self.sock = sock
@@ -80,6 +143,7 @@ class _Client:
         self.inbox = bytearray()
         self.outbox = bytearray()
         self.closing = False
+        self.active = time.monotonic()  # when it last sent or was answered
 
 
 class ControlServer:
@@ -100,6 +164,7 @@ class ControlServer:
         self._sel = selectors.DefaultSelector()
         self._listener: socket.socket | None = None
         self._clients: dict[int, _Client] = {}
+        self._swept = time.monotonic()
 
     # -- life cycle ----------------------------------------------------------------
     def open(self) -> None:
@@ -118,7 +183,7 @@ class ControlServer:
         os.chmod(self.path, 0o660)
         if self.socket_group:
             os.chown(self.path, -1, _gid(self.socket_group))
-        sock.listen(16)
+        sock.listen(BACKLOG)
         sock.setblocking(False)
         self._listener = sock
         self._sel.register(sock, selectors.EVENT_READ, None)
@@ -144,7 +209,14 @@ class ControlServer:
         return peer.uid in self._uids or bool(self._gids & _groups_of(peer.uid, peer.gid))
 
     def poll(self, timeout: float = 0.0) -> None:
-        """Accept, read, answer and write whatever is ready within ``timeout`` s."""
+        """Accept, read, answer and write whatever is ready within ``timeout`` s; drop
+        the clients idle for :data:`IDLE_TIMEOUT` s (they would hold a place)."""
+        now = time.monotonic()
+        if now - self._swept > 1.0:
+            self._swept = now
+            for client in [c for c in self._clients.values()
+                           if now - c.active > IDLE_TIMEOUT]:
+                self._drop(client)
         for key, events in self._sel.select(timeout):
             if key.data is None:
                 self._accept()
@@ -165,7 +237,11 @@ class ControlServer:
         client = _Client(sock, peer)
         self._clients[sock.fileno()] = client
         self._sel.register(sock, selectors.EVENT_READ, client)
-        if not self.allowed(peer):
+        if len(self._clients) > MAX_CLIENTS:
+            self._reply(client, None, error=("busy", f"{MAX_CLIENTS} clients are connected "
+                                             f"already; try again"))
+            client.closing = True
+        elif not self.allowed(peer):
             self._reply(client, None, error=("forbidden",
                         f"user {peer.user} (uid {peer.uid}) may not control this daemon; "
                         f"allowed: root, the daemon's user and the users/groups in "
@@ -184,6 +260,7 @@ class ControlServer:
             return
         if client.closing:
             return
+        client.active = time.monotonic()
         client.inbox += data
         while True:
             end = client.inbox.find(b"\n")
@@ -199,37 +276,24 @@ class ControlServer:
             if len(line) > MAX_REQUEST:
                 self._reply(client, None, error=(
                     "too_large", f"request longer than {MAX_REQUEST} bytes"))
-                continue
-            if line.strip():
+            elif line.strip():
                 self._handle(client, line)
+            if client.sock.fileno() < 0 or client.closing:
+                return  # dropped (too many replies unread) or refused
 
     def _handle(self, client: _Client, line: bytes) -> None:
         try:
-            req = json.loads(line)
-        except (ValueError, UnicodeDecodeError) as exc:
-            self._reply(client, None, error=("bad_request", f"not JSON: {exc}"))
-            return
-        if not isinstance(req, dict):
-            self._reply(client, None, error=("bad_request", "a request is a JSON object"))
-            return
-        rid = req.get("id")
-        if not isinstance(rid, (int, str, type(None))) or isinstance(rid, bool):
-            rid = None
-        if req.get("v") != PROTOCOL:
-            self._reply(client, rid, error=("unsupported_version",
-                        f"protocol version {req.get('v')!r}; this daemon speaks {PROTOCOL}"))
-            return
-        cmd, args = req.get("cmd"), req.get("args", {})
-        if not isinstance(cmd, str) or not isinstance(args, dict):
-            self._reply(client, rid, error=("bad_request",
-                        "'cmd' must be a string and 'args' an object"))
+            rid, cmd, args = parse_request(line)
+        except ControlError as exc:
+            self._reply(client, exc.rid, error=(exc.code, exc.message))
             return
         try:
             result = self.handler(cmd, args, client.peer)
         except ControlError as exc:
             self._reply(client, rid, error=(exc.code, exc.message))
         except Exception as exc:  # a bug in a handler must not take the daemon down
-            self._reply(client, rid, error=("internal", f"{type(exc).__name__}: {exc}"))
+            self._reply(client, rid, error=("internal", f"{type(exc).__name__}: "
+                                                        f"{str(exc)[:500]}"))
         else:
             self._reply(client, rid, result=result)
 
@@ -240,7 +304,16 @@ class ControlServer:
             msg["result"] = result if result is not None else {}
         else:
             msg["error"] = {"code": error[0], "message": error[1]}
-        client.outbox += _line(msg)
+        try:
+            data = _line(msg)
+        except (TypeError, ValueError) as exc:  # a result that is not plain data: a bug
+            data = _line({"v": PROTOCOL, "id": rid, "ok": False, "error": {
+                "code": "internal", "message": f"reply not JSON: {str(exc)[:200]}"}})
+        client.outbox += data
+        if len(client.outbox) > MAX_PENDING:  # it sends but does not read: cut it off
+            client.outbox.clear()
+            self._drop(client)
+            return
         self._write(client)
 
     def _write(self, client: _Client) -> None:
@@ -284,46 +357,3 @@ def _gid(group: str) -> int:
         return grp.getgrnam(group).gr_gid
     except KeyError:
         raise ControlError("bad_config", f"no such group {group!r}") from None
-
-
-def call(path: str | Path, cmd: str, args: dict | None = None,
-         timeout: float = 10.0) -> dict:
-    """Send one request to the daemon at ``path`` and return its result.
-
-    Raises :class:`ControlError` with the daemon's code and message, or ``not_running``,
-    ``forbidden`` and ``timeout`` when the daemon can't be reached.
-    """
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
-    sock.settimeout(timeout)
-    try:
-        try:
-            sock.connect(str(path))
-        except (FileNotFoundError, ConnectionRefusedError):
-            raise ControlError("not_running", f"no hapticd daemon is listening at {path} "
-                               f"(start one with `hapticd serve`)") from None
-        except PermissionError:
-            raise ControlError("forbidden", f"{path}: permission denied (ask for the "
-                               f"daemon's group, see the README)") from None
-        sock.sendall(_line({"v": PROTOCOL, "id": 1, "cmd": cmd, "args": args or {}}))
-        buf = bytearray()
-        while b"\n" not in buf:
-            try:
-                chunk = sock.recv(65536)
-            except socket.timeout:
-                raise ControlError("timeout", f"no answer from {path} in {timeout:g} s") \
-                    from None
-            except OSError as exc:
-                if exc.errno == errno.ECONNRESET:
-                    chunk = b""
-                else:
-                    raise
-            if not chunk:
-                raise ControlError("disconnected", f"{path} closed the connection")
-            buf += chunk
-    finally:
-        sock.close()
-    reply = json.loads(buf[:buf.index(b"\n")])
-    if not reply.get("ok"):
-        err = reply.get("error") or {}
-        raise ControlError(err.get("code", "error"), err.get("message", "request failed"))
-    return reply.get("result", {})

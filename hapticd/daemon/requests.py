@@ -14,6 +14,7 @@ import time
 
 from hapticd import __version__
 from hapticd.control.fault import Fault
+from hapticd.daemon.arguments import check_request
 from hapticd.daemon.protocol import ControlError, Peer
 from hapticd.daemon.session import Session, session_config
 from hapticd.plan import RunPlan
@@ -27,6 +28,7 @@ class Requests:
     """The requests a :class:`~hapticd.daemon.server.Daemon` answers."""
 
     def _handle(self, cmd: str, args: dict, peer: Peer) -> dict:
+        args = check_request(cmd, args)  # types and ranges, as hapticd.daemon.arguments declares
         handler = {
             "status": self._cmd_status, "session.start": self._cmd_start,
             "session.stop": self._cmd_stop, "estop": self._cmd_estop,
