@@ -1,6 +1,6 @@
-"""Signals and hostile log paths: SIGTERM/SIGINT to an offline `hapticd run` stop it after
-the current tick with the log finished and the summary printed (exit 0); a directory as
-LOG and a log with no readable sample are `hapticd: error:` lines, exit 2."""
+"""Signals and hostile log paths: SIGTERM/SIGINT to `hapticd run` (offline or --realtime)
+stop it after the current tick with the log finished and the summary printed (exit 0);
+a directory as LOG and a log with no readable sample are `hapticd: error:` lines, exit 2."""
 
 from __future__ import annotations
 
@@ -47,6 +47,34 @@ def test_a_signal_stops_an_offline_run_after_its_tick_with_log_and_summary(tmp_p
     np.testing.assert_array_equal(log["tick"], np.arange(len(log)))
     assert any(e.get("kind") == "stopped" for e in log.events)
     assert log.metadata["hapticd.summary"]["stopped"].startswith(f"by {sig.name} after ")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_stops_a_realtime_run_after_its_tick_with_log_and_summary(tmp_path, sig):
+    """As offline: the supervisor asks the loop to stop, the logger finishes the file, the
+    summary (with the timing) is printed, the run not begun is skipped, exit 0."""
+    out = tmp_path / "logs"
+    exe = [str(HAPTICD)] if HAPTICD.exists() else ["python", "-m", "hapticd"]
+    p = subprocess.Popen([*exe, "run", "--realtime", "--duration", "60", "--pc", "both",
+                          "--set", "loop.rate_hz=1000", "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    give_up = time.monotonic() + 60
+    while not (out.is_dir() and any(out.iterdir())):  # the logger has begun the file
+        assert p.poll() is None and time.monotonic() < give_up, p.communicate()
+        time.sleep(0.05)
+    time.sleep(1.0)
+    p.send_signal(sig)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 0, stderr
+    assert "Traceback" not in stderr and f"stopped by {sig.name}; skipped: PC on" in stderr
+    assert "ticks simulated" in stdout and "timing, PC off" in stdout
+    logs = sorted(out.iterdir())
+    assert len(logs) == 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        log = read_log(logs[0])
+    assert log.finished and not log.problems
+    assert 0 < len(log) < 60_000  # stopped early, every tick it ran logged
 
 
 @pytest.mark.parametrize("command", [["info"], ["export", "--format", "csv"], ["replay"],

@@ -39,9 +39,9 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
     Without --realtime the loop runs on a virtual clock, as fast as the machine allows;
     with it, at the configured rate on the wall clock, and the summary adds the loop's
     timing. Exit status: 0 when every run finished, 1 when a run ended in a fault,
-    2 for bad input. SIGTERM or Ctrl-C (SIGINT) offline stops the run after its current
-    tick: the log is finished, the summary printed (the runs not begun are skipped) and
-    the exit status is 0.
+    2 for bad input. SIGTERM or Ctrl-C (SIGINT), offline or in real time, stops the run
+    after its current tick: the log is finished, the summary printed (the runs not begun
+    are skipped) and the exit status is 0.
     """
     from hapticd.plan import tick_count
     from hapticd.runs.offline import run_wall_hit
@@ -79,27 +79,34 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
             except DriverError as exc:
                 fail(str(exc), code=1)
     click.echo(summary_table(reports))
-    if stop:
-        click.echo(f"hapticd: stopped by {stop[0]}" + (
-            f"; skipped: PC {'on' if modes[-1] else 'off'}" if len(reports) < len(modes)
-            else ""), err=True)
+    _say_stopped(stop, reports, modes)
     if any(r.fault for r in reports):
         sys.exit(1)
 
 
-def _stop_on_signals() -> list:
+def _stop_on_signals(runs: list | None = None) -> list:
     """A list that SIGTERM and SIGINT append their name to, instead of ending the process
-    (the offline loop checks it before each tick)."""
+    (the offline loop checks it before each tick). A real-time run appended to ``runs``
+    is asked to stop at once (its loop ends after the current tick)."""
     import signal
 
     stop: list = []
 
     def on_signal(signum: int, _frame: object) -> None:
         stop.append(signal.Signals(signum).name)
+        for run in runs or ():
+            run.stop()  # the ring's control word: a memory write, safe in a handler
 
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, on_signal)
     return stop
+
+
+def _say_stopped(stop: list, reports: list, modes: list[bool]) -> None:
+    if stop:
+        click.echo(f"hapticd: stopped by {stop[0]}" + (
+            f"; skipped: PC {'on' if modes[-1] else 'off'}" if len(reports) < len(modes)
+            else ""), err=True)
 
 
 def _run_realtime(cfg: Config, modes: list[bool], out_dir: Path) -> None:
@@ -108,13 +115,24 @@ def _run_realtime(cfg: Config, modes: list[bool], out_dir: Path) -> None:
     from hapticd.runs.report import summary_table
 
     reports = []
+    running: list = []
+    stop = _stop_on_signals(running)
+
+    def started(run) -> None:
+        running[:] = [run]
+        if stop:  # the signal came while the processes were starting
+            run.stop()
+
     for on in modes:
+        if stop:
+            break
         try:
             reports.append(run_realtime_wall_hit(
-                cfg, on, out_dir,
+                cfg, on, out_dir, on_start=started,
                 on_warning=lambda w: click.echo(f"hapticd: warning: {w}", err=True)))
         except (DriverError, EngineError) as exc:
             fail(str(exc), code=1)
+        running.clear()
     click.echo(summary_table(reports))
     for r in reports:
         if r.timing is not None:
@@ -123,6 +141,7 @@ def _run_realtime(cfg: Config, modes: list[bool], out_dir: Path) -> None:
                                       f"{1e6 / r.timing.rate_hz:g} µs)"))
         if r.failure:
             click.echo(f"hapticd: error: PC {'on' if r.pc else 'off'}: {r.failure}", err=True)
+    _say_stopped(stop, reports, modes)
     if any(r.fault for r in reports):
         sys.exit(1)
 
