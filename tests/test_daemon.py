@@ -250,8 +250,8 @@ def test_a_killed_real_time_process_faults_the_daemon_and_the_log_is_finished(se
     assert "killed by SIGKILL" in s["fault"]["message"]
     log = read_log(path)
     assert not log.problems and len(log) > 1000  # every sample it received, finished
-    assert "SIGKILL" in s["last_session"]["end"] or \
-        any("SIGKILL" in e["message"] for e in log.events)
+    assert s["last_session"]["end"].startswith("killed (SIGKILL): ")  # not "completed"
+    assert any("SIGKILL" in e["message"] for e in log.events)
     assert d.cli("fault", "clear").returncode == 0  # opens the device again
     assert d.status()["device_process"] not in (None, s["device_process"])
     d.start_session("--duration", "0.2")

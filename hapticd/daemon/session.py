@@ -17,7 +17,7 @@ from typing import Any
 from hapticd.config import Config, ConfigError, config_from_dict, parse_override
 from hapticd.control.fault import Fault
 from hapticd.daemon.protocol import ControlError
-from hapticd.realtime.supervisor import RealtimeRun
+from hapticd.realtime.supervisor import RealtimeOutcome, RealtimeRun
 from hapticd.units import utc_iso
 
 __all__ = ["Session", "Latched", "SESSION_SECTIONS", "session_config", "timing_brief"]
@@ -46,8 +46,7 @@ class Session:
 
     def end(self) -> str:
         """How it ended, in a word or the fault's line."""
-        fault = self.run.report.get("fault") if self.run.report else None
-        return str(fault) if fault else ("stopped" if self.stop_asked else "completed")
+        return session_end(self.run.outcome(), self.stop_asked is not None)
 
     def summary(self) -> dict[str, Any]:
         return {"id": self.id, "pc": "on" if self.run.pc else "off", "log": str(self.log_path),
@@ -60,8 +59,7 @@ class Session:
         """The ``last_session`` record once it is over."""
         run = self.run
         out = run.outcome()
-        ended = {**self.summary(), "end": str(out.cause) if out.cause else out.failure or
-                 ("stopped" if self.stop_asked else "completed")}
+        ended = {**self.summary(), "end": session_end(out, self.stop_asked is not None)}
         result = out.logger
         if result is not None:
             ended["samples"] = result.samples
@@ -71,6 +69,19 @@ class Session:
         if out.failure:
             ended["failure"] = out.failure
         return ended
+
+
+def session_end(out: RealtimeOutcome, stop_asked: bool) -> str:
+    """How a session ended, for ``status``: ``completed``, ``stopped``, ``killed (SIG…):
+    …`` when a process of the session was killed by a signal, ``failed: …`` when one died
+    otherwise, or the line of the fault that ended the loop."""
+    if out.killed_by is not None:
+        return f"killed ({out.killed_by}): {out.failure}"
+    if out.cause is not None:
+        return str(out.cause)
+    if out.failure:
+        return f"failed: {out.failure}"
+    return "stopped" if stop_asked else "completed"
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,7 @@ supervisor posts it too, in case). The fault, whoever found it, is the loop's on
 
 from __future__ import annotations
 
+import signal
 import time
 from dataclasses import dataclass, field
 from multiprocessing.connection import wait as wait_for
@@ -61,6 +62,7 @@ class RealtimeOutcome:
     cause: Fault | None  # why the loop stopped early (overrun, driver fault, logger gone)
     failure: str | None  # a process died or misbehaved
     warnings: list[str] = field(default_factory=list)
+    killed_by: str | None = None  # the signal that killed a child (e.g. "SIGKILL")
 
     @property
     def fault(self) -> str | None:
@@ -109,6 +111,7 @@ class RealtimeRun:
         self.report: dict[str, Any] | None = None  # the device process's word at the end
         self.result: LoggerResult | None = None  # the logger's, once the file is finished
         self.rt_failure: str | None = None
+        self.killed_by: str | None = None
         self.log_failure: str | None = None
         self.device_alive = self.logger_alive = False
 
@@ -279,9 +282,18 @@ class RealtimeRun:
         self.device_alive = False
         self.device.child.join(5)
         if self.report is None:
+            self._note_signal(self.device.child.exitcode)
             self.rt_failure = self.rt_failure or \
                 f"the real-time process {describe_exit(self.device.child.exitcode)}"
             self._tell_logger(("died", self.rt_failure))
+
+    def _note_signal(self, exitcode: int | None) -> None:
+        """Remember the first signal that killed a child of this session."""
+        if exitcode is not None and exitcode < 0 and self.killed_by is None:
+            try:
+                self.killed_by = signal.Signals(-exitcode).name
+            except ValueError:
+                self.killed_by = f"signal {-exitcode}"
 
     def _on_logger(self) -> None:
         logger = self.logger
@@ -291,6 +303,7 @@ class RealtimeRun:
             self.logger_alive = False
             logger.join(5)
             if self.result is None:
+                self._note_signal(logger.exitcode)
                 self.log_failure = f"the logger process {describe_exit(logger.exitcode)}"
                 if self.ring.control[0] == RUN:  # the loop must not run without its logger
                     self.ring.control[0] = CONSUMER_GONE
@@ -331,7 +344,7 @@ class RealtimeRun:
         cause = self.report.get("fault") if self.report else None
         failure = "; ".join(f for f in (self.rt_failure, self.log_failure) if f) or None
         return RealtimeOutcome(self.log_path, self.report, self.result, cause, failure,
-                               self.warnings)
+                               self.warnings, self.killed_by)
 
     def wait(self, timeout: float | None = None) -> RealtimeOutcome:
         """Follow the session to its end (both children done; a device process of its own
