@@ -20,10 +20,11 @@ from typing import Any
 from hapticd import __version__
 from hapticd.config import Config
 from hapticd.control.metrics import WallHitMeter
-from hapticd.control.protocol import settle_position
+from hapticd.control.protocol import make_protocol, settle_position
 from hapticd.units import utc_iso
 
-__all__ = ["RunPlan", "tick_count", "period_ns", "log_name", "config_settle_position"]
+__all__ = ["RunPlan", "tick_count", "period_ns", "log_name", "config_settle_position",
+           "config_wall_position", "meter_for"]
 
 _CLOCKS = {"offline": "virtual", "realtime": "CLOCK_MONOTONIC", "daemon": "CLOCK_MONOTONIC"}
 
@@ -43,9 +44,22 @@ def log_name(config: Config, pc: bool, stamp: str) -> str:
 
 
 def config_settle_position(config: Config) -> float:
-    """The wall hit's static equilibrium for this config (m)."""
-    return settle_position(config.wall.stiffness, config.protocol.start_distance,
+    """The static equilibrium for this config's protocol (m): x_w + f_h / K_e."""
+    return settle_position(config.wall.stiffness, config_wall_position(config),
                            config.protocol.force)
+
+
+def config_wall_position(config: Config) -> float:
+    """Where this config's protocol puts the wall (m)."""
+    if config.protocol.kind == "wall_hit":  # defined without a spring, too
+        return config.protocol.start_distance
+    return make_protocol(config.protocol, config.wall.stiffness).wall_position
+
+
+def meter_for(config: Config) -> WallHitMeter:
+    """A fresh meter of the figures of a run of ``config``."""
+    return WallHitMeter(tick_count(config), config.period, config_settle_position(config),
+                        config.protocol.settle_band)
 
 
 @dataclass
@@ -114,8 +128,7 @@ class RunPlan:
 
     def meter(self) -> WallHitMeter:
         """A fresh meter of this run's wall-hit figures."""
-        return WallHitMeter(self.n_ticks, self.config.period, self.settle_position,
-                            self.config.protocol.settle_band)
+        return meter_for(self.config)
 
     def started(self, wall_start_ns: int) -> None:
         """Record in the metadata when tick 0 really was (epoch ns)."""

@@ -20,6 +20,7 @@ from hapticd import __version__  # noqa: E402
 from hapticd.cli.daemon import DAEMON_COMMANDS  # noqa: E402
 from hapticd.cli.logs import LOG_COMMANDS  # noqa: E402
 from hapticd.cli.run import RUN_COMMANDS  # noqa: E402
+from hapticd.cli.sweep import SWEEP_COMMANDS  # noqa: E402
 
 __all__ = ["main"]
 
@@ -34,10 +35,10 @@ def main() -> None:
     """
 
 
-# run, config, sim-drive; replay, resim, plot, info, export, recover: the commands that
+# run, config, sim-drive; zwidth (Z-width maps); replay, resim, plot, info, export, recover: the commands that
 # work on logs; serve, and the clients of a running daemon: session, status, estop,
 # fault, shutdown.
-for _command in (*RUN_COMMANDS, *LOG_COMMANDS, *DAEMON_COMMANDS):
+for _command in (*RUN_COMMANDS, *SWEEP_COMMANDS, *LOG_COMMANDS, *DAEMON_COMMANDS):
     main.add_command(_command)
 
 if __name__ == "__main__":

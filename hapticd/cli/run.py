@@ -55,7 +55,9 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
         fail(f"{out_dir}: cannot create the log directory: {exc.strerror}")
     modes = {"off": [False], "on": [True], "both": [False, True]}[pc]
     n_ticks = tick_count(cfg)
-    click.echo(f"hapticd {__version__}: wall hit on {cfg.device.name} "
+    what = {"wall_hit": "wall hit", "in_contact": "in-contact test"}.get(
+        cfg.protocol.kind, cfg.protocol.kind)
+    click.echo(f"hapticd {__version__}: {what} on {cfg.device.name} "
                f"(driver {cfg.driver.kind}, {cfg.loop.rate_hz:g} Hz, "
                f"{cfg.protocol.duration:g} s, estimator {cfg.estimator.kind}"
                f"{', real time' if realtime else ''}) from {cfg.source}")

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from hapticd.control.estimators import make_estimator
 from hapticd.control.passivity import DeltaPPC
-from hapticd.control.protocol import ConstantForce
+from hapticd.control.protocol import make_protocol
 from hapticd.control.flags import CONTACT, PC_ON, VC_SATURATED
 from hapticd.control.params import ControlSettings
 from hapticd.control.wall import VirtualWall
@@ -20,7 +20,7 @@ __all__ = ["WallHitController"]
 
 
 class WallHitController:
-    """Estimator + ΔP-PC + virtual wall + constant-force protocol, as configured.
+    """Estimator + ΔP-PC + virtual wall + protocol (wall hit or in contact), as configured.
 
     ``pc`` overrides ``config.passivity.enabled``; the energy observer runs either way.
     """
@@ -32,8 +32,7 @@ class WallHitController:
         self.estimator = make_estimator(est.kind, period, est.alpha, est.lam, est.output)
         enabled = config.passivity.enabled if pc is None else bool(pc)
         self.pc = DeltaPPC(period, config.passivity.dv, enabled)
-        proto = config.protocol
-        self.protocol = ConstantForce(proto.force, proto.start_distance, proto.ramp)
+        self.protocol = make_protocol(config.protocol, config.wall.stiffness)
         self.wall = VirtualWall(config.wall.stiffness, config.wall.damping,
                                 self.protocol.wall_position)
         self._m_per_count = 1.0 / config.device.counts_per_m

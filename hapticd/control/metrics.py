@@ -27,6 +27,11 @@ class WallHitMetrics:
     E_min: float  # J (0 if E never went negative)
     E_drift: float  # J/s over the last quarter of the run: ~0 once E has levelled off
     peak_wall_force: float  # N, largest f_e
+    # The oscillation about the equilibrium x_eq = x_w + f_h/K_e, while in contact:
+    oscillation_hz: float | None = None  # from the crossings of x_eq; None: < 3 crossings
+    envelope_growth: float | None = None  # 1/s: ln(A2/A1) / (duration/2); None: no contact
+    amplitude_first: float = 0.0  # m: A1, largest |x - x_eq| in contact, first half
+    amplitude_last: float = 0.0  # m: A2, the same over the second half
 
     def as_strings(self) -> dict[str, str]:
         return {k: ("" if v is None else repr(v)) for k, v in asdict(self).items()}
@@ -38,6 +43,12 @@ class WallHitMeter:
     Settled means in contact and within ``settle_band`` of ``settle_position`` (the
     static equilibrium x_w + f_h/K_e) from some tick to the end of the run; the settling
     time counts from the first contact to that tick.
+
+    The oscillation, in contact: A1 and A2 are the largest |x - x_eq| over the first and
+    the second half of the run; the envelope grows at ``ln(A2/A1) / (duration/2)`` (1/s;
+    > 0: growing). Its frequency counts the crossings of x_eq, each a change of side by
+    more than a quarter of ``settle_band`` (which ignores the chatter of quantisation and
+    of a settled handle): ``(crossings - 1) / (2 × time from the first to the last)``.
     """
 
     def __init__(self, n_ticks: int, period: float, settle_position: float,
@@ -45,6 +56,13 @@ class WallHitMeter:
         self.period = float(period)
         self.settle_position = float(settle_position)
         self.settle_band = float(settle_band)
+        self.resolution = self.settle_band / 4  # m: a crossing goes beyond this
+        self._half = n_ticks // 2  # first tick of the second half
+        self._amp = [0.0, 0.0]  # A1, A2 (m)
+        self._seen = [False, False]  # contact in each half
+        self._side = 0  # last side of x_eq seen beyond the resolution: -1, 0, 1
+        self._crossings = 0
+        self._t_cross = [None, None]  # first and last crossing (s)
         self._quarter = max(n_ticks - n_ticks // 4 - 1, 0)  # tick where the drift window starts
         self.ticks = 0
         self._first_t = self._last_t = None
@@ -64,30 +82,59 @@ class WallHitMeter:
         n = len(t_ns)
         if not n:
             return
-        t = t_ns * 1e-9
+
+        def t(i):  # s: the time of tick i of the batch (as t_ns * 1e-9 would have it)
+            return float(t_ns[i] * 1e-9)
+
         contact = (records["flags"] & CONTACT) != 0
         if self._first_t is None:
-            self._first_t = float(t[0])
+            self._first_t = t(0)
         if self._first_contact is None and contact.any():
-            self._first_contact = float(t[np.argmax(contact)])
-        prev = np.concatenate(([self._in_contact], contact[:-1]))
-        self._exits += int(np.count_nonzero(prev & ~contact))
+            self._first_contact = t(np.argmax(contact))
+        exits = int(np.count_nonzero(contact[:-1] & ~contact[1:]))
+        self._exits += exits + (self._in_contact and not contact[0])
         self._in_contact = bool(contact[-1])
-        ok = contact & (np.abs(records["x"] - self.settle_position) <= self.settle_band)
-        bad = np.flatnonzero(~ok)
-        if len(bad):
-            self._last_bad_t = float(t[bad[-1]])
+        d = records["x"] - self.settle_position
+        a = np.abs(d)
+        ok = contact & (a <= self.settle_band)
+        if not ok.all():
+            self._last_bad_t = t(n - 1 - int(np.argmin(ok[::-1])))
         self._last_ok = bool(ok[-1])
         E = records["E"]
         ticks = records["tick"]
         if self._E_q is None and ticks[-1] >= self._quarter:
             i = int(np.searchsorted(ticks, self._quarter))
-            self._E_q, self._t_q = float(E[i]), float(t[i])
+            self._E_q, self._t_q = float(E[i]), t(i)
         self._E_final = float(E[-1])
         self._E_min = min(self._E_min, float(E.min()))
         self._f_peak = max(self._f_peak, float(records["f_e"].max()))
-        self._last_t = float(t[-1])
+        self._oscillation(d, a, contact, ticks, t_ns)
+        self._last_t = t(n - 1)
         self.ticks += n
+
+    def _oscillation(self, d: np.ndarray, a: np.ndarray, contact: np.ndarray,
+                     ticks: np.ndarray, t_ns: np.ndarray) -> None:
+        a_in = np.where(contact, a, 0.0)  # |x - x_eq| in contact, 0 outside
+        split = int(np.searchsorted(ticks, self._half))
+        for half, part in ((0, slice(0, split)), (1, slice(split, None))):
+            if contact[part].any():
+                self._seen[half] = True
+                self._amp[half] = max(self._amp[half], float(a_in[part].max()))
+        where = np.flatnonzero(a_in > self.resolution)  # in contact, beyond the resolution
+        if not len(where):
+            return
+        sides = d[where] > 0.0  # which side of x_eq
+        change = np.flatnonzero(sides[1:] != sides[:-1]) + 1
+        first = self._side != 0 and (self._side > 0) != sides[0]
+        count = len(change) + first
+        if count:
+            i_first = where[0] if first else where[change[0]]
+            i_last = where[change[-1]] if len(change) else where[0]
+            if self._t_cross[0] is None:
+                self._t_cross[0] = float(t_ns[i_first] * 1e-9)
+            self._t_cross[1] = float(t_ns[i_last] * 1e-9)
+            self._crossings += count
+        self._side = 1 if sides[-1] else -1
 
     def result(self) -> WallHitMetrics:
         if not self.ticks:
@@ -99,9 +146,17 @@ class WallHitMeter:
             settling = max(since - self._first_contact, 0.0)
         span = (self._last_t - self._t_q) if self._t_q is not None else 0.0
         drift = (self._E_final - self._E_q) / span if span > 0 else 0.0
+        duration = self._last_t - self._first_t + self.period
+        a1, a2 = self._amp
+        growth = None
+        if self._seen[0] and self._seen[1] and 0.0 < a1 < np.inf and a2 < np.inf:
+            growth = float(np.log(a2 / a1)) / (duration / 2) if a2 > 0.0 else -np.inf
+        hz = None
+        if self._crossings >= 3 and self._t_cross[1] > self._t_cross[0]:
+            hz = (self._crossings - 1) / (2.0 * (self._t_cross[1] - self._t_cross[0]))
         return WallHitMetrics(
             ticks=self.ticks,
-            duration=self._last_t - self._first_t + self.period,
+            duration=duration,
             first_contact=self._first_contact,
             contact_exits=self._exits,
             settling_time=settling,
@@ -109,6 +164,10 @@ class WallHitMeter:
             E_min=self._E_min,
             E_drift=drift,
             peak_wall_force=max(self._f_peak, 0.0),
+            oscillation_hz=hz,
+            envelope_growth=growth,
+            amplitude_first=a1,
+            amplitude_last=a2,
         )
 
 

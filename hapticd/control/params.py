@@ -72,7 +72,9 @@ class PassivitySection:
 
 @dataclasses.dataclass(frozen=True)
 class ProtocolSection:
-    kind: str = spec("wall_hit", choices=("wall_hit",), doc="experiment protocol")
+    kind: str = spec("wall_hit", choices=("wall_hit", "in_contact"),
+                     doc="experiment: wall_hit (the paper's) or in_contact (the linear "
+                         "Z-width test: starts preloaded in the wall, kicked)")
     force: float = spec(2.0, unit="N", gt=0.0, doc="constant push f_h towards the wall")
     ramp: float = spec(0.0, unit="s", ge=0.0, doc="time to ramp f_h up from 0 (0 = step)")
     start_distance: float = spec(0.002, unit="m", ge=0.0,
@@ -80,6 +82,10 @@ class ProtocolSection:
     duration: float = spec(1.0, unit="s", gt=0.0, doc="length of a run")
     settle_band: float = spec(2.0e-5, unit="m", gt=0.0,
                               doc="settled: in contact and within this of f_h/K_e deep")
+    kick: float = spec(1.0e-3, unit="N·s", ge=0.0,
+                       doc="in_contact: impulse of the kick (velocity kick ≈ kick / M)")
+    kick_time: float = spec(1.0e-3, unit="s", gt=0.0,
+                            doc="in_contact: time the kick's impulse is spread over")
 
 
 class ControlSettings(Protocol):

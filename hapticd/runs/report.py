@@ -42,6 +42,9 @@ def summary_table(reports: list[RunReport]) -> str:
     row("E min", lambda r: si(r.metrics.E_min, "J"))
     row("E drift, last quarter", lambda r: si(r.metrics.E_drift, "W"))
     row("peak wall force", lambda r: si(r.metrics.peak_wall_force, "N"))
+    row("oscillation in contact", lambda r: si(r.metrics.oscillation_hz, "Hz", "none"))
+    row("envelope growth", lambda r: "—" if r.metrics.envelope_growth is None else
+        f"{r.metrics.envelope_growth:+.4g} /s")
     row("ticks simulated", lambda r: f"{r.ticks} ({r.metrics.duration:g} s)")
     row("wall time", lambda r: f"{r.wall_time:.3f} s ({r.speed:.0f}x real time)")
     row("fault", lambda r: r.fault or "none")

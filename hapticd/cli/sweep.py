@@ -1,0 +1,201 @@
+"""``hapticd zwidth``: Z-width maps, the stable K_e–B_e region of each estimator/PC
+combination, from thousands of runs of the configured loop on all cores or a cluster."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import click
+
+from hapticd import __version__
+from hapticd.cli.common import CONFIG_ARG, SET_OPT, fail, load
+
+__all__ = ["SWEEP_COMMANDS"]
+
+DEFAULT_AXES = ("wall.stiffness=0:40000:41", "wall.damping=0:22:23",
+                "estimator.kind=levant,fdm", "passivity.enabled=false,true")
+
+
+@click.command("zwidth")
+@CONFIG_ARG
+@click.option("--axis", "axes", multiple=True, metavar="KEY=START:STOP:N|KEY=V1,V2",
+              help="A config key to sweep (repeatable): N evenly spaced values from START "
+                   "to STOP, or a list. Default: " + " ".join(DEFAULT_AXES) + ".")
+@click.option("--protocol", type=click.Choice(["wall_hit", "in_contact"]),
+              help="Sets protocol.kind: the paper's wall hit, or the linear in-contact test.")
+@click.option("--duration", type=float, metavar="SECONDS",
+              help="Length of each run (sets protocol.duration).")
+@SET_OPT
+@click.option("--out", type=click.Path(file_okay=False), default="zwidth", show_default=True,
+              metavar="DIR", help="Directory for points.csv, sweep.json and zwidth.png; a "
+                                  "rerun into it skips the points already there.")
+@click.option("--workers", type=click.IntRange(min=1), metavar="N",
+              help="Local worker processes (default: all cores).")
+@click.option("--scheduler", metavar="ADDRESS",
+              help="Run on a Dask cluster (tcp://host:8786); needs hapticd[cluster].")
+@click.option("--chunk", type=click.IntRange(min=1), metavar="N",
+              help="Points per task (default: a few tasks per worker).")
+@click.option("--engine", type=click.Choice(["auto", "numba", "python"]), default="auto",
+              show_default=True, help="numba: the compiled loop (hapticd[fast]); python: "
+                                      "the same loop uncompiled, ~100x slower.")
+@click.option("--rerun", type=click.IntRange(min=0), metavar="POINT",
+              help="Print the `hapticd run` command of point POINT of this sweep, and stop.")
+@click.option("--no-figure", is_flag=True, help="Skip zwidth.png.")
+def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
+           duration: float | None, overrides: tuple[str, ...], out: str,
+           workers: int | None, scheduler: str | None, chunk: int | None, engine: str,
+           rerun: int | None, no_figure: bool) -> None:
+    """Map the Z-width: which (K_e, B_e) walls the configured loop renders stably.
+
+    Each point is the configured run (same plant, encoder, protocol and duration) at the
+    axes' values, classified stable or not (see README, Z-width maps). Writes
+    OUT/points.csv as results come (Ctrl-C keeps them; a rerun continues), OUT/sweep.json
+    and OUT/zwidth.png, and prints the Z-width area of each combination. Exit status: 0
+    when every point ran, 130 when interrupted, 2 for bad input.
+    """
+    from hapticd.config import ConfigError
+    from hapticd.sweep.classify import CRITERIA, FIGURES
+    from hapticd.sweep.grid import Grid, parse_axis
+    from hapticd.sweep.store import Store, SweepMismatch
+
+    sets = tuple(overrides)
+    if protocol is not None:
+        sets += (f"protocol.kind={protocol}",)
+    if duration is not None:
+        sets += (f"protocol.duration={duration!r}",)
+    base = load(config, sets)
+    try:
+        parsed = [parse_axis(a) for a in (axes or DEFAULT_AXES)]
+        grid = Grid(base, config, sets, parsed)
+    except ValueError as exc:  # ConfigError is one
+        fail((str(exc) if not isinstance(exc, ConfigError) else str(exc)) + "\nnothing was run")
+    why = _unsweepable(base)
+    if why:
+        fail(f"{base.source}: {why}\nnothing was run")
+    points = list(grid.points())
+    if rerun is not None:
+        if rerun >= len(points):
+            fail(f"--rerun {rerun}: this sweep has points 0 to {len(points) - 1}")
+        click.echo(grid.set_line(points[rerun][1]))
+        return
+    compiled = {"auto": None, "numba": True, "python": False}[engine]
+    if compiled:
+        from hapticd.sweep.engine import numba_available
+
+        if not numba_available():
+            fail("--engine numba: numba is not installed: pip install 'hapticd[fast]'")
+    header = ["point", *grid.keys, "stable", "why", "fault", *FIGURES]
+    identity = {"base": base.to_dict(),
+                "axes": {a.key: a.texts for a in grid.axes}, "columns": header}
+    store = Store(out, header, identity)
+    description = {"hapticd": __version__, "config": base.source, "set": list(sets),
+                   "protocol": base.protocol.kind, "points": len(points),
+                   "criteria": {k: CRITERIA[k] for k in ("fault", base.protocol.kind)},
+                   "columns": header, "complete": False}
+    try:
+        done = store.open(description)
+    except (SweepMismatch, OSError) as exc:
+        fail(str(exc))
+    todo = [p for p in points if p[0] not in done]
+    click.echo(f"hapticd {__version__}: Z-width sweep, {len(points)} points "
+               f"({' × '.join(str(len(a.values)) for a in grid.axes)}: "
+               f"{', '.join(grid.keys)}), {base.protocol.kind}, "
+               f"{base.protocol.duration:g} s at {base.loop.rate_hz:g} Hz each"
+               + (f"; {len(done)} already in {store.csv_path}" if done else ""))
+    t0 = time.perf_counter()
+    interrupted = _run(base, grid, todo, store, workers, scheduler, chunk, compiled)
+    elapsed = time.perf_counter() - t0
+    rows = _read_rows(store, grid)
+    if interrupted:
+        store.finish({"complete": False})
+        click.echo(f"interrupted: {len(rows)} of {len(points)} points kept in "
+                   f"{store.csv_path}; run the same command again to continue", err=True)
+        sys.exit(130)
+    _report(base, grid, rows, store, elapsed, len(todo), no_figure)
+
+
+def _unsweepable(base) -> str | None:
+    """Why this config cannot be swept (the sweep simulates the ideal plant), or None."""
+    if base.driver.kind != "sim":
+        return (f"driver.kind: the sweep simulates the plant; it needs the 'sim' driver, "
+                f"got {base.driver.kind!r}")
+    p = base.driver.params
+    if getattr(p, "inject", "none") != "none":
+        return "driver.inject: a sweep runs without injected faults"
+    return None
+
+
+def _run(base, grid, todo, store, workers, scheduler, chunk, compiled) -> bool:
+    """Run the points not done yet, writing rows as they come; True if interrupted."""
+    from hapticd.sweep.runner import run_points
+
+    if not todo:
+        return False
+    show = sys.stderr.isatty()
+    results = run_points(base, grid.keys, todo, workers=workers, scheduler=scheduler,
+                         chunk=chunk, compiled=compiled)
+    try:
+        with click.progressbar(length=len(todo), label="points", show_eta=True,
+                               show_pos=True, file=sys.stderr, hidden=not show) as bar:
+            for rows in results:
+                store.add(rows)
+                bar.update(len(rows))
+    except KeyboardInterrupt:
+        results.close()
+        return True
+    except RuntimeError as exc:
+        fail(str(exc), code=1)
+    return False
+
+
+def _read_rows(store, grid) -> list[dict]:
+    """The rows in points.csv, with the axes' values as the config's types."""
+    import csv
+
+    from hapticd.sweep.store import _cell
+
+    values = {a.key: {_cell(v): v for v in a.values} for a in grid.axes}
+    rows = []
+    with open(store.csv_path, newline="", encoding="utf-8") as f:
+        for row in csv.DictReader(f):
+            out = dict(row)
+            for key, lookup in values.items():
+                out[key] = lookup[row[key]]
+            out["point"] = int(row["point"])
+            out["stable"] = row["stable"] == "true"
+            rows.append(out)
+    return rows
+
+
+def _report(base, grid, rows, store, elapsed, ran, no_figure) -> None:
+    from hapticd.sweep.zmap import K_KEY, B_KEY, plot_map, summary_rows, summary_table
+
+    axes = {a.key: a.values for a in grid.axes}
+    summary = summary_rows(rows, axes)
+    extra = {"complete": True, "summary": summary, "elapsed_s": elapsed, "ran": ran}
+    figure = None
+    if not no_figure and K_KEY in axes and B_KEY in axes and len(axes[K_KEY]) > 1 \
+            and len(axes[B_KEY]) > 1:
+        period = None if "loop.rate_hz" in axes else base.period
+        damping = getattr(base.driver.params, "damping", None)
+        figure = plot_map(rows, axes, Path(store.dir) / "zwidth.png",
+                          title=f"Z-width, {base.protocol.kind}, {base.protocol.duration:g} s "
+                                f"at {base.loop.rate_hz:g} Hz (hapticd {__version__})",
+                          plant_damping=damping, period=period)
+        extra["figure"] = str(figure)
+    store.finish(extra)
+    ticks = sum(int(r["ticks"]) for r in rows)
+    click.echo(summary_table(summary))
+    rate = f", {ran / elapsed:.0f} points/s" if ran and elapsed > 0 else ""
+    click.echo(f"{len(rows)} points ({ticks} ticks); this run: {ran} in {elapsed:.2f} s{rate}")
+    click.echo(f"points: {store.csv_path}\nsweep:  {store.json_path}"
+               + (f"\nfigure: {figure}" if figure else ""))
+    if rows:
+        example = min(rows, key=lambda r: r["point"])
+        click.echo(f"rerun a point alone, e.g. point {example['point']}: "
+                   f"{grid.set_line(tuple(example[k] for k in grid.keys))}")
+
+
+SWEEP_COMMANDS = (zwidth,)

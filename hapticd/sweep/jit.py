@@ -1,0 +1,283 @@
+"""Compile a run's own objects with numba: the driver, controller and safety layer of
+:func:`hapticd.runs.offline.run_wall_hit`, stepped by their own methods.
+
+numba compiles the very functions the classes define (``Levant.update``,
+``DeltaPPC.velocity``, ``VirtualWall.force``, ``WallHitController.step``,
+``Safety.limit``, ``SimDriver.read`` …): the same code objects, not a copy. Each object
+becomes a numpy record of its numeric attributes (nested records for the objects it
+holds), and a method call on a record dispatches, by the record's type, to the compiled
+method of the object's class. So a new estimator kind, or a new protocol, plugs in with
+nothing to write here, as long as its per-sample methods use plain numbers and ``math``.
+
+A method numba cannot compile (one that formats a fault message, sleeps or raises: the
+paths off the fast path) becomes a stub that raises; the tick loop catches it, ends the
+point there, and the caller asks the Python object what happened.
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+import types as pytypes
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Compiled", "struct_dtype", "to_record", "jit_function", "OffFastPath"]
+
+
+class OffFastPath(Exception):
+    """A compiled run reached a method only the Python object can run (a fault)."""
+
+
+_CLASSES: dict[Any, type] = {}  # numba Record type -> the Python class it stands for
+_JITTED: dict[Any, Any] = {}  # plain function -> its numba dispatcher
+_OVERLOADED: set[str] = set()  # method names with a Record overload registered
+_DTYPES: dict[tuple, np.dtype] = {}  # layout -> record dtype
+_TUPLE = "__item"  # name__item0, name__item1, ...: the fields holding a tuple attribute
+
+
+def _is_object(value: Any) -> bool:
+    """One of the run's boxes or parameter sets (control, drivers), not a config."""
+    return type(value).__module__.startswith(("hapticd.control.", "hapticd.drivers.")) \
+        and hasattr(value, "__dict__")
+
+
+def _layout(obj: Any) -> tuple[tuple, tuple]:
+    """(shape, values) of ``obj``: what :func:`struct_dtype` keeps of it, and the values in
+    that order (nested tuples for nested objects): its bool/int/float attributes, float
+    tuples as one field per item, hapticd boxes as nested records; anything else
+    (strings, configs, None) is left out, so a method that reads it will not compile."""
+    d = vars(obj)
+    key = (type(obj), tuple(d), tuple(map(type, d.values())))
+    plan = _PLANS.get(key)
+    if plan is None:
+        plan = _PLANS[key] = _plan(obj)
+    scalars, scalar_shape, tuples, nested = plan
+    values = list(scalars(d)) if scalar_shape else []
+    shape = list(scalar_shape)
+    for name, n in tuples:
+        values.extend(d[name])
+    for name in nested:
+        sub_shape, sub_values = _layout(d[name])
+        shape.append((name, sub_shape))
+        values.append(sub_values)
+    return (type(obj), tuple(shape)), tuple(values)
+
+
+_PLANS: dict[tuple, tuple] = {}
+
+
+def _plan(obj: Any) -> tuple:
+    """How to read the state of objects shaped like ``obj``: a getter of its numbers, their
+    fields, its float tuples (name, length), its nested boxes."""
+    from operator import itemgetter
+
+    names, shape, tuples, nested = [], [], [], []
+    for name, value in vars(obj).items():
+        kind = type(value)
+        if kind is bool or kind is float or kind is int:
+            names.append(name)
+            shape.append((name, kind))
+        elif kind is tuple and value and all(type(v) is float for v in value):
+            tuples.append((name, len(value)))
+            _overload_tuple(name, len(value))
+        elif _is_object(value):
+            nested.append(name)
+    shape += [(f"{name}{_TUPLE}{i}", float) for name, n in tuples for i in range(n)]
+    if len(names) == 1:
+        one = names[0]
+        getter = lambda d: (d[one],)  # noqa: E731
+    else:
+        getter = itemgetter(*names) if names else None
+    return getter, tuple(shape), tuple(tuples), tuple(nested)
+
+
+_NUMPY = {bool: np.bool_, int: np.int64, float: np.float64}
+
+
+def _dtype(shape: tuple) -> np.dtype:
+    dtype = _DTYPES.get(shape)
+    if dtype is None:
+        cls, fields = shape
+        dtype = np.dtype([(name, _NUMPY[kind] if kind in _NUMPY else _dtype(kind))
+                          for name, kind in fields], align=True)
+        _DTYPES[shape] = dtype
+        _register(cls, dtype)
+    return dtype
+
+
+def struct_dtype(obj: Any) -> np.dtype:
+    """The record layout of ``obj`` (see :func:`_layout`)."""
+    return _dtype(_layout(obj)[0])
+
+
+def to_record(obj: Any) -> np.ndarray:
+    """A one-element record array holding ``obj``'s state (``arr[0]`` goes to numba)."""
+    shape, values = _layout(obj)
+    arr = np.empty(1, _dtype(shape))
+    arr[0] = values
+    return arr
+
+
+def _register(cls: type, dtype: np.dtype) -> None:
+    from numba import from_dtype
+
+    _CLASSES[from_dtype(dtype)] = cls
+    for klass in cls.__mro__:
+        for name, member in vars(klass).items():
+            if isinstance(member, pytypes.FunctionType) and not name.startswith("__"):
+                _overload(name)
+
+
+def jit_function(fn: Any, cache: bool = False) -> Any:
+    """``fn`` compiled by numba, with the plain functions it calls compiled too (the same
+    code object, its globals pointing at their compiled forms)."""
+    done = _JITTED.get(fn)
+    if done is not None:
+        return done
+    from numba import njit
+
+    g = dict(fn.__globals__)
+    for name in fn.__code__.co_names:
+        value = g.get(name)
+        if isinstance(value, pytypes.FunctionType):
+            g[name] = jit_function(value)
+    clone = pytypes.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__,
+                                 fn.__closure__)
+    done = _JITTED[fn] = njit(clone, cache=cache, inline=_INLINE)
+    return done
+
+
+_INLINE = os.environ.get("HAPTICD_INLINE", "always")
+_MAX_ARGS = 6  # positional arguments a compiled method may take, after self
+
+
+def _overload(name: str) -> None:
+    """``rec.name(...)`` on a record calls the compiled method ``name`` of the record's
+    class. One overload per name serves every class (numba lowers a method call by name
+    and type, and all records are one type class), so its signature takes up to
+    ``_MAX_ARGS`` arguments, and the implementation passes on those given."""
+    if name in _OVERLOADED:
+        return
+    _OVERLOADED.add(name)
+    names = [f"a{i}" for i in range(_MAX_ARGS)]
+    sig = "rec, " + ", ".join(f"{a}=None" for a in names)
+    src = [f"def typer({sig}):",
+           f"    given = _given(({', '.join(names)},))",
+           f"    jitted = _resolve(rec, {name!r}, (rec,) + given)",
+           "    if jitted is None:",
+           "        return None",
+           "    return _IMPLS[len(given) if jitted is not _STUB else -1](jitted)"]
+    ns: dict[str, Any] = {"_given": _given, "_resolve": _resolve, "_STUB": _STUB,
+                          "_IMPLS": _impl_makers(sig, names)}
+    exec("\n".join(src), ns)
+    _guarded(name, ns["typer"], method=True)
+
+
+def _given(args: tuple) -> tuple:
+    """The numba types of the arguments a call gave (up to the first one left out)."""
+    from numba import types
+
+    out = []
+    for a in args:
+        if a is None or isinstance(a, (types.Omitted, types.NoneType)):
+            break
+        out.append(a)
+    return tuple(out)
+
+
+_MAKERS: dict[int, Any] = {}
+
+
+def _impl_makers(sig: str, names: list[str]) -> dict[int, Any]:
+    """For each count n of arguments given, a function making the implementation that
+    calls the compiled method with those n; -1: a stub that raises OffFastPath."""
+    if not _MAKERS:
+        for n in range(-1, len(names) + 1):
+            body = "raise OffFastPath()" if n < 0 else \
+                f"return jitted({', '.join(['rec'] + names[:n])})"
+            ns: dict[str, Any] = {"OffFastPath": OffFastPath}
+            exec(f"def make(jitted):\n    def impl({sig}):\n        {body}\n"
+                 f"    return impl\n", ns)
+            _MAKERS[n] = ns["make"]
+    return _MAKERS
+
+
+_STUB = object()
+
+
+def _resolve(rec: Any, name: str, argtypes: tuple) -> Any:
+    """The compiled method ``name`` for this record type and these argument types;
+    ``_STUB`` when numba cannot compile it; None when ``rec`` is not one of ours."""
+    cls = _CLASSES.get(rec)
+    if cls is None or name in rec.fields:
+        return None
+    jitted = jit_function(getattr(cls, name))
+    try:
+        jitted.compile(argtypes)
+    except Exception:  # numba's typing or bytecode errors: not compilable, off the fast path
+        return _STUB
+    return jitted
+
+
+def _overload_tuple(name: str, n: int) -> None:
+    """``rec.name`` reads the fields ``name__item0`` … as a tuple of ``n`` floats, so
+    that ``a, b = self.name`` compiles as written."""
+    key = f"{name}{_TUPLE}{n}"
+    if key in _OVERLOADED:
+        return
+    _OVERLOADED.add(key)
+    from numba import njit
+
+    items = ", ".join(f"rec.{name}{_TUPLE}{i}" for i in range(n))
+    ns: dict[str, Any] = {}
+    exec(f"def get(rec):\n    return ({items},)\n", ns)
+    get = njit(ns["get"])
+    first = f"{name}{_TUPLE}0"
+
+    def typer(rec):
+        if first not in getattr(rec, "fields", {}):
+            return None
+
+        def impl(rec):
+            return get(rec)
+        return impl
+
+    _guarded(name, typer, method=False)
+
+
+def _guarded(name: str, typer: Any, method: bool) -> None:
+    """Register ``typer`` for ``rec.name`` on records, as numba's overload_method /
+    overload_attribute do, except that it stands aside for records not of ours and for
+    records with a field of that name (``ConstantForce.force`` is a number,
+    ``VirtualWall.force`` a method)."""
+    from numba import types
+    from numba.core.typing.templates import (infer_getattr, make_overload_attribute_template,
+                                             make_overload_method_template)
+    from numba.extending import overload
+
+    if method:
+        base = make_overload_method_template(types.Record, name, typer, inline=_INLINE,
+                                             prefer_literal=False)
+    else:
+        base = make_overload_attribute_template(types.Record, name, typer)
+
+    class Guarded(base):
+        def _resolve(self, typ, attr):
+            if attr in typ.fields or typ not in _CLASSES:
+                return None
+            return super()._resolve(typ, attr)
+
+    infer_getattr(Guarded)
+    overload(typer)(typer)
+
+
+class Compiled:
+    """A tick loop compiled once for the record types of the objects it is given."""
+
+    def __init__(self, loop: Any):
+        self.loop = jit_function(loop)
+
+    def __call__(self, *args: Any) -> Any:
+        return self.loop(*args)

@@ -1,0 +1,143 @@
+"""Run a grid's points: in chunks, on all local cores (processes) or on a Dask cluster,
+results handed back as each chunk finishes.
+
+A chunk is a list of (index, values) points; a worker process keeps one
+:class:`~hapticd.sweep.engine.Engine` (compiled once) and returns one row per point. The
+rows of a chunk do not depend on where it ran, so a cluster's map is the local one.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Callable, Iterator
+
+from hapticd.config import Config
+from hapticd.sweep.classify import classify, figures
+from hapticd.sweep.engine import Engine
+from hapticd.sweep.grid import point_config
+
+__all__ = ["run_chunk", "run_points", "local_workers", "chunked"]
+
+_ENGINE: Engine | None = None
+
+
+def _engine(compiled: bool | None) -> Engine:
+    global _ENGINE
+    if _ENGINE is None or (compiled is not None and _ENGINE.compiled != compiled):
+        _ENGINE = Engine(compiled)
+    return _ENGINE
+
+
+def run_chunk(base: Config, keys: list[str], chunk: list[tuple[int, tuple]],
+              compiled: bool | None = None) -> list[dict[str, Any]]:
+    """One row per point: its index, its axis values, stable, why, fault and figures."""
+    engine = _engine(compiled)
+    rows = []
+    for index, values in chunk:
+        cfg, pc = point_config(base, keys, values)
+        r = engine.run(cfg, pc)
+        stable, why = classify(cfg.protocol.kind, r.metrics, r.fault)
+        row = {"point": index, **dict(zip(keys, values)), "stable": stable, "why": why,
+               "fault": r.fault_reason or "", **figures(r.metrics)}
+        row["ticks"] = r.ticks
+        rows.append(row)
+    return rows
+
+
+def local_workers() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def chunked(points: list[tuple[int, tuple]], size: int) -> list[list[tuple[int, tuple]]]:
+    return [points[i:i + size] for i in range(0, len(points), size)]
+
+
+def _warm(base: Config, keys: list[str], points: list[tuple[int, tuple]],
+          compiled: bool | None) -> None:
+    """Compile (or load from numba's cache) the loop for each kind of point, here, so
+    that forked workers inherit it instead of each compiling it again."""
+    engine = _engine(compiled)
+    if not engine.compiled:
+        return
+    seen = set()
+    for _, values in points:
+        cfg, pc = point_config(base, keys, values)
+        shape = (cfg.estimator.kind, cfg.protocol.kind, cfg.driver.kind)
+        if shape not in seen:
+            seen.add(shape)
+            engine.run(cfg.replace(protocol=_one_tick(cfg)), pc)
+
+
+def _one_tick(cfg: Config) -> Any:
+    import dataclasses
+
+    return dataclasses.replace(cfg.protocol, duration=1.0 / cfg.loop.rate_hz)
+
+
+def run_points(base: Config, keys: list[str], points: list[tuple[int, tuple]], *,
+               workers: int | None = None, scheduler: str | None = None,
+               chunk: int | None = None, compiled: bool | None = None,
+               ) -> Iterator[list[dict[str, Any]]]:
+    """Yield the rows of each chunk as it finishes (in no particular order).
+
+    ``scheduler``: a Dask scheduler address (``tcp://host:8786``) or a
+    ``dask.distributed.Client``; else ``workers`` local processes (default: all cores).
+    Closing the generator (Ctrl-C) cancels the chunks not yet started.
+    """
+    if not points:
+        return
+    if scheduler is not None:
+        yield from _run_dask(base, keys, points, scheduler, chunk, compiled)
+        return
+    n = workers or local_workers()
+    size = chunk or max(1, min(64, -(-len(points) // (n * 4))))
+    chunks = chunked(points, size)
+    if n == 1 or len(chunks) == 1:
+        for c in chunks:
+            yield run_chunk(base, keys, c, compiled)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    _warm(base, keys, points, compiled)
+    ctx = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
+    pool = ProcessPoolExecutor(max_workers=min(n, len(chunks)), mp_context=ctx)
+    futures = [pool.submit(run_chunk, base, keys, c, compiled) for c in chunks]
+    try:
+        for fut in as_completed(futures):
+            yield fut.result()
+    finally:
+        for fut in futures:
+            fut.cancel()
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _run_dask(base: Config, keys: list[str], points: list[tuple[int, tuple]],
+              scheduler: Any, chunk: int | None, compiled: bool | None,
+              ) -> Iterator[list[dict[str, Any]]]:
+    try:
+        from dask.distributed import Client, as_completed
+    except ImportError:
+        raise RuntimeError("a Dask scheduler needs dask.distributed: "
+                           "pip install 'hapticd[cluster]'") from None
+    own = not isinstance(scheduler, Client)
+    client = Client(scheduler) if own else scheduler
+    try:
+        n = max(1, sum(client.nthreads().values()))
+        size = chunk or max(1, min(256, -(-len(points) // (n * 4))))
+        chunks = chunked(points, size)
+        base_f = client.scatter(base, broadcast=True)
+        futures = client.map(run_chunk, [base_f] * len(chunks), [keys] * len(chunks),
+                             chunks, [compiled] * len(chunks), pure=False)
+        try:
+            for fut in as_completed(futures):
+                yield fut.result()
+        finally:
+            client.cancel(futures)
+    finally:
+        if own:
+            client.close()
