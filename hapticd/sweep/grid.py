@@ -106,6 +106,14 @@ class Grid:
                 section, name = _field(key)
                 values.append(getattr(getattr(cfg, section), name))
             built.append(Axis(key, tuple(values)))
+        kinds = next((a.values for a in built if a.key == "protocol.kind"),
+                     (base.protocol.kind,))
+        springs = next((a.values for a in built if a.key == "wall.stiffness"),
+                       (base.wall.stiffness,))
+        if "in_contact" in kinds and min(springs) <= 0.0:
+            problems.append("wall.stiffness: the in_contact protocol starts preloaded on the "
+                            "wall's spring; sweep stiffness > 0 N/m (e.g. "
+                            "wall.stiffness=1000:40000:40)")
         if problems:
             raise ConfigError(problems)
         self.axes = built

@@ -1,0 +1,125 @@
+"""Z-width sweep speed: point-ticks per second per core, against a C loop of the same math
+and against looping the per-run API, and the full grid's wall time through the CLI.
+
+    python benchmarks/bench_zwidth.py [--points 400] [--skip-grid]
+
+Prints, all measured in this run:
+
+* the compiled engine on one core (one process; CPU time and wall time): point-ticks/s
+  over ``--points`` points of the default grid (41 × 23 K_e–B_e, levant/fdm, PC off/on;
+  1 s wall hits at 10 kHz), set-up and figures of each point included;
+* the C loop (benchmarks/zwidth_loop.c, compiled here with ``cc -O2``) over the whole
+  grid, one core: ticks/s, and the engine's ratio to it (bar: within 2.5×, and >= 20 M
+  point-ticks/s per core);
+* looping the per-run API (run_wall_hit, as `hapticd run` does, MCAP log included) over a
+  few points: ticks/s, and the engine's speed-up over it;
+* the 41 × 23 × 2 × 2 grid (3772 points, 37.7 M ticks) through `hapticd zwidth` as a
+  fresh process on all cores, start-up included (bar: <= 5 s of wall time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from hapticd.config import load_config  # noqa: E402
+from hapticd.runs.offline import run_wall_hit  # noqa: E402
+from hapticd.sweep.grid import Grid, parse_axis, point_config  # noqa: E402
+from hapticd.sweep.runner import local_workers, run_chunk  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+AXES = ("wall.stiffness=0:40000:41", "wall.damping=0:22:23", "estimator.kind=levant,fdm",
+        "passivity.enabled=false,true")
+
+
+def c_loop(out: Path) -> tuple[float, int] | None:
+    """(ticks/s of one core, ticks) of the C loop over the grid; None without a compiler."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        print("C loop: no cc on PATH, skipped")
+        return None
+    exe = out / "zwidth_loop"
+    subprocess.run([cc, "-O2", "-o", str(exe), str(HERE / "zwidth_loop.c"), "-lm"], check=True)
+    best = None
+    for _ in range(3):
+        points, ticks, seconds, _ = subprocess.run(
+            [str(exe), "10000", "41", "23"], check=True, capture_output=True,
+            text=True).stdout.split()
+        rate = int(ticks) / float(seconds)
+        best = rate if best is None else max(best, rate)
+    return best, int(ticks)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", type=int, default=400, help="points for the one-core figure")
+    ap.add_argument("--skip-grid", action="store_true", help="skip the full-grid CLI run")
+    args = ap.parse_args()
+    base = load_config(None, [])
+    grid = Grid(base, None, (), [parse_axis(a) for a in AXES])
+    points = list(grid.points())
+    sample = random.Random(1).sample(points, min(args.points, len(points)))
+    print(f"hapticd Z-width benchmark: {len(points)}-point grid ({' × '.join(str(len(a.values)) for a in grid.axes)}), "
+          f"1 s wall hits at {base.loop.rate_hz:g} Hz; {local_workers()} cores")
+    run_chunk(base, grid.keys, [p for p in points if p[1][2:] in
+                                {("levant", False), ("fdm", False)}][:1])  # compile/load
+    for kind in ("levant", "fdm"):
+        run_chunk(base, grid.keys, [next(p for p in points if p[1][2] == kind)])
+    rates = []
+    for _ in range(3):
+        c0, w0 = time.process_time(), time.perf_counter()
+        rows = run_chunk(base, grid.keys, sample)
+        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+        ticks = sum(r["ticks"] for r in rows)
+        rates.append((ticks / cpu, ticks / wall))
+    cpu_rate = max(r[0] for r in rates)
+    wall_rate = max(r[1] for r in rates)
+    print(f"engine, one core: {cpu_rate / 1e6:.1f} M point-ticks/s of CPU time "
+          f"({wall_rate / 1e6:.1f} M per wall second), {len(sample)} points, "
+          f"set-up and figures included  (bar: >= 20 M)")
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        c = c_loop(out)
+        if c is not None:
+            c_rate, _ = c
+            print(f"C loop, one core: {c_rate / 1e6:.1f} M ticks/s; engine / C = "
+                  f"{cpu_rate / c_rate:.2f} (C is {c_rate / cpu_rate:.2f}x faster; "
+                  f"bar: <= 2.5x)")
+        api = []
+        for _, values in sample[:6]:
+            cfg, pc = point_config(base, grid.keys, values)
+            t0 = time.perf_counter()
+            r = run_wall_hit(cfg, pc, out / "logs")
+            api.append((r.ticks, time.perf_counter() - t0))
+        api_rate = sum(t for t, _ in api) / sum(s for _, s in api)
+        print(f"per-run API (run_wall_hit, MCAP log included), one core: "
+              f"{api_rate / 1e6:.2f} M ticks/s; engine is {wall_rate / api_rate:.0f}x faster")
+        if args.skip_grid:
+            return
+        exe = str(Path(sys.executable).with_name("hapticd"))  # this venv's
+        if not Path(exe).exists():
+            exe = shutil.which("hapticd") or "hapticd"
+        for attempt in ("cold output dir", "again, fresh output dir"):
+            sweep_out = out / f"grid-{attempt[:4]}"
+            t0 = time.perf_counter()
+            proc = subprocess.run([exe, "zwidth", "--out", str(sweep_out), "--no-figure"],
+                                  capture_output=True, text=True)
+            wall = time.perf_counter() - t0
+            if proc.returncode:
+                sys.exit(f"hapticd zwidth failed:\n{proc.stderr}")
+            print(f"full grid via `hapticd zwidth` ({attempt}): {wall:.2f} s wall, start-up "
+                  f"included, {37.7e6 / wall / 1e6:.1f} M point-ticks/s on "
+                  f"{local_workers()} cores  (bar: <= 5 s)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,264 @@
+"""hapticd zwidth: the sweep's figures are hapticd run's, bit for bit; the in-contact map
+agrees with the exact eigenvalue boundary; Dask gives the local map; long maps survive
+Ctrl-C and reruns."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import random
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+
+from hapticd.config import load_config
+from hapticd.drivers.sim import zoh_coefficients
+from hapticd.logs.reader import read_log
+from hapticd.runs.offline import run_wall_hit
+from hapticd.sweep.classify import FIGURES, classify
+from hapticd.sweep.engine import numba_available
+from hapticd.sweep.grid import Grid, parse_axis, point_config
+from hapticd.sweep.runner import run_chunk, run_points
+
+from conftest import HAPTICD, run_cli
+
+needs_numba = pytest.mark.skipif(not numba_available(), reason="needs hapticd[fast] (numba)")
+
+# Every kind of axis the issue names, a few values each.
+WIDE = ("wall.stiffness=2000:60000:30", "wall.damping=0:20:21", "estimator.kind=levant,fdm",
+        "passivity.enabled=false,true", "passivity.dv=0.02,0.1,0.5",
+        "protocol.kind=wall_hit,in_contact", "loop.rate_hz=5000,10000",
+        "device.counts_per_m=1e5,1e6", "protocol.force=1,2", "estimator.alpha=8,12",
+        "estimator.lambda=3,5")
+
+
+def _same(a, b) -> bool:
+    return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a)
+                      and math.isnan(b))
+
+
+def _grid(axes, sets=()):
+    base = load_config(None, list(sets))
+    return base, Grid(base, None, tuple(sets), [parse_axis(a) for a in axes])
+
+
+# No spring: the push drives the handle through the wall into the velocity limit.
+RUNAWAY = ("wall.stiffness=0", "wall.damping=0,1", "estimator.kind=levant,fdm",
+           "protocol.duration=0.6")
+
+
+@pytest.mark.parametrize("compiled", [pytest.param(True, marks=needs_numba), False])
+def test_sweep_figures_are_hapticd_runs_bit_for_bit(compiled, tmp_path):
+    faults = stable = total = 0
+    for axes, n in ((WIDE, 24 if compiled else 5), (RUNAWAY, 4 if compiled else 1)):
+        f, s, t = _check_random_points(axes, n, compiled, tmp_path)
+        faults, stable, total = faults + f, stable + s, total + t
+    if compiled:  # the sample covers both ends of the map, and faults
+        assert faults and stable and stable < total
+
+
+def _check_random_points(axes, n, compiled, tmp_path):
+    base, grid = _grid(axes, ["protocol.duration=0.3"])
+    points = random.Random(11).sample(list(grid.points()), n)
+    rows = run_chunk(base, grid.keys, points, compiled=compiled)
+    faults = stable = 0
+    for (index, values), row in zip(points, rows):
+        cfg, pc = point_config(base, grid.keys, values)
+        report = run_wall_hit(cfg, pc, tmp_path)
+        m = asdict(report.metrics)
+        for name in FIGURES:
+            want = report.ticks if name == "ticks" else m[name]
+            assert _same(row[name], want), (grid.set_line(values), name, row[name], want)
+        ok, why = classify(cfg.protocol.kind, report.metrics, report.fault)
+        assert (row["stable"], row["why"]) == (ok, why)
+        assert bool(row["fault"]) == bool(report.fault)
+        if report.fault:
+            assert report.fault.startswith("SafetyFault: ")
+        faults += bool(report.fault)
+        stable += ok
+    return faults, stable, len(points)
+
+
+@needs_numba
+def test_printed_line_reruns_the_point_with_the_same_figures(tmp_path):
+    axes = ("wall.stiffness=5000:30000:6", "wall.damping=0.5:4:3", "estimator.kind=levant,fdm",
+            "passivity.enabled=false,true")
+    out = tmp_path / "map"
+    p = run_cli("zwidth", "--out", str(out), "--no-figure", "--duration", "0.2",
+                *[f"--axis={a}" for a in axes])
+    assert p.returncode == 0, p.stderr
+    rows = list(csv.DictReader(open(out / "points.csv")))
+    assert len(rows) == 6 * 3 * 2 * 2
+    for pick in (7, 50):
+        line = run_cli("zwidth", "--out", str(out), "--duration", "0.2",
+                       *[f"--axis={a}" for a in axes], "--rerun", str(pick)).stdout.split()
+        assert line[:2] == ["hapticd", "run"]
+        p = run_cli(*line[1:], "--out", str(tmp_path / f"run{pick}"))
+        assert p.returncode in (0, 1), p.stderr
+        log = read_log(next((tmp_path / f"run{pick}").glob("*.mcap")))
+        summary = log.metadata["hapticd.summary"]
+        row = next(r for r in rows if int(r["point"]) == pick)
+        for name in ("E_final", "E_min", "E_drift", "peak_wall_force", "contact_exits",
+                     "settling_time", "first_contact", "envelope_growth"):
+            assert row[name] == summary[name], (line, name)
+
+
+def _exact_boundary(b_e: float, mass: float, damping: float, period: float) -> float:
+    """Largest K_e with every eigenvalue of the sampled in-contact loop inside the unit
+    circle: ZOH of M ẍ + B ẋ = F, F(k) = -K_e e(k) - B_e (e(k) - e(k-1))/T, state
+    (e(k), v(k), e(k-1)); bisection on K_e."""
+    a_vv, c_xv, c_xF, c_vF = zoh_coefficients(mass, damping, period)
+
+    def stable(k: float) -> bool:
+        g = k + b_e / period
+        a = np.array([[1 - c_xF * g, c_xv, c_xF * b_e / period],
+                      [-c_vF * g, a_vv, c_vF * b_e / period],
+                      [1.0, 0.0, 0.0]])
+        return max(abs(np.linalg.eigvals(a))) < 1.0
+
+    lo, hi = 1.0, 1e7
+    assert stable(lo) and not stable(hi)
+    for _ in range(60):
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return lo
+
+
+def test_exact_boundary_at_zero_damping_is_2B_over_T():
+    m, b, t = 0.1, 0.5, 1e-4
+    k = _exact_boundary(0.0, m, b, t)
+    assert k == pytest.approx(2 * b / t, rel=2e-3)
+
+
+@needs_numba
+def test_in_contact_map_agrees_with_the_eigenvalue_boundary():
+    """FDM, PC off, no quantisation (1e12 counts/m): the loop in contact is linear, and
+    the map's stable/unstable split must sit within one grid step of the exact one."""
+    sets = ["estimator.kind=fdm", "passivity.enabled=false", "protocol.kind=in_contact",
+            "device.counts_per_m=1e12", "protocol.duration=1"]
+    k_axis, b_axis = "wall.stiffness=2000:80000:40", "wall.damping=0:3:7"
+    base, grid = _grid((k_axis, b_axis), sets)
+    ks = grid.axes[0].values
+    dk = ks[1] - ks[0]
+    rows = run_chunk(base, grid.keys, list(grid.points()))
+    p = base.driver.params
+    boundaries = {}
+    for row in rows:
+        k, b = row["wall.stiffness"], row["wall.damping"]
+        if b not in boundaries:
+            boundaries[b] = _exact_boundary(b, p.mass, p.damping, base.period)
+        exact = boundaries[b]
+        if abs(k - exact) > dk:
+            assert row["stable"] == (k < exact), (k, b, exact, row["why"], row["envelope_growth"])
+    # the boundary is inside the grid for every B_e, so the test tests something
+    assert all(ks[0] < k < ks[-1] for k in boundaries.values()), boundaries
+
+
+@needs_numba
+def test_dask_local_cluster_gives_the_local_map():
+    distributed = pytest.importorskip("dask.distributed")
+    base, grid = _grid(("wall.stiffness=5000:40000:5", "wall.damping=0:10:3",
+                        "estimator.kind=levant,fdm", "passivity.enabled=false,true"),
+                       ["protocol.duration=0.2"])
+    points = list(grid.points())
+    local = sorted((r for rows in run_points(base, grid.keys, points, workers=1)
+                    for r in rows), key=lambda r: r["point"])
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        assert len(client.scheduler_info()["workers"]) == 2
+        remote = sorted((r for rows in run_points(base, grid.keys, points, scheduler=client,
+                                                 chunk=7) for r in rows),
+                        key=lambda r: r["point"])
+    assert len(remote) == len(local) == len(points)
+    for a, b in zip(local, remote):
+        assert a.keys() == b.keys()
+        assert all(_same(a[k], b[k]) for k in a), (a, b)
+
+
+def _rows(path):
+    return list(csv.DictReader(open(path)))
+
+
+def test_ctrl_c_keeps_results_and_a_rerun_finishes_the_map(tmp_path):
+    out = tmp_path / "map"
+    args = ["zwidth", "--out", str(out), "--no-figure", "--engine", "python",
+            "--workers", "1", "--chunk", "1", "--duration", "0.05",
+            "--axis=wall.stiffness=5000:40000:8", "--axis=wall.damping=0:10:5"]
+    proc = subprocess.Popen([str(HAPTICD), *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if (out / "points.csv").exists() and len(_rows(out / "points.csv")) >= 3:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "run the same command again to continue" in err
+    kept = _rows(out / "points.csv")
+    assert 3 <= len(kept) < 40
+    assert json.loads((out / "sweep.json").read_text())["complete"] is False
+    p = run_cli(*args)
+    assert p.returncode == 0, p.stderr
+    assert f"{len(kept)} already in" in p.stdout
+    rows = _rows(out / "points.csv")
+    assert sorted(int(r["point"]) for r in rows) == list(range(40))
+    assert rows[:len(kept)] == kept  # the kept rows stay as they were
+    p = run_cli(*args)  # nothing left to do
+    assert "40 already in" in p.stdout and "this run: 0 in" in p.stdout
+    assert len(_rows(out / "points.csv")) == 40
+    data = json.loads((out / "sweep.json").read_text())
+    assert data["complete"] is True and data["points"] == 40
+    assert "in_contact" not in data["criteria"] and "wall_hit" in data["criteria"]
+
+
+def test_a_different_sweep_into_the_same_directory_is_refused(tmp_path):
+    out = tmp_path / "map"
+    base = ["zwidth", "--out", str(out), "--no-figure", "--engine", "python", "--duration",
+            "0.01", "--axis=wall.stiffness=5000:10000:2"]
+    assert run_cli(*base).returncode == 0
+    p = run_cli(*base, "--set", "wall.damping=3")
+    assert p.returncode == 2 and "holds a different sweep" in p.stderr
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--axis=wall.stiffnes=0:1:2"], "unknown key"),
+    (["--axis=wall.stiffness=-5:10:3"], "wall.stiffness"),
+    (["--axis=wall.stiffness"], "expected KEY=START:STOP:N"),
+    (["--axis=estimator.kind=levant,kalman"], "estimator.kind"),
+    (["--axis=driver.mass=0.1,0.2"], "the plant is the sweep's fixed part"),
+    (["--protocol", "in_contact", "--axis=wall.stiffness=0:1000:3"], "in_contact"),
+])
+def test_bad_axes_are_clear_errors_and_nothing_is_written(args, words, tmp_path):
+    p = run_cli("zwidth", "--out", str(tmp_path / "map"), *args)
+    assert p.returncode == 2
+    assert words in p.stderr and "nothing was run" in p.stderr
+    assert not (tmp_path / "map").exists()
+
+
+@needs_numba
+def test_map_figure_summary_and_json(tmp_path):
+    out = tmp_path / "map"
+    p = run_cli("zwidth", "--out", str(out), "--duration", "0.3",
+                "--axis=wall.stiffness=2000:40000:5", "--axis=wall.damping=0:8:3",
+                "--axis=estimator.kind=fdm", "--axis=passivity.enabled=false,true",
+                "--axis=passivity.dv=0.05,0.2")
+    assert p.returncode == 0, p.stderr
+    assert "Z-width area" in p.stdout and "PC on, dv 0.05" in p.stdout
+    assert (out / "zwidth.png").stat().st_size > 10_000
+    data = json.loads((out / "sweep.json").read_text())
+    assert data["hapticd"] and data["axes"] if "axes" in data else data["identity"]["axes"]
+    assert len(data["summary"]) == 4
+    assert sum(s["points"] for s in data["summary"]) == 5 * 3 * 2 * 2
+    header = next(csv.reader(open(out / "points.csv")))
+    assert header[:6] == ["point", "wall.stiffness", "wall.damping", "estimator.kind",
+                          "passivity.enabled", "passivity.dv"]
+    assert {"stable", "settling_time", "E_final", "E_drift", "oscillation_hz",
+            "envelope_growth", "contact_exits"} <= set(header)
