@@ -12,7 +12,6 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-from hapticd.units import si
 
 __all__ = ["K_KEY", "B_KEY", "combinations", "summary_rows", "summary_table", "plot_map",
            "passivity_bound"]
@@ -54,22 +53,22 @@ def summary_rows(rows: list[dict[str, Any]], axes: dict[str, tuple]) -> list[dic
     out = []
     for combo, group in sorted(combinations(rows, keys).items(), key=lambda kv: str(kv[0])):
         stable = [r for r in group if r["stable"]]
-        k_max_b0 = None
-        if K_KEY in axes:
-            b0 = min(float(b) for b in axes[B_KEY]) if B_KEY in axes else None
-            ks = [float(r[K_KEY]) for r in stable
-                  if b0 is None or float(r[B_KEY]) == b0]
-            k_max_b0 = max(ks) if ks else None
+        b_at_k_max = None  # the least damping that renders the stiffest wall of the grid
+        if K_KEY in axes and B_KEY in axes:
+            k_max = max(float(k) for k in axes[K_KEY])
+            bs = [float(r[B_KEY]) for r in stable if float(r[K_KEY]) == k_max]
+            b_at_k_max = min(bs) if bs else None
         out.append({"combination": _label(combo, other), **dict(zip(other, combo)),
                     "points": len(group), "stable": len(stable),
-                    "area": len(stable) * dk * db, "k_max_at_b_min": k_max_b0})
+                    "area": len(stable) * dk * db, "b_min_at_k_max": b_at_k_max})
     return out
 
 
 def summary_table(summary: list[dict]) -> str:
-    head = ("combination", "stable", "Z-width area", "largest stable K_e at lowest B_e")
+    head = ("combination", "stable", "Z-width area", "least stable B_e at the largest K_e")
     lines = [(s["combination"], f"{s['stable']}/{s['points']}",
-              f"{s['area']:.4g} N²·s/m²", si(s["k_max_at_b_min"], "N/m", "none"))
+              f"{s['area']:.4g} N²·s/m²",
+              "none stable" if s["b_min_at_k_max"] is None else f"{s['b_min_at_k_max']:g} N·s/m")
              for s in summary]
     widths = [max(len(h), *(len(l[i]) for l in lines)) for i, h in enumerate(head)]
     fmt = "  ".join(f"{{:<{w}}}" for w in widths)
