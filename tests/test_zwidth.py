@@ -262,3 +262,28 @@ def test_map_figure_summary_and_json(tmp_path):
                           "passivity.enabled", "passivity.dv"]
     assert {"stable", "settling_time", "E_final", "E_drift", "oscillation_hz",
             "envelope_growth", "contact_exits"} <= set(header)
+
+
+_CACHE_CHECK = """
+import sys
+from hapticd.config import load_config
+from hapticd.runs.offline import run_wall_hit
+from hapticd.sweep.engine import Engine
+shapes = {"a": [], "b": ["protocol.kind=in_contact"], "c": ["estimator.kind=fdm"]}
+engine = Engine(True)
+for key in sys.argv[1]:
+    cfg = load_config(None, ["protocol.duration=0.1"] + shapes[key])
+    assert engine.run(cfg, False).metrics == run_wall_hit(cfg, False, sys.argv[2]).metrics, key
+"""
+
+
+@needs_numba
+def test_loops_from_numbas_disk_cache_run_their_own_code(tmp_path):
+    """Each shape of point (estimator, protocol) is its own compiled loop; loading some
+    from numba's disk cache and compiling others in one process must not mix them up."""
+    env = {"XDG_CACHE_HOME": str(tmp_path / "cache")}
+    for order in ("b", "ab", "cba"):
+        p = subprocess.run([sys.executable, "-c", _CACHE_CHECK, order, str(tmp_path)],
+                           capture_output=True, text=True, env={**__import__("os").environ,
+                                                                **env}, timeout=300)
+        assert p.returncode == 0, (order, p.stderr[-2000:])

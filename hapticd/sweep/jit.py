@@ -168,9 +168,10 @@ def _overload(name: str) -> None:
            f"    jitted = _resolve(rec, {name!r}, (rec,) + given)",
            "    if jitted is None:",
            "        return None",
-           "    return _IMPLS[len(given) if jitted is not _STUB else -1](jitted)"]
+           "    n = len(given) if jitted is not _STUB else -1",
+           f"    return _IMPLS[n](jitted, _symbol(rec, {name!r}, n))"]
     ns: dict[str, Any] = {"_given": _given, "_resolve": _resolve, "_STUB": _STUB,
-                          "_IMPLS": _impl_makers(sig, names)}
+                          "_IMPLS": _impl_makers(sig, names), "_symbol": _symbol}
     exec("\n".join(src), ns)
     _guarded(name, ns["typer"], method=True)
 
@@ -187,6 +188,18 @@ def _given(args: tuple) -> tuple:
     return tuple(out)
 
 
+def _symbol(rec: Any, name: str, n: int) -> str:
+    """A name for a generated implementation, unique to its record type and method.
+    numba names compiled code by module, name and a counter that restarts in every
+    process; code loaded from its disk cache keeps the names it was saved with, so two
+    generated functions both called ``impl`` could meet under one name and one of them
+    run in place of the other."""
+    import hashlib
+
+    digest = hashlib.sha1(f"{rec}|{name}|{n}".encode()).hexdigest()[:16]
+    return f"{_CLASSES[rec].__name__}_{name.strip('_')}_{n if n >= 0 else 'stub'}_{digest}"
+
+
 _MAKERS: dict[int, Any] = {}
 
 
@@ -198,7 +211,9 @@ def _impl_makers(sig: str, names: list[str]) -> dict[int, Any]:
             body = "raise OffFastPath()" if n < 0 else \
                 f"return jitted({', '.join(['rec'] + names[:n])})"
             ns: dict[str, Any] = {"OffFastPath": OffFastPath}
-            exec(f"def make(jitted):\n    def impl({sig}):\n        {body}\n"
+            exec(f"def make(jitted, symbol):\n    def impl({sig}):\n        {body}\n"
+                 f"    impl.__name__ = impl.__qualname__ = symbol\n"
+                 f"    impl.__module__ = {__name__!r}\n"
                  f"    return impl\n", ns)
             _MAKERS[n] = ns["make"]
     return _MAKERS
@@ -233,6 +248,8 @@ def _overload_tuple(name: str, n: int) -> None:
     items = ", ".join(f"rec.{name}{_TUPLE}{i}" for i in range(n))
     ns: dict[str, Any] = {}
     exec(f"def get(rec):\n    return ({items},)\n", ns)
+    ns["get"].__name__ = ns["get"].__qualname__ = f"tuple_{name.strip('_')}_{n}"
+    ns["get"].__module__ = __name__
     get = njit(ns["get"])
     first = f"{name}{_TUPLE}0"
 
@@ -242,6 +259,7 @@ def _overload_tuple(name: str, n: int) -> None:
 
         def impl(rec):
             return get(rec)
+        impl.__name__ = impl.__qualname__ = _symbol(rec, name, n)  # see _symbol
         return impl
 
     _guarded(name, typer, method=False)
