@@ -80,12 +80,14 @@ def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
             fail(f"--rerun {rerun}: this sweep has points 0 to {len(points) - 1}")
         click.echo(grid.set_line(points[rerun][1]))
         return
-    compiled = {"auto": None, "numba": True, "python": False}[engine]
-    if compiled:
-        from hapticd.sweep.engine import numba_available
+    from hapticd.sweep.engine import numba_available
 
-        if not numba_available():
-            fail("--engine numba: numba is not installed: pip install 'hapticd[fast]'")
+    compiled = {"auto": None, "numba": True, "python": False}[engine]
+    if compiled and not numba_available():
+        fail("--engine numba: numba is not installed: pip install 'hapticd[fast]'")
+    if compiled is None and not numba_available():
+        click.echo("hapticd: note: numba is not installed, so the points run uncompiled "
+                   "(~100x slower); pip install 'hapticd[fast]'", err=True)
     header = ["point", *grid.keys, "stable", "why", "fault", *FIGURES]
     identity = {"base": base.to_dict(),
                 "axes": {a.key: a.texts for a in grid.axes}, "columns": header}

@@ -161,9 +161,23 @@ def point_config(base: Config, keys: list[str], values: tuple) -> tuple[Config, 
     for key, value in zip(keys, values):
         section, name = _field(key)
         changes.setdefault(section, {})[name] = value
-    sections = {s: dataclasses.replace(getattr(base, s), **kw) for s, kw in changes.items()}
+    sections = {s: _section(base, s, kw) for s, kw in changes.items()}
     cfg = base.replace(**sections) if sections else base
     return cfg, cfg.passivity.enabled
+
+
+_SECTIONS: dict[tuple, Any] = {}  # (base section, changes) -> section: points share them
+
+
+def _section(base: Config, name: str, changes: dict[str, Any]) -> Any:
+    old = getattr(base, name)
+    key = (id(old), tuple(changes.items()))
+    new = _SECTIONS.get(key)
+    if new is None or new[0] is not old:
+        if len(_SECTIONS) > 100_000:
+            _SECTIONS.clear()
+        new = _SECTIONS[key] = (old, dataclasses.replace(old, **changes))
+    return new[1]
 
 
 def parse_values(key: str, texts: list[str]) -> list[Any]:
