@@ -24,7 +24,7 @@ from hapticd.control.protocol import make_protocol, settle_position
 from hapticd.units import utc_iso
 
 __all__ = ["RunPlan", "tick_count", "period_ns", "log_name", "config_settle_position",
-           "config_wall_position", "meter_for"]
+           "config_wall_position", "meter_for", "record_start"]
 
 _CLOCKS = {"offline": "virtual", "realtime": "CLOCK_MONOTONIC", "daemon": "CLOCK_MONOTONIC"}
 
@@ -51,7 +51,7 @@ def config_settle_position(config: Config) -> float:
 
 def config_wall_position(config: Config) -> float:
     """Where this config's protocol puts the wall (m)."""
-    if config.protocol.kind == "wall_hit":  # defined without a spring, too
+    if config.protocol.kind != "in_contact":  # the wall hit's is defined without a spring
         return config.protocol.start_distance
     return make_protocol(config.protocol, config.wall.stiffness).wall_position
 
@@ -114,7 +114,8 @@ class RunPlan:
         what = {"offline": "", "realtime": " in real time", "daemon": ""}[mode]
         by = f"session {stamp} by {who}: " if mode == "daemon" else ""
         plan.events = [("info", "start",
-                        f"{by}wall hit, PC {'on' if pc else 'off'}, {n_ticks} ticks at "
+                        f"{by}{config.protocol.kind.replace('_', ' ')}, "
+                        f"PC {'on' if pc else 'off'}, {n_ticks} ticks at "
                         f"{rate:g} Hz{what}, driver {config.driver.kind}")]
         return plan
 
@@ -132,5 +133,12 @@ class RunPlan:
 
     def started(self, wall_start_ns: int) -> None:
         """Record in the metadata when tick 0 really was (epoch ns)."""
-        self.metadata["hapticd"].update(start_ns=wall_start_ns,
-                                        start_utc=utc_iso(wall_start_ns))
+        record_start(self.metadata, wall_start_ns)
+
+
+def record_start(metadata: dict[str, dict[str, Any]], wall_start_ns: int) -> None:
+    """Record in a run's metadata (its ``hapticd`` record, if it has one) when tick 0
+    really was (epoch ns)."""
+    if "hapticd" in metadata:
+        metadata["hapticd"] = dict(metadata["hapticd"], start_ns=wall_start_ns,
+                                   start_utc=utc_iso(wall_start_ns))

@@ -72,10 +72,12 @@ class PassivitySection:
 
 @dataclasses.dataclass(frozen=True)
 class ProtocolSection:
-    kind: str = spec("wall_hit", choices=("wall_hit", "in_contact"),
-                     doc="experiment: wall_hit (the paper's) or in_contact (the linear "
-                         "Z-width test: starts preloaded in the wall, kicked)")
-    force: float = spec(2.0, unit="N", gt=0.0, doc="constant push f_h towards the wall")
+    kind: str = spec("wall_hit", choices=("wall_hit", "in_contact", "chirp"),
+                     doc="experiment: wall_hit (the paper's), in_contact (the linear "
+                         "Z-width test: starts preloaded in the wall, kicked) or chirp "
+                         "(identify the device)")
+    force: float = spec(2.0, unit="N", gt=0.0,
+                        doc="constant push f_h towards the wall (chirp: its amplitude)")
     ramp: float = spec(0.0, unit="s", ge=0.0, doc="time to ramp f_h up from 0 (0 = step)")
     start_distance: float = spec(0.002, unit="m", ge=0.0,
                                  doc="gap between the handle at rest and the wall")
@@ -86,6 +88,12 @@ class ProtocolSection:
                        doc="in_contact: impulse of the kick (velocity kick ≈ kick / M)")
     kick_time: float = spec(1.0e-3, unit="s", gt=0.0,
                             doc="in_contact: time the kick's impulse is spread over")
+    chirp_f0: float = spec(1.0, unit="Hz", gt=0.0, doc="chirp: start frequency")
+    chirp_f1: float = spec(40.0, unit="Hz", gt=0.0, doc="chirp: end frequency")
+    centring_stiffness: float = spec(200.0, unit="N/m", ge=0.0,
+                                     doc="chirp: spring that keeps the handle near x = 0")
+    centring_damping: float = spec(0.0, unit="N·s/m", ge=0.0,
+                                   doc="chirp: damper on v_e beside the centring spring")
 
 
 class ControlSettings(Protocol):
