@@ -83,6 +83,17 @@ def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
     from hapticd.sweep.engine import numba_available
 
     compiled = {"auto": None, "numba": True, "python": False}[engine]
+    if compiled is not False and numba_available():
+        from hapticd.sweep.engine import uncompilable
+
+        why = uncompilable(base)
+        if why and compiled:
+            fail(f"{base.source}: --engine numba: {why}; the compiled loop runs the "
+                 f"class's own methods only: use --engine python\nnothing was run")
+        if why:
+            click.echo(f"hapticd: note: {why}: running uncompiled (--engine python)",
+                       err=True)
+            compiled = False
     if compiled and not numba_available():
         fail("--engine numba: numba is not installed: pip install 'hapticd[fast]'")
     if compiled is None and not numba_available():

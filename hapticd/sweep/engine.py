@@ -30,7 +30,8 @@ from hapticd.control.safety import Safety, SafetyFault
 from hapticd.drivers.base import load_driver
 from hapticd.plan import meter_for, period_ns, tick_count
 
-__all__ = ["run_ticks", "PointResult", "run_point", "numba_available", "Engine"]
+__all__ = ["run_ticks", "PointResult", "run_point", "numba_available", "Engine",
+           "uncompilable"]
 
 
 def run_ticks(driver, controller, safety, n_ticks, period_ns, counts, x, E, f_e, flags,
@@ -114,6 +115,11 @@ class Engine:
                 from hapticd.sweep.jit import to_record
 
                 args = [to_record(o)[0] for o in (driver, controller, safety)]
+                if any(callable(v) for o in (driver, controller, safety)
+                       for v in vars(o).values()):
+                    raise ValueError(f"{config.source}: {uncompilable(config)}: the "
+                                     f"compiled loop would not run it; use the uncompiled "
+                                     f"engine")
             else:
                 args = [driver, controller, safety]
             done = self._done
@@ -136,6 +142,24 @@ class Engine:
         if faulted:
             fault, reason = _explain(config, counts, ticks - 1, p_ns)
         return PointResult(meter.result(), ticks, fault, reason)
+
+
+def uncompilable(config: Config) -> str | None:
+    """Why the compiled loop cannot run this config's objects as :func:`run_ticks` would
+    (a method an object swaps in for itself, e.g. the sim driver's device model), or
+    None. The compiled loop calls the class's methods; the uncompiled one has no limit."""
+    objs = build(config, config.passivity.enabled)
+    try:
+        for obj in objs:
+            swapped = sorted(k for k, v in vars(obj).items()
+                             if callable(v) and hasattr(type(obj), k))
+            if swapped:
+                return (f"{type(obj).__name__} replaces its {', '.join(swapped)} for this "
+                        f"config (the sim driver does when a device-model effect is on)")
+    finally:
+        objs[0].safe()
+        objs[0].close()
+    return None
 
 
 def _record_fault(controller: Any, tick: int, x, E, f_e, flags) -> None:
