@@ -10,20 +10,18 @@ method of the object's class. So a new estimator kind, or a new protocol, plugs 
 nothing to write here, as long as its per-sample methods use plain numbers and ``math``.
 
 A method numba cannot compile (one that formats a fault message, sleeps or raises: the
-paths off the fast path) becomes a stub that raises; the tick loop catches it, ends the
+paths off the fast path) becomes a stub that raises :class:`OffFastPath`; that ends the
 point there, and the caller asks the Python object what happened.
 """
 
 from __future__ import annotations
 
-import inspect
-import os
 import types as pytypes
 from typing import Any
 
 import numpy as np
 
-__all__ = ["Compiled", "struct_dtype", "to_record", "jit_function", "OffFastPath"]
+__all__ = ["struct_dtype", "to_record", "jit_function", "OffFastPath"]
 
 
 class OffFastPath(Exception):
@@ -149,7 +147,9 @@ def jit_function(fn: Any, cache: bool = False) -> Any:
     return done
 
 
-_INLINE = os.environ.get("HAPTICD_INLINE", "always")
+# numba inlines the compiled methods into the tick loop (measured a little faster than
+# calls; compiling takes longer, once: the result is cached on disk).
+_INLINE = "always"
 _MAX_ARGS = 6  # positional arguments a compiled method may take, after self
 
 
@@ -289,13 +289,3 @@ def _guarded(name: str, typer: Any, method: bool) -> None:
 
     infer_getattr(Guarded)
     overload(typer)(typer)
-
-
-class Compiled:
-    """A tick loop compiled once for the record types of the objects it is given."""
-
-    def __init__(self, loop: Any):
-        self.loop = jit_function(loop)
-
-    def __call__(self, *args: Any) -> Any:
-        return self.loop(*args)
