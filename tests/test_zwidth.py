@@ -235,6 +235,7 @@ def test_a_different_sweep_into_the_same_directory_is_refused(tmp_path):
     (["--axis=estimator.kind=levant,kalman"], "estimator.kind"),
     (["--axis=driver.mass=0.1,0.2"], "the plant is the sweep's fixed part"),
     (["--protocol", "in_contact", "--axis=wall.stiffness=0:1000:3"], "in_contact"),
+    (["--axis=protocol.kind=wall_hit,chirp"], "runs the wall_hit or in_contact protocol"),
 ])
 def test_bad_axes_are_clear_errors_and_nothing_is_written(args, words, tmp_path):
     p = run_cli("zwidth", "--out", str(tmp_path / "map"), *args)
@@ -287,3 +288,14 @@ def test_loops_from_numbas_disk_cache_run_their_own_code(tmp_path):
                            capture_output=True, text=True, env={**__import__("os").environ,
                                                                 **env}, timeout=300)
         assert p.returncode == 0, (order, p.stderr[-2000:])
+
+
+def test_in_contact_runs_alone_and_needs_a_spring(tmp_path):
+    p = run_cli("run", "--pc", "off", "--out", str(tmp_path), "--set", "protocol.kind=in_contact")
+    assert p.returncode == 0, p.stderr
+    assert "in-contact test" in p.stdout and "envelope growth" in p.stdout
+    assert "contact exits (bounces)      0" in p.stdout
+    p = run_cli("run", "--out", str(tmp_path / "no"), "--set", "protocol.kind=in_contact",
+                "--set", "wall.stiffness=0")
+    assert p.returncode == 2 and "needs wall.stiffness > 0" in p.stderr
+    assert not (tmp_path / "no").exists()

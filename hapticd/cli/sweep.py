@@ -72,6 +72,9 @@ def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
     except ValueError as exc:  # ConfigError is one
         fail((str(exc) if not isinstance(exc, ConfigError) else str(exc)) + "\nnothing was run")
     why = _unsweepable(base)
+    if why is None and not set(_kinds(base, grid)) <= {"wall_hit", "in_contact"}:
+        why = ("protocol.kind: a Z-width map runs the wall_hit or in_contact protocol, got "
+               + ", ".join(k for k in _kinds(base, grid)))
     if why:
         fail(f"{base.source}: {why}\nnothing was run")
     points = list(grid.points())
@@ -105,7 +108,8 @@ def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
     store = Store(out, header, identity)
     description = {"hapticd": __version__, "config": base.source, "set": list(sets),
                    "protocol": base.protocol.kind, "points": len(points),
-                   "criteria": {k: CRITERIA[k] for k in ("fault", base.protocol.kind)},
+                   "criteria": {k: CRITERIA[k] for k in ("fault", *_kinds(base, grid))
+                                if k in CRITERIA},
                    "columns": header, "complete": False}
     try:
         done = store.open(description)
@@ -127,6 +131,12 @@ def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
                    f"{store.csv_path}; run the same command again to continue", err=True)
         sys.exit(130)
     _report(base, grid, rows, store, elapsed, len(todo), no_figure)
+
+
+def _kinds(base, grid) -> tuple:
+    """The protocols the grid runs."""
+    return next((a.values for a in grid.axes if a.key == "protocol.kind"),
+                (base.protocol.kind,))
 
 
 def _unsweepable(base) -> str | None:
