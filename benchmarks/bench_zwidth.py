@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import os
 import random
+import resource
 import shutil
 import subprocess
 import sys
@@ -68,6 +69,7 @@ def main() -> None:
     grid = Grid(base, None, (), [parse_axis(a) for a in AXES])
     points = list(grid.points())
     sample = random.Random(1).sample(points, min(args.points, len(points)))
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     print(f"hapticd Z-width benchmark: {len(points)}-point grid ({' × '.join(str(len(a.values)) for a in grid.axes)}), "
           f"1 s wall hits at {base.loop.rate_hz:g} Hz; {local_workers()} cores")
     run_chunk(base, grid.keys, [p for p in points if p[1][2:] in
@@ -111,14 +113,19 @@ def main() -> None:
         for attempt in ("cold output dir", "again, fresh output dir"):
             sweep_out = out / f"grid-{attempt[:4]}"
             t0 = time.perf_counter()
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             proc = subprocess.run([exe, "zwidth", "--out", str(sweep_out), "--no-figure"],
                                   capture_output=True, text=True)
             wall = time.perf_counter() - t0
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
             if proc.returncode:
                 sys.exit(f"hapticd zwidth failed:\n{proc.stderr}")
             print(f"full grid via `hapticd zwidth` ({attempt}): {wall:.2f} s wall, start-up "
                   f"included, {37.7e6 / wall / 1e6:.1f} M point-ticks/s on "
-                  f"{local_workers()} cores  (bar: <= 5 s)")
+                  f"{local_workers()} cores  (bar: <= 5 s); CPU time of all its "
+                  f"processes {cpu:.2f} s; load average before "
+                  f"{os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":
