@@ -299,3 +299,12 @@ def test_in_contact_runs_alone_and_needs_a_spring(tmp_path):
                 "--set", "wall.stiffness=0")
     assert p.returncode == 2 and "needs wall.stiffness > 0" in p.stderr
     assert not (tmp_path / "no").exists()
+
+
+def test_in_contact_batch_is_n_push_calls():
+    from hapticd.control.protocol import InContact
+
+    proto = InContact(2.0, 1e4, 1e-3, 1e-3)
+    ts = np.arange(40) * 5e-5
+    assert proto.batch(ts).tolist() == [proto.push(t, 0.0, 0.0) for t in ts]
+    assert proto.wall_position == -2.0 / 1e4 and proto.push(0.0, 0, 0) == 3.0

@@ -83,20 +83,14 @@ class InContact:
     def wall_position(self) -> float:
         return self.start_distance
 
-    def force_at(self, t: float) -> float:
-        """f_h (N) at ``t`` s after the start."""
-        if t < self.kick_time:
-            return self.kick_force
-        return self.force
-
     def push(self, t: float, x: float, v: float) -> float:
-        """f_h (N): the push, kicked at the start, whatever the handle does."""
+        """f_h (N) at ``t`` s: the push, kicked at the start, whatever the handle does."""
         if t < self.kick_time:
             return self.kick_force
         return self.force
 
     def batch(self, t):
-        """f_h (N) for an array of ``t`` (s): force_at() element by element."""
+        """f_h (N) for an array of ``t`` (s): push() element by element."""
         import numpy as np  # here, not at the top: light commands import this module
         t = np.asarray(t, np.float64)
         return np.where(t < self.kick_time, self.kick_force, self.force)
