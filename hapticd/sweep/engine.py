@@ -97,6 +97,7 @@ class Engine:
         self._loop = _compiled_loop() if self.compiled else run_ticks
         self._buffers: dict[int, tuple] = {}
         self._done = np.zeros(1, np.int64)
+        self._ticks: dict[tuple, tuple] = {}
 
     def _columns(self, n: int) -> tuple:
         cols = self._buffers.get(n)
@@ -104,6 +105,16 @@ class Engine:
             cols = self._buffers[n] = (np.zeros(n, np.int64), np.zeros(n), np.zeros(n),
                                        np.zeros(n), np.zeros(n, np.uint32))
         return cols
+
+    def _times(self, n: int, p_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """The tick numbers and loop times (ns) of a run of n ticks: every point of a
+        sweep shares them."""
+        key = (n, p_ns)
+        times = self._ticks.get(key)
+        if times is None:
+            tick = np.arange(n, dtype=np.int64)
+            times = self._ticks[key] = (tick, tick * p_ns)
+        return times
 
     def run(self, config: Config, pc: bool) -> PointResult:
         n = tick_count(config)
@@ -135,9 +146,9 @@ class Engine:
             driver.safe()
             driver.close()
         meter = meter_for(config)
-        tick = np.arange(ticks, dtype=np.int64)
-        meter.update({"tick": tick, "t_ns": tick * p_ns, "x": x[:ticks], "E": E[:ticks],
-                      "f_e": f_e[:ticks], "flags": flags[:ticks]})
+        tick, t_ns = self._times(n, p_ns)
+        meter.update({"tick": tick[:ticks], "t_ns": t_ns[:ticks], "x": x[:ticks],
+                      "E": E[:ticks], "f_e": f_e[:ticks], "flags": flags[:ticks]})
         fault = reason = None
         if faulted:
             fault, reason = _explain(config, counts, ticks - 1, p_ns)
