@@ -31,7 +31,9 @@ from conftest import HAPTICD, run_cli
 needs_numba = pytest.mark.skipif(not numba_available(), reason="needs hapticd[fast] (numba)")
 
 # Every kind of axis the issue names, a few values each.
-WIDE = ("wall.stiffness=2000:60000:30", "wall.damping=0:20:21", "estimator.kind=levant,fdm",
+# (Every estimator kind and PC variant too: they plug into the compiled loop as they are.)
+WIDE = ("wall.stiffness=2000:60000:30", "wall.damping=0:20:21",
+        "estimator.kind=levant,fdm,implicit,fdm_lowpass,hgo", "passivity.variant=paper,ve",
         "passivity.enabled=false,true", "passivity.dv=0.02,0.1,0.5",
         "protocol.kind=wall_hit,in_contact", "loop.rate_hz=5000,10000",
         "device.counts_per_m=1e5,1e6", "protocol.force=1,2", "estimator.alpha=8,12",
@@ -56,7 +58,7 @@ RUNAWAY = ("wall.stiffness=0", "wall.damping=0,1", "estimator.kind=levant,fdm",
 @pytest.mark.parametrize("compiled", [pytest.param(True, marks=needs_numba), False])
 def test_sweep_figures_are_hapticd_runs_bit_for_bit(compiled, tmp_path):
     faults = stable = total = 0
-    for axes, n in ((WIDE, 24 if compiled else 5), (RUNAWAY, 4 if compiled else 1)):
+    for axes, n in ((WIDE, 30 if compiled else 5), (RUNAWAY, 4 if compiled else 1)):
         f, s, t = _check_random_points(axes, n, compiled, tmp_path)
         faults, stable, total = faults + f, stable + s, total + t
     if compiled:  # the sample covers both ends of the map, and faults

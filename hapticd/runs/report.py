@@ -42,6 +42,8 @@ def summary_table(reports: list[RunReport]) -> str:
     row("E min", lambda r: si(r.metrics.E_min, "J"))
     row("E drift, last quarter", lambda r: si(r.metrics.E_drift, "W"))
     row("peak wall force", lambda r: si(r.metrics.peak_wall_force, "N"))
+    row("v_m alternating, RMS", lambda r: si(r.metrics.vm_alt_rms, "m/s"))
+    row("energy the PC injected", lambda r: si(r.metrics.pc_injected, "J"))
     row("oscillation in contact", lambda r: si(r.metrics.oscillation_hz, "Hz", "none"))
     row("envelope growth", lambda r: "—" if r.metrics.envelope_growth is None else
         f"{r.metrics.envelope_growth:+.4g} /s")

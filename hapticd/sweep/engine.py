@@ -35,7 +35,7 @@ __all__ = ["run_ticks", "PointResult", "run_point", "numba_available", "Engine",
 
 
 def run_ticks(driver, controller, safety, n_ticks, period_ns, counts, x, E, f_e, flags,
-              done):
+              v_m, v_c, done):
     """``n_ticks`` ticks of read → step → limit → write, as run_loop steps them; the
     signals the meter needs go into the arrays, ``done[0]`` counts the ticks finished.
     A fault (the safety layer's, or a path only Python takes) raises out of it; the
@@ -52,6 +52,8 @@ def run_ticks(driver, controller, safety, n_ticks, period_ns, counts, x, E, f_e,
         E[tick] = controller.pc.E
         f_e[tick] = controller.f_e
         flags[tick] = controller.flags | safety.flags
+        v_m[tick] = controller.v_m
+        v_c[tick] = controller.pc.v_c
         tick += 1
         done[0] = tick
     return tick
@@ -103,7 +105,8 @@ class Engine:
         cols = self._buffers.get(n)
         if cols is None:
             cols = self._buffers[n] = (np.zeros(n, np.int64), np.zeros(n), np.zeros(n),
-                                       np.zeros(n), np.zeros(n, np.uint32))
+                                       np.zeros(n), np.zeros(n, np.uint32), np.zeros(n),
+                                       np.zeros(n))
         return cols
 
     def _times(self, n: int, p_ns: int) -> tuple[np.ndarray, np.ndarray]:
@@ -120,7 +123,7 @@ class Engine:
         n = tick_count(config)
         p_ns = period_ns(config.loop.rate_hz)
         driver, controller, safety = build(config, pc)
-        counts, x, E, f_e, flags = cols = self._columns(n)
+        counts, x, E, f_e, flags, v_m, v_c = cols = self._columns(n)
         try:
             if self.compiled:
                 from hapticd.sweep.jit import to_record
@@ -141,14 +144,15 @@ class Engine:
             except Exception:  # the safe state; record the faulted tick as run_loop does
                 faulted = True
                 ticks = int(done[0]) + 1
-                _record_fault(args[1], ticks - 1, x, E, f_e, flags)
+                _record_fault(args[1], ticks - 1, cols)
         finally:
             driver.safe()
             driver.close()
         meter = meter_for(config)
         tick, t_ns = self._times(n, p_ns)
         meter.update({"tick": tick[:ticks], "t_ns": t_ns[:ticks], "x": x[:ticks],
-                      "E": E[:ticks], "f_e": f_e[:ticks], "flags": flags[:ticks]})
+                      "E": E[:ticks], "f_e": f_e[:ticks], "flags": flags[:ticks],
+                      "v_m": v_m[:ticks], "v_c": v_c[:ticks]})
         fault = reason = None
         if faulted:
             fault, reason = _explain(config, counts, ticks - 1, p_ns)
@@ -173,14 +177,16 @@ def uncompilable(config: Config) -> str | None:
     return None
 
 
-def _record_fault(controller: Any, tick: int, x, E, f_e, flags) -> None:
+def _record_fault(controller: Any, tick: int, cols: tuple) -> None:
     """The faulted tick's signals: the controller's values of that tick, FAULT flag."""
-    get = controller.__getitem__ if isinstance(controller, np.void) else \
-        controller.__getattribute__
-    x[tick] = get("x")
-    E[tick] = get("pc")["E"] if isinstance(controller, np.void) else controller.pc.E
-    f_e[tick] = get("f_e")
-    flags[tick] = get("flags") | FAULT
+    _, x, E, f_e, flags, v_m, v_c = cols
+    if isinstance(controller, np.void):  # a record: fields by name
+        c, pc = controller, controller["pc"]
+    else:
+        c, pc = vars(controller), vars(controller.pc)
+    x[tick], E[tick], f_e[tick] = c["x"], pc["E"], c["f_e"]
+    flags[tick] = c["flags"] | FAULT
+    v_m[tick], v_c[tick] = c["v_m"], pc["v_c"]
 
 
 def _explain(config: Config, counts: np.ndarray, tick: int, p_ns: int) -> tuple[str, str]:
