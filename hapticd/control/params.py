@@ -98,8 +98,10 @@ class PassivitySection:
 
 @dataclasses.dataclass(frozen=True)
 class ProtocolSection:
-    kind: str = spec("wall_hit", choices=("wall_hit", "chirp"),
-                     doc="experiment protocol: the wall hit, or a chirp to identify the device")
+    kind: str = spec("wall_hit", choices=("wall_hit", "in_contact", "chirp"),
+                     doc="experiment: wall_hit (the paper's), in_contact (the linear "
+                         "Z-width test: starts preloaded in the wall, kicked) or chirp "
+                         "(identify the device)")
     force: float = spec(2.0, unit="N", gt=0.0, le=1000.0,
                         doc="constant push f_h towards the wall (chirp: its amplitude)")
     ramp: float = spec(0.0, unit="s", ge=0.0, le=3600.0, doc="time to ramp f_h up from 0 (0 = step)")
@@ -109,6 +111,10 @@ class ProtocolSection:
                            doc="length of a run (at most 7 days, and 1e9 ticks at loop.rate_hz)")
     settle_band: float = spec(2.0e-5, unit="m", gt=0.0, le=1.0,
                               doc="settled: in contact and within this of f_h/K_e deep")
+    kick: float = spec(1.0e-3, unit="N·s", ge=0.0, le=100.0,
+                       doc="in_contact: impulse of the kick (velocity kick ≈ kick / M)")
+    kick_time: float = spec(1.0e-3, unit="s", gt=0.0, le=10.0,
+                            doc="in_contact: time the kick's impulse is spread over")
     chirp_f0: float = spec(1.0, unit="Hz", gt=0.0, le=10000.0, doc="chirp: start frequency")
     chirp_f1: float = spec(40.0, unit="Hz", gt=0.0, le=10000.0, doc="chirp: end frequency")
     centring_stiffness: float = spec(200.0, unit="N/m", ge=0.0, le=1.0e7,

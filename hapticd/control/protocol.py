@@ -2,12 +2,21 @@
 
 ``push(t, x, v)`` gives f_h (N, towards the wall) at ``t`` s into the run, measured
 position ``x`` (m) and estimated velocity ``v`` (m/s); ``wall_position`` is where the
-virtual wall goes (inf: no wall). :func:`make_protocol` builds the one a config names.
+virtual wall goes (inf: no wall). :func:`make_protocol` builds the one a config names:
+
+* ``wall_hit`` (:class:`ConstantForce`): the paper's experiment. The handle starts at rest
+  ``start_distance`` in front of the wall and is pushed into it.
+* ``in_contact`` (:class:`InContact`): the linear Z-width test. The handle starts in
+  contact, at rest at its preloaded equilibrium ``f_h / K_e`` into the wall, and gets a
+  small velocity kick (an impulse ``kick`` N·s spread over ``kick_time``), small enough
+  that it never leaves the wall: what follows is the in-contact loop's own oscillation,
+  decaying (stable) or growing (unstable).
+* ``chirp`` (:class:`Chirp`): a sine sweep on a centring spring, to identify the device.
 """
 
 import math
 
-__all__ = ["ConstantForce", "Chirp", "make_protocol", "protocol_problems",
+__all__ = ["ConstantForce", "InContact", "Chirp", "make_protocol", "protocol_problems",
            "settle_position"]
 
 
@@ -52,6 +61,41 @@ class ConstantForce:
         return np.where(t < self.ramp, self.force * t / self.ramp, self.force)
 
 
+class InContact:
+    """Constant push ``force`` (N) on a handle that starts in contact, at rest at the
+    preloaded equilibrium: the wall at ``x_w = -force / stiffness``, so that x = 0 is
+    ``force / stiffness`` deep. For ``t < kick_time`` the push adds ``kick / kick_time``
+    (N), an impulse of ``kick`` N·s: a velocity kick of about kick / M.
+    """
+
+    def __init__(self, force: float, stiffness: float, kick: float, kick_time: float):
+        if not stiffness > 0.0:
+            raise ValueError(f"the in-contact protocol needs a wall spring, got stiffness "
+                             f"{stiffness!r} N/m")
+        if not kick_time > 0.0:
+            raise ValueError(f"kick_time must be > 0 s, got {kick_time!r}")
+        self.force = float(force)
+        self.start_distance = -self.force / float(stiffness)  # the wall is behind x = 0
+        self.kick_force = self.force + float(kick) / float(kick_time)
+        self.kick_time = float(kick_time)
+
+    @property
+    def wall_position(self) -> float:
+        return self.start_distance
+
+    def push(self, t: float, x: float, v: float) -> float:
+        """f_h (N) at ``t`` s: the push, kicked at the start, whatever the handle does."""
+        if t < self.kick_time:
+            return self.kick_force
+        return self.force
+
+    def batch(self, t):
+        """f_h (N) for an array of ``t`` (s): push() element by element."""
+        import numpy as np  # here, not at the top: light commands import this module
+        t = np.asarray(t, np.float64)
+        return np.where(t < self.kick_time, self.kick_force, self.force)
+
+
 class Chirp:
     """Excitation for identifying the device: a logarithmic sine sweep of amplitude
     ``force`` (N) from ``f0`` to ``f1`` Hz over ``duration`` s, on a centring spring
@@ -89,21 +133,30 @@ class Chirp:
                 - self.stiffness * x - self.damping * v)
 
 
-def make_protocol(section):
-    """The protocol a config's ``protocol:`` section names."""
+def make_protocol(section, stiffness: float = 0.0):
+    """The protocol a config's ``protocol:`` section names, for a wall of ``stiffness``
+    N/m (the in-contact test starts preloaded on it)."""
+    if section.kind == "in_contact":
+        return InContact(section.force, stiffness, section.kick, section.kick_time)
     if section.kind == "chirp":
         return Chirp(section.force, section.chirp_f0, section.chirp_f1, section.duration,
                      section.centring_stiffness, section.centring_damping)
     return ConstantForce(section.force, section.start_distance, section.ramp)
 
 
-def protocol_problems(section, device, safety) -> list[tuple[str, str]]:
+def protocol_problems(section, device, safety, wall=None) -> list[tuple[str, str]]:
     """(key, why) for a protocol that would leave the device's force or workspace limits.
 
     A chirp's amplitude must be within the device's force limit (current_limit ×
     force_per_amp), and its static excursion on the centring spring, force / stiffness,
-    within half the nearer ``safety`` workspace limit.
+    within half the nearer ``safety`` workspace limit. The in-contact test needs a wall
+    spring (``wall.stiffness`` > 0) to start preloaded on.
     """
+    if section.kind == "in_contact":
+        if wall is not None and not wall.stiffness > 0.0:
+            return [("kind", "in_contact starts preloaded on the wall's spring: it needs "
+                             f"wall.stiffness > 0 N/m, got {wall.stiffness:g}")]
+        return []
     if section.kind != "chirp":
         return []
     force_limit = device.current_limit * device.force_per_amp
