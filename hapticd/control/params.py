@@ -50,7 +50,7 @@ class Device:
 
     name: str = spec("sim", doc="device name, used in log file names and the socket path",
                      pattern=NAME_PATTERN)
-    counts_per_m: float = spec(1.0e6, unit="counts/m", gt=0.0, le=1.0e10,
+    counts_per_m: float = spec(1.0e6, unit="counts/m", gt=0.0, le=1.0e12,
                                doc="encoder counts per metre of handle travel")
     force_per_amp: float = spec(1.0, unit="N/A", gt=0.0, le=1000.0,
                                 doc="handle force per ampere of motor current")
