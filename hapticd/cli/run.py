@@ -44,7 +44,9 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
     Without --realtime the loop runs on a virtual clock, as fast as the machine allows;
     with it, at the configured rate on the wall clock, and the summary adds the loop's
     timing. Exit status: 0 when every run finished, 1 when a run ended in a fault,
-    2 for bad input.
+    2 for bad input. SIGTERM or Ctrl-C (SIGINT), offline or in real time, stops the run
+    after its current tick: the log is finished, the summary printed (the runs not begun
+    are skipped) and the exit status is 0.
     """
     from hapticd.plan import tick_count
     from hapticd.runs.offline import run_wall_hit
@@ -68,7 +70,9 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
         fail(f"{out_dir}: cannot create the log directory: {exc.strerror}")
     modes = {"off": [False], "on": [True], "both": [False, True]}[pc]
     n_ticks = tick_count(cfg)
-    click.echo(f"hapticd {__version__}: wall hit on {cfg.device.name} "
+    what = {"wall_hit": "wall hit", "in_contact": "in-contact test"}.get(
+        cfg.protocol.kind, cfg.protocol.kind)
+    click.echo(f"hapticd {__version__}: {what} on {cfg.device.name} "
                f"(driver {cfg.driver.kind}, {cfg.loop.rate_hz:g} Hz, "
                f"{cfg.protocol.duration:g} s, estimator {cfg.estimator.kind}"
                f"{', real time' if realtime else ''}) from {cfg.source}",
@@ -77,21 +81,51 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
         _run_realtime(cfg, modes, out_dir, as_json)
         return
     reports = []
+    stop = _stop_on_signals()
     for on in modes:
+        if stop:
+            break
         # A bar only where someone watches and the run takes a while (~2 s and more).
         show = sys.stderr.isatty() and n_ticks >= 200_000
         with click.progressbar(length=n_ticks, label=f"PC {'on ' if on else 'off'}",
                                file=sys.stderr, hidden=not show) as bar:
             try:
-                reports.append(run_wall_hit(cfg, on, out_dir, progress=bar.update))
+                reports.append(run_wall_hit(cfg, on, out_dir, progress=bar.update,
+                                            stop=stop))
             except DriverError as exc:
                 fail(str(exc), code=1)
     if as_json:
         emit_json({"runs": reports})
     else:
         click.echo(summary_table(reports))
+    _say_stopped(stop, reports, modes)
     if any(r.fault for r in reports):
         sys.exit(1)
+
+
+def _stop_on_signals(runs: list | None = None) -> list:
+    """A list that SIGTERM and SIGINT append their name to, instead of ending the process
+    (the offline loop checks it before each tick). A real-time run appended to ``runs``
+    is asked to stop at once (its loop ends after the current tick)."""
+    import signal
+
+    stop: list = []
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stop.append(signal.Signals(signum).name)
+        for run in runs or ():
+            run.stop()  # the ring's control word: a memory write, safe in a handler
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, on_signal)
+    return stop
+
+
+def _say_stopped(stop: list, reports: list, modes: list[bool]) -> None:
+    if stop:
+        click.echo(f"hapticd: stopped by {stop[0]}" + (
+            f"; skipped: PC {'on' if modes[-1] else 'off'}" if len(reports) < len(modes)
+            else ""), err=True)
 
 
 def _run_realtime(cfg: Config, modes: list[bool], out_dir: Path, as_json: bool) -> None:
@@ -100,15 +134,27 @@ def _run_realtime(cfg: Config, modes: list[bool], out_dir: Path, as_json: bool) 
     from hapticd.runs.report import summary_table
 
     reports = []
+    running: list = []
+    stop = _stop_on_signals(running)
+
+    def started(run) -> None:
+        running[:] = [run]
+        if stop:  # the signal came while the processes were starting
+            run.stop()
+
     for on in modes:
+        if stop:
+            break
         try:
             reports.append(run_realtime_wall_hit(
-                cfg, on, out_dir,
+                cfg, on, out_dir, on_start=started,
                 on_warning=lambda w: click.echo(f"hapticd: warning: {w}", err=True)))
         except (DriverError, EngineError) as exc:
             fail(str(exc), code=1)
+        running.clear()
     if as_json:
         emit_json({"runs": reports})
+        _say_stopped(stop, reports, modes)
         if any(r.fault for r in reports):
             sys.exit(1)
         return
@@ -120,6 +166,7 @@ def _run_realtime(cfg: Config, modes: list[bool], out_dir: Path, as_json: bool) 
                                       f"{1e6 / r.timing.rate_hz:g} µs)"))
         if r.failure:
             click.echo(f"hapticd: error: PC {'on' if r.pc else 'off'}: {r.failure}", err=True)
+    _say_stopped(stop, reports, modes)
     if any(r.fault for r in reports):
         sys.exit(1)
 

@@ -19,6 +19,7 @@ class RunReport:
     ticks: int
     wall_time: float  # s
     fault: str | None
+    stopped: str | None = None  # "by SIGTERM after N of M ticks": stopped from outside
 
     @property
     def speed(self) -> float:
@@ -44,9 +45,14 @@ def summary_table(reports: list[RunReport]) -> str:
     row("peak wall force", lambda r: si(r.metrics.peak_wall_force, "N"))
     row("v_m alternating, RMS", lambda r: si(r.metrics.vm_alt_rms, "m/s"))
     row("energy the PC injected", lambda r: si(r.metrics.pc_injected, "J"))
+    row("oscillation in contact", lambda r: si(r.metrics.oscillation_hz, "Hz", "none"))
+    row("envelope growth", lambda r: "—" if r.metrics.envelope_growth is None else
+        f"{r.metrics.envelope_growth:+.4g} /s")
     row("ticks simulated", lambda r: f"{r.ticks} ({r.metrics.duration:g} s)")
     row("wall time", lambda r: f"{r.wall_time:.3f} s ({r.speed:.0f}x real time)")
     row("fault", lambda r: r.fault or "none")
+    if any(getattr(r, "stopped", None) for r in reports):
+        row("stopped", lambda r: getattr(r, "stopped", None) or "no")
     width = max(len(label) for label, _ in rows)
     col = max(len(c) for _, cells in rows for c in cells) + 2
     lines = [f"{label:<{width}}  " + "".join(f"{c:<{col}}" for c in cells).rstrip()
