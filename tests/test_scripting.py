@@ -135,3 +135,20 @@ def test_plain_makes_dataclasses_paths_numpy_and_nan_json_able():
     assert doc == {"r": {"p": "/a/b", "x": None, "n": 1.5}, "a": [0, 1, 2], "i": 7,
                    "t": [1, None]}
     json.dumps(doc, allow_nan=False)
+
+
+def test_zwidth_json_gives_the_summary_and_the_files(cli, tmp_path):
+    out = tmp_path / "zw"
+    args = ("zwidth", "--axis", "wall.stiffness=1000,20000", "--axis", "wall.damping=0,5",
+            "--duration", "0.02", "--out", str(out), "--engine", "python", "--workers", "1",
+            "--no-figure", "--json")
+    p = cli(*args)
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert doc["points"] == 4 and doc["ran"] == 4 and doc["figure"] is None
+    assert doc["summary"][0]["points"] == 4
+    assert json.loads(open(doc["sweep_json"]).read())["complete"] is True
+    p = cli(*args, "--rerun", "3")
+    assert p.returncode == 0, p.stderr
+    rerun = json.loads(p.stdout)
+    assert rerun["point"] == 3 and rerun["command"].startswith("hapticd run")

@@ -10,7 +10,7 @@ from pathlib import Path
 import click
 
 from hapticd import __version__
-from hapticd.cli.common import CONFIG_ARG, SET_OPT, fail, load
+from hapticd.cli.common import CONFIG_ARG, JSON_OPT, SET_OPT, emit_json, fail, load
 
 __all__ = ["SWEEP_COMMANDS"]
 
@@ -43,10 +43,11 @@ DEFAULT_AXES = ("wall.stiffness=0:40000:41", "wall.damping=0:22:23",
 @click.option("--rerun", type=click.IntRange(min=0), metavar="POINT",
               help="Print the `hapticd run` command of point POINT of this sweep, and stop.")
 @click.option("--no-figure", is_flag=True, help="Skip zwidth.png.")
+@JSON_OPT
 def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
            duration: float | None, overrides: tuple[str, ...], out: str,
            workers: int | None, scheduler: str | None, chunk: int | None, engine: str,
-           rerun: int | None, no_figure: bool) -> None:
+           rerun: int | None, no_figure: bool, as_json: bool) -> None:
     """Map the Z-width: which (K_e, B_e) walls the configured loop renders stably.
 
     Each point is the configured run (same plant, encoder, protocol and duration) at the
@@ -81,7 +82,11 @@ def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
     if rerun is not None:
         if rerun >= len(points):
             fail(f"--rerun {rerun}: this sweep has points 0 to {len(points) - 1}")
-        click.echo(grid.set_line(points[rerun][1]))
+        line = grid.set_line(points[rerun][1])
+        if as_json:
+            emit_json({"point": rerun, "command": line})
+        else:
+            click.echo(line)
         return
     from hapticd.sweep.engine import numba_available
 
@@ -120,7 +125,7 @@ def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
                f"({' × '.join(str(len(a.values)) for a in grid.axes)}: "
                f"{', '.join(grid.keys)}), {base.protocol.kind}, "
                f"{base.protocol.duration:g} s at {base.loop.rate_hz:g} Hz each"
-               + (f"; {len(done)} already in {store.csv_path}" if done else ""))
+               + (f"; {len(done)} already in {store.csv_path}" if done else ""), err=as_json)
     t0 = time.perf_counter()
     interrupted = _run(base, grid, todo, store, workers, scheduler, chunk, compiled)
     elapsed = time.perf_counter() - t0
@@ -130,7 +135,7 @@ def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
         click.echo(f"interrupted: {len(rows)} of {len(points)} points kept in "
                    f"{store.csv_path}; run the same command again to continue", err=True)
         sys.exit(130)
-    _report(base, grid, rows, store, elapsed, len(todo), no_figure)
+    _report(base, grid, rows, store, elapsed, len(todo), no_figure, as_json)
 
 
 def _kinds(base, grid) -> tuple:
@@ -192,7 +197,7 @@ def _read_rows(store, grid) -> list[dict]:
     return rows
 
 
-def _report(base, grid, rows, store, elapsed, ran, no_figure) -> None:
+def _report(base, grid, rows, store, elapsed, ran, no_figure, as_json=False) -> None:
     from hapticd.sweep.zmap import K_KEY, B_KEY, plot_map, summary_rows, summary_table
 
     axes = {a.key: a.values for a in grid.axes}
@@ -210,6 +215,11 @@ def _report(base, grid, rows, store, elapsed, ran, no_figure) -> None:
         extra["figure"] = str(figure)
     store.finish(extra)
     ticks = sum(int(r["ticks"]) for r in rows)
+    if as_json:  # what sweep.json says, and where the files are
+        emit_json({"points": len(rows), "ticks": ticks, "ran": ran, "elapsed_s": elapsed,
+                   "summary": summary, "points_csv": store.csv_path,
+                   "sweep_json": store.json_path, "figure": figure})
+        return
     click.echo(summary_table(summary))
     rate = f", {ran / elapsed:.0f} points/s" if ran and elapsed > 0 else ""
     click.echo(f"{len(rows)} points ({ticks} ticks); this run: {ran} in {elapsed:.2f} s{rate}")
