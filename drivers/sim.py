@@ -22,6 +22,19 @@ the ZOH above, bit for bit (``read``/``write`` are then the ideal ones, untouche
 * ``noise``, ``noise_seed``: Gaussian noise of this standard deviation (m) on the position
   read, before quantisation; the same seed gives the same noise every run.
 
+**A hand** (``hand_*``, off by default) holds the handle, for an interactive session
+(``protocol.kind: interactive``) without a person, and for Z-width with a hand coupled
+to the device: the hand's mass M_h and damping B_h move with the handle, and its spring
+K_h pulls it towards the hand's set-point x_d (a person's intent)::
+
+    (M + M_h) ẍ = F - (B + B_h) ẋ - K_h (x - x_d) + B_h ẋ_d
+
+solved exactly over each interval with x_d held (:func:`hapticd.drivers.plant.hand_coefficients`).
+The set-point script: x_d = 0 until ``hand_at`` s, then it moves at ``hand_speed``
+(m/s) to ``hand_target`` (m, positive towards the wall), stays there ``hand_hold`` s and
+goes back to 0 at the same speed (the person lets go of the wall). Typical hands (Hogan,
+Kuchenbecker): M_h 0.1-0.5 kg, B_h 1-10 N·s/m, K_h 100-1000 N/m.
+
 For tests of what happens when things go wrong, the plant can inject one fault per run
 (``inject``) at ``inject_at`` seconds: ``encoder_jump`` (the reading jumps by
 ``jump_size`` and stays off), ``read_error`` (``read`` raises DriverFault) or ``stall``
@@ -36,7 +49,7 @@ import random
 import time
 
 from hapticd.drivers.base import Driver, DriverFault, spec
-from hapticd.drivers.plant import amp_coefficients, zoh_coefficients
+from hapticd.drivers.plant import amp_coefficients, hand_coefficients, zoh_coefficients
 
 __all__ = ["SimDriver", "zoh_coefficients"]
 
@@ -73,12 +86,33 @@ class SimDriver(Driver):
         noise: float = spec(0.0, unit="m", ge=0.0,
                             doc="std of Gaussian noise on the position read; 0: none")
         noise_seed: int = spec(0, ge=0, doc="seed of the position noise (same every run)")
+        hand_mass: float = spec(0.0, unit="kg", ge=0.0,
+                                doc="hand: mass M_h moving with the handle; 0: none")
+        hand_damping: float = spec(0.0, unit="N·s/m", ge=0.0,
+                                   doc="hand: damping B_h of the arm; 0: none")
+        hand_stiffness: float = spec(0.0, unit="N/m", ge=0.0,
+                                     doc="hand: spring K_h towards the set-point; 0: none")
+        hand_target: float = spec(0.004, unit="m",
+                                  doc="hand: where the set-point goes (towards the wall)")
+        hand_speed: float = spec(0.02, unit="m/s", gt=0.0,
+                                 doc="hand: how fast the set-point moves there and back")
+        hand_at: float = spec(0.2, unit="s", ge=0.0,
+                              doc="hand: when the set-point starts moving")
+        hand_hold: float = spec(1.0, unit="s", ge=0.0,
+                                doc="hand: how long the set-point stays at hand_target")
+
+    @property
+    def hand_on(self) -> bool:
+        """A hand holds the handle (any of hand_mass, hand_damping, hand_stiffness)."""
+        p = self.params
+        return bool(p.hand_mass or p.hand_damping or p.hand_stiffness)
 
     @property
     def model_on(self) -> bool:
-        """Any device-model effect on (friction, amplifier lag, delay, noise)."""
+        """Any device-model effect on (friction, amplifier lag, delay, noise, a hand)."""
         p = self.params
-        return bool(p.coulomb or p.stiction or p.amp_bandwidth or p.delay or p.noise)
+        return bool(p.coulomb or p.stiction or p.amp_bandwidth or p.delay or p.noise
+                    or self.hand_on)
 
     def _open(self) -> None:
         p = self.params
@@ -103,6 +137,7 @@ class SimDriver(Driver):
     def _open_model(self) -> None:
         p = self.params
         kf = self.device.force_per_amp
+        self._late: dict[int, tuple[float, ...]] = {}  # hand: coefficients by step length
         self._model = self._model_coefficients(self._period_ns)
         self._fc = p.coulomb
         friction = bool(p.coulomb or p.stiction)
@@ -112,6 +147,12 @@ class SimDriver(Driver):
         self._w_i, self._w_u = (kf, 0.0) if p.amp_bandwidth else (0.0, kf)
         self._line = [0.0] * p.delay  # commands on their way to the amplifier
         self._noise = p.noise
+        self._hand = self.hand_on
+        self._k_h, self._b_h = p.hand_stiffness, p.hand_damping
+        self._hand_rise = abs(p.hand_target) / p.hand_speed  # s to reach the target
+        self._hand_v = math.copysign(p.hand_speed, p.hand_target)
+        self._xd = self._vd = 0.0  # the hand's set-point over this interval (m, m/s)
+        self.hand_force = 0.0  # what the hand pushed with over the last interval (N)
         self._reset_model()
 
     def _reset_model(self) -> None:
@@ -121,6 +162,7 @@ class SimDriver(Driver):
             self._line[k] = 0.0
         self._k = 0
         self._gauss = random.Random(self.params.noise_seed).gauss
+        self.hand_force = 0.0
 
     def _enable(self) -> None:
         """A new run: the handle at rest at x = 0, loop time 0, the fault armed again."""
@@ -154,8 +196,37 @@ class SimDriver(Driver):
 
     def _model_coefficients(self, dt_ns: int) -> tuple[float, ...]:
         p = self.params
+        if self.hand_on:  # twelve: the hand's spring adds (c_xx, c_vx)
+            late = self._late
+            c = late.get(dt_ns)
+            if c is None:  # a matrix exponential: computed once per step length
+                if len(late) > 64:
+                    late.clear()
+                c = late[dt_ns] = hand_coefficients(
+                    p.mass + p.hand_mass, p.damping + p.hand_damping, p.hand_stiffness,
+                    self.device.force_per_amp, p.amp_bandwidth, dt_ns * 1e-9)
+            return c
         return amp_coefficients(p.mass, p.damping, self.device.force_per_amp,
                                 p.amp_bandwidth, dt_ns * 1e-9)
+
+    def hand_setpoint(self, t: float) -> tuple[float, float]:
+        """The hand's set-point x_d (m) and its velocity (m/s) at ``t`` s of the run."""
+        self._hand_to(t)
+        return self._xd, self._vd
+
+    def _hand_to(self, t: float) -> None:
+        """Move the hand's set-point (``_xd``, ``_vd``) to ``t`` s: the script."""
+        p = self.params
+        s, rise = t - p.hand_at, self._hand_rise
+        if s <= 0.0 or s >= 2.0 * rise + p.hand_hold:  # not yet, or let go
+            self._xd = self._vd = 0.0
+        elif s < rise:  # moving to the target
+            self._xd, self._vd = self._hand_v * s, self._hand_v
+        elif s < rise + p.hand_hold:  # holding
+            self._xd, self._vd = p.hand_target, 0.0
+        else:  # going back
+            self._xd = p.hand_target - self._hand_v * (s - rise - p.hand_hold)
+            self._vd = -self._hand_v
 
     def _close(self) -> None:
         vars(self).pop("read", None)  # the model's bound methods: no cycle left behind
@@ -204,14 +275,22 @@ class SimDriver(Driver):
             self._inject()
         dt_ns = t_ns - self._t_ns
         if dt_ns:
-            if dt_ns == self._period_ns:
-                a_vv, c_xv, c_xu, c_vu, c_xi, c_vi, a_ii, c_iu, c_xf, c_vf = self._model
-            else:  # a late or skipped tick
-                (a_vv, c_xv, c_xu, c_vu, c_xi, c_vi, a_ii, c_iu, c_xf,
-                 c_vf) = self._model_coefficients(dt_ns)
+            coefficients = self._model if dt_ns == self._period_ns \
+                else self._model_coefficients(dt_ns)  # a late or skipped tick
+            hand = self._hand
+            if hand:
+                (a_vv, c_xv, c_xu, c_vu, c_xi, c_vi, a_ii, c_iu, c_xf, c_vf, c_xx,
+                 c_vx) = coefficients
+            else:
+                a_vv, c_xv, c_xu, c_vu, c_xi, c_vi, a_ii, c_iu, c_xf, c_vf = coefficients
             u = self._u
             i = self._i
             v = self.v
+            if hand:  # the hand's spring, and its damper's pull along the set-point
+                self._hand_to(self._t_ns * 1e-9)  # the set-point, held over the interval
+                xt = self.x - self._xd
+                f_hand = self._b_h * self._vd
+                self.hand_force = f_hand - self._k_h * xt - self._b_h * v
             band = self._band
             if v > band:  # sliding: Coulomb friction against the motion
                 f = -self._fc
@@ -219,16 +298,25 @@ class SimDriver(Driver):
                 f = self._fc
             else:  # in the stiction band: held unless pushed harder than F_s
                 push = self._w_i * i + self._w_u * u
+                if hand:
+                    push += f_hand - self._k_h * xt
                 if push > self._fs:
                     f = -self._fc
                 elif push < -self._fs:
                     f = self._fc
                 elif band != math.inf:  # stuck: the handle holds still
                     f = v = c_xu = c_vu = c_xi = c_vi = 0.0
+                    if hand:
+                        c_xx = c_vx = f_hand = 0.0
                 else:  # no friction at all
                     f = 0.0
-            self.x += c_xv * v + c_xu * u + c_xi * i + c_xf * f
-            self.v = a_vv * v + c_vu * u + c_vi * i + c_vf * f
+            dx = c_xv * v + c_xu * u + c_xi * i + c_xf * f
+            v_next = a_vv * v + c_vu * u + c_vi * i + c_vf * f
+            if hand:
+                dx += c_xx * xt + c_xf * f_hand
+                v_next += c_vx * xt + c_vf * f_hand
+            self.x += dx
+            self.v = v_next
             self._i = a_ii * i + c_iu * u
             self.friction = f
             self._t_ns = t_ns
