@@ -19,17 +19,25 @@ from typing import Any
 
 from hapticd import __version__
 from hapticd.config import Config
-from hapticd.control.metrics import WallHitMeter
+from hapticd.control.metrics import InteractiveMeter, WallHitMeter
 from hapticd.control.protocol import settle_position
 from hapticd.units import utc_iso
 
-__all__ = ["RunPlan", "tick_count", "period_ns", "log_name", "config_settle_position"]
+__all__ = ["RunPlan", "tick_count", "period_ns", "log_name", "config_settle_position",
+           "UNTIL_STOPPED"]
+
+#: The ticks of a session without a duration (protocol.duration 0, interactive): a stop
+#: ends it long before (3.5 years at 10 kHz).
+UNTIL_STOPPED = 1 << 40
 
 _CLOCKS = {"offline": "virtual", "realtime": "CLOCK_MONOTONIC", "daemon": "CLOCK_MONOTONIC"}
 
 
 def tick_count(config: Config) -> int:
-    """Ticks in a run of ``protocol.duration`` at ``loop.rate_hz`` (at least one)."""
+    """Ticks in a run of ``protocol.duration`` at ``loop.rate_hz`` (at least one);
+    :data:`UNTIL_STOPPED` for a duration of 0 (an interactive session until stopped)."""
+    if config.protocol.duration == 0.0:
+        return UNTIL_STOPPED
     return max(round(config.protocol.duration * config.loop.rate_hz), 1)
 
 
@@ -113,8 +121,11 @@ class RunPlan:
     def settle_position(self) -> float:
         return config_settle_position(self.config)
 
-    def meter(self) -> WallHitMeter:
-        """A fresh meter of this run's wall-hit figures."""
+    def meter(self) -> WallHitMeter | InteractiveMeter:
+        """A fresh meter of this run's figures: the wall hit's, or an interactive
+        session's."""
+        if self.config.protocol.kind == "interactive":
+            return InteractiveMeter(self.config.period, self.config.protocol.start_distance)
         return WallHitMeter(self.n_ticks, self.config.period, self.settle_position,
                             self.config.protocol.settle_band)
 

@@ -48,6 +48,10 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
     if duration is not None:
         overrides = overrides + (f"protocol.duration={duration!r}",)
     cfg = load(config, overrides)
+    if cfg.protocol.duration == 0.0:
+        fail(f"{cfg.source}: protocol.duration: 0 (until stopped) is for daemon sessions "
+             f"(`hapticd session start --protocol interactive`); `hapticd run` needs a "
+             f"duration > 0 s, e.g. --duration 5")
     out_dir = Path(out if out is not None else cfg.log.dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -55,7 +59,8 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
         fail(f"{out_dir}: cannot create the log directory: {exc.strerror}")
     modes = {"off": [False], "on": [True], "both": [False, True]}[pc]
     n_ticks = tick_count(cfg)
-    click.echo(f"hapticd {__version__}: wall hit on {cfg.device.name} "
+    click.echo(f"hapticd {__version__}: {cfg.protocol.kind.replace('_', ' ')} on "
+               f"{cfg.device.name} "
                f"(driver {cfg.driver.kind}, {cfg.loop.rate_hz:g} Hz, "
                f"{cfg.protocol.duration:g} s, estimator {cfg.estimator.kind}"
                f"{', real time' if realtime else ''}) from {cfg.source}")

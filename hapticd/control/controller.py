@@ -3,6 +3,10 @@
     counts ─► x ─► estimator ─► v_e ─► ΔP-PC ─► v_m ─► wall ─► f_e ─► ΔP-PC ─► f_c
     current = (f_h - f_c) / force_per_amp          (f_h: the wall-hit protocol's push)
 
+:class:`InteractiveController` is the same tick for a person at the handle (f_h = 0),
+the wall's force ramped and limited before the ΔP-PC sees it. :func:`make_controller`
+builds the one a config's ``protocol.kind`` needs.
+
 Plain floats throughout; the values of the last tick stay readable as attributes for
 the logger. Signs are stated in :mod:`hapticd`. :meth:`WallHitController.batch` is the same
 for a block of ticks (arrays in, arrays out, bit for bit), from the boxes' batch forms.
@@ -10,16 +14,19 @@ for a block of ticks (arrays in, arrays out, bit for bit), from the boxes' batch
 
 from __future__ import annotations
 
+import math
+from array import array
+
 import numpy as np
 
 from hapticd.control.estimators import make_estimator
 from hapticd.control.passivity import DeltaPPC
-from hapticd.control.flags import CONTACT, PC_ON, VC_SATURATED
+from hapticd.control.flags import CONTACT, FORCE_LIMITED, PC_ON, VC_SATURATED
 from hapticd.control.protocol import make_protocol
 from hapticd.control.params import ControlSettings
 from hapticd.control.wall import VirtualWall
 
-__all__ = ["WallHitController"]
+__all__ = ["WallHitController", "InteractiveController", "make_controller"]
 
 
 class WallHitController:
@@ -56,6 +63,11 @@ class WallHitController:
     @property
     def pc_enabled(self) -> bool:
         return self.pc.enabled
+
+    def stop(self, t: float) -> float:
+        """A stop asked for at ``t`` (s): the time of the last tick to run (s). The wall
+        hit stops at once (``t``)."""
+        return t
 
     def step(self, counts: int, t: float) -> float:
         """Advance one tick with the encoder reading at time ``t`` (s); return amperes."""
@@ -113,3 +125,126 @@ class WallHitController:
         return {"x": x, "v_e": v_e, "v_c": blk.v_c, "v_m": blk.v_m, "f_e": blk.f_e,
                 "f_c": blk.f_e, "f_h": f_h, "current": current, "E": blk.E, "dE": blk.dE,
                 "flags": flags}
+
+
+class InteractiveController(WallHitController):
+    """The wall for a person at the handle: :class:`~hapticd.control.protocol.Interactive`.
+
+    The same boxes as the wall hit, with what is rendered of the wall ``f_e = g(t) ·
+    clip(wall(x, v_m), ±force_limit)``: the interactive force limit (N) and then the
+    protocol's ramp ``g`` (so that the ramp-out takes the force felt down to 0) act on
+    the wall's output *before* the ΔP-PC, so that f_c = f_e (eq. 11)
+    holds for the force really rendered and the observer's E counts the work of that
+    force (a ramp applied after the PC would make it count work no one felt). The
+    FORCE_LIMITED flag marks the ticks clipped. f_h = 0: the person supplies the push.
+    """
+
+    def __init__(self, config: ControlSettings, pc: bool | None = None,
+                 force_limit: float = math.inf):
+        if not force_limit > 0.0:
+            raise ValueError(f"force_limit must be > 0 N, got {force_limit!r}")
+        super().__init__(config, pc)
+        self.force_limit = float(force_limit)
+
+    def reset(self) -> None:
+        super().reset()
+        self.protocol.reset()
+
+    def stop(self, t: float) -> float:
+        """Ramp the wall out from ``t`` s; the last tick's time (s) is returned."""
+        return self.protocol.stop(t)
+
+    def step(self, counts: int, t: float) -> float:
+        """Advance one tick with the encoder reading at time ``t`` (s); return amperes."""
+        pc = self.pc
+        x = counts * self._m_per_count
+        v_e = self.estimator.update(x)  # eq. 3-5 (or FDM)
+        v_m = pc.velocity(x, v_e)  # eq. 8-10, 12, 13
+        f_e = self.wall.force(x, v_m)
+        flags = self._flags_pc
+        limit = self.force_limit
+        if f_e > limit:
+            f_e = limit
+            flags |= FORCE_LIMITED
+        elif f_e < -limit:
+            f_e = -limit
+            flags |= FORCE_LIMITED
+        f_e = self.protocol.gain(t) * f_e  # the wall as rendered
+        f_c = pc.force(f_e)  # eq. 11
+        current = (0.0 - f_c) * self._amp_per_newton  # f_h = 0
+        if pc.saturated:
+            flags |= VC_SATURATED
+        if x > self._x_wall:
+            flags |= CONTACT
+        self.x = x
+        self.v_e = v_e
+        self.v_m = v_m
+        self.f_e = f_e
+        self.f_c = f_c
+        self.f_h = 0.0
+        self.current = current
+        self.flags = flags
+        return current
+
+    def batch(self, counts: np.ndarray, t: np.ndarray | None = None,
+              f_h: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """``len(counts)`` calls of :meth:`step`, bit for bit, with the protocol's
+        ``t_end`` as it stands (call :meth:`stop` first to replay a stopped session).
+        ``t`` (s) is needed: the ramp depends on it. The estimator runs as one batch; the
+        PC and the rendered wall tick by tick through their per-sample forms (each tick's
+        correction needs the last tick's rendered force)."""
+        if t is None:
+            raise ValueError("InteractiveController.batch needs t (s): the rendered "
+                             "force ramps in and out with it")
+        if f_h is not None and np.any(np.asarray(f_h) != 0.0):
+            raise ValueError("an interactive session has f_h = 0; the person's push is "
+                             "not in the log, only its effect on the handle")
+        x = np.asarray(counts, np.int64) * self._m_per_count
+        v_e = self.estimator.batch(x)  # eq. 3-5 (or FDM)
+        gain = self.protocol.batch_gain(t)
+        pc, force, limit = self.pc, self.wall.force, self.force_limit
+        cols = {name: array("d") for name in ("v_c", "v_m", "f_e", "E", "dE")}
+        flag = array("I")
+        base = self._flags_pc
+        for x_k, ve_k, g_k in zip(x.tolist(), v_e.tolist(), gain.tolist()):
+            v_m = pc.velocity(x_k, ve_k)  # eq. 8-10, 12, 13
+            f_e = force(x_k, v_m)
+            flags = base
+            if f_e > limit:
+                f_e = limit
+                flags |= FORCE_LIMITED
+            elif f_e < -limit:
+                f_e = -limit
+                flags |= FORCE_LIMITED
+            f_e = g_k * f_e
+            pc.force(f_e)  # eq. 11
+            if pc.saturated:
+                flags |= VC_SATURATED
+            for name, value in (("v_c", pc.v_c), ("v_m", v_m), ("f_e", f_e), ("E", pc.E),
+                                ("dE", pc.dE)):
+                cols[name].append(value)
+            flag.append(flags)
+        out = {name: np.frombuffer(col, np.float64) if len(col) else np.zeros(0)
+               for name, col in cols.items()}
+        flags = np.frombuffer(flag, np.uint32).copy() if len(flag) else np.zeros(0, np.uint32)
+        np.bitwise_or(flags, CONTACT, out=flags, where=x > self._x_wall)
+        f_h = np.zeros(len(x))
+        current = (f_h - out["f_e"]) * self._amp_per_newton
+        if len(x):
+            self.x, self.v_e, self.v_m = float(x[-1]), float(v_e[-1]), float(out["v_m"][-1])
+            self.f_e = self.f_c = float(out["f_e"][-1])
+            self.f_h, self.current, self.flags = 0.0, float(current[-1]), int(flags[-1])
+        return {"x": x, "v_e": v_e, "v_c": out["v_c"], "v_m": out["v_m"], "f_e": out["f_e"],
+                "f_c": out["f_e"], "f_h": f_h, "current": current, "E": out["E"],
+                "dE": out["dE"], "flags": flags}
+
+
+def make_controller(config, pc: bool | None = None) -> WallHitController:
+    """The controller of ``config``'s ``protocol.kind``; an interactive one is limited to
+    ``config.safety.interactive_force_limit`` (N) and the device's force limit."""
+    if config.protocol.kind == "interactive":
+        device = config.device
+        limit = min(config.safety.interactive_force_limit,
+                    device.current_limit * device.force_per_amp)
+        return InteractiveController(config, pc, limit)
+    return WallHitController(config, pc)

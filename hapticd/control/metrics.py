@@ -1,7 +1,8 @@
-"""Wall-hit figures of merit, measured batch by batch from the logged signals (numpy).
+"""Figures of merit, measured batch by batch from the logged signals (numpy).
 
-:class:`WallHitMeter` takes batches of records while a run goes (or a whole log at once
-afterwards) and keeps only a few numbers, so a run of any length costs no memory.
+:class:`WallHitMeter` (the wall hit) and :class:`InteractiveMeter` (a person at the
+handle) take batches of records while a run goes (or a whole log at once afterwards) and
+keep only a few numbers, so a run of any length costs no memory.
 """
 
 from __future__ import annotations
@@ -11,9 +12,10 @@ from typing import Mapping
 
 import numpy as np
 
-from hapticd.control.record import CONTACT
+from hapticd.control.record import CONTACT, FORCE_LIMITED, VC_SATURATED
 
-__all__ = ["WallHitMetrics", "WallHitMeter", "wall_hit_metrics"]
+__all__ = ["WallHitMetrics", "WallHitMeter", "wall_hit_metrics", "InteractiveMetrics",
+           "InteractiveMeter"]
 
 
 @dataclass(frozen=True)
@@ -118,3 +120,87 @@ def wall_hit_metrics(signals: Mapping[str, np.ndarray], period: float,
     meter = WallHitMeter(len(signals["t_ns"]), period, settle_position, settle_band)
     meter.update(signals)
     return meter.result()
+
+
+@dataclass(frozen=True)
+class InteractiveMetrics:
+    """What a person at the handle met: how long and how hard they pressed into the wall,
+    and whether the wall stayed passive while they did (E while in contact)."""
+
+    ticks: int
+    duration: float  # s of loop time covered
+    contacts: int  # times the handle entered the wall
+    contact_time: float  # s in contact, all contacts together
+    peak_force: float  # N, largest |f_c| rendered
+    peak_penetration: float  # m, deepest x - x_w (0 if never in contact)
+    E_final: float  # J
+    E_min: float  # J (0 if E never went negative)
+    E_drift_contact: float  # J/s: the ΔE of the ticks in contact over the contact time;
+    #                         < 0: the wall gave energy to the person (it felt active)
+    pc_active: float  # share of the ticks in contact in which the PC corrected (v_c != 0)
+    vc_saturated: int  # ticks in which |v_c| was clipped to δv
+    force_limited: int  # ticks in which the rendered force was clipped to its limit
+
+    def as_strings(self) -> dict[str, str]:
+        return {k: repr(v) for k, v in asdict(self).items()}
+
+
+class InteractiveMeter:
+    """Measure an interactive session at ``period`` s with the wall at ``wall_position`` (m)."""
+
+    def __init__(self, period: float, wall_position: float):
+        self.period = float(period)
+        self.wall_position = float(wall_position)
+        self.ticks = 0
+        self._first_t = self._last_t = None
+        self._in_contact = False
+        self._contacts = self._contact_ticks = self._pc_ticks = 0
+        self._saturated = self._limited = 0
+        self._dE_contact = 0.0
+        self._E_final = self._E_min = 0.0
+        self._f_peak = self._depth = 0.0
+
+    def update(self, records: Mapping[str, np.ndarray]) -> None:
+        """Take the next batch (consecutive ticks; record array or dict of columns)."""
+        n = len(records["t_ns"])
+        if not n:
+            return
+        t = records["t_ns"] * 1e-9
+        flags = records["flags"]
+        contact = (flags & CONTACT) != 0
+        if self._first_t is None:
+            self._first_t = float(t[0])
+        prev = np.concatenate(([self._in_contact], contact[:-1]))
+        self._contacts += int(np.count_nonzero(contact & ~prev))
+        self._in_contact = bool(contact[-1])
+        self._contact_ticks += int(np.count_nonzero(contact))
+        self._pc_ticks += int(np.count_nonzero(contact & (records["v_c"] != 0.0)))
+        self._saturated += int(np.count_nonzero(flags & VC_SATURATED))
+        self._limited += int(np.count_nonzero(flags & FORCE_LIMITED))
+        self._dE_contact += float(np.sum(records["dE"][contact]))
+        E = records["E"]
+        self._E_final = float(E[-1])
+        self._E_min = min(self._E_min, float(E.min()))
+        self._f_peak = max(self._f_peak, float(np.abs(records["f_c"]).max()))
+        if contact.any():
+            self._depth = max(self._depth,
+                              float((records["x"][contact] - self.wall_position).max()))
+        self._last_t = float(t[-1])
+        self.ticks += n
+
+    def result(self) -> InteractiveMetrics:
+        contact_time = self._contact_ticks * self.period
+        return InteractiveMetrics(
+            ticks=self.ticks,
+            duration=(self._last_t - self._first_t + self.period) if self.ticks else 0.0,
+            contacts=self._contacts,
+            contact_time=contact_time,
+            peak_force=self._f_peak,
+            peak_penetration=self._depth,
+            E_final=self._E_final,
+            E_min=self._E_min,
+            E_drift_contact=self._dE_contact / contact_time if contact_time else 0.0,
+            pc_active=self._pc_ticks / self._contact_ticks if self._contact_ticks else 0.0,
+            vc_saturated=self._saturated,
+            force_limited=self._limited,
+        )

@@ -72,14 +72,17 @@ class PassivitySection:
 
 @dataclasses.dataclass(frozen=True)
 class ProtocolSection:
-    kind: str = spec("wall_hit", choices=("wall_hit", "chirp"),
-                     doc="experiment protocol: the wall hit, or a chirp to identify the device")
+    kind: str = spec("wall_hit", choices=("wall_hit", "chirp", "interactive"),
+                     doc="experiment protocol: the wall hit, a chirp to identify the device, "
+                         "or interactive (a person at the handle feels the wall)")
     force: float = spec(2.0, unit="N", gt=0.0,
                         doc="constant push f_h towards the wall (chirp: its amplitude)")
     ramp: float = spec(0.0, unit="s", ge=0.0, doc="time to ramp f_h up from 0 (0 = step)")
     start_distance: float = spec(0.002, unit="m", ge=0.0,
                                  doc="gap between the handle at rest and the wall")
-    duration: float = spec(1.0, unit="s", gt=0.0, doc="length of a run")
+    duration: float = spec(1.0, unit="s", ge=0.0,
+                           doc="length of a run; interactive: 0 = until `hapticd session "
+                               "stop`")
     settle_band: float = spec(2.0e-5, unit="m", gt=0.0,
                               doc="settled: in contact and within this of f_h/K_e deep")
     chirp_f0: float = spec(1.0, unit="Hz", gt=0.0, doc="chirp: start frequency")
@@ -88,6 +91,10 @@ class ProtocolSection:
                                      doc="chirp: spring that keeps the handle near x = 0")
     centring_damping: float = spec(0.0, unit="N·s/m", ge=0.0,
                                    doc="chirp: damper on v_e beside the centring spring")
+    ramp_in: float = spec(0.5, unit="s", ge=0.0,
+                          doc="interactive: the rendered force ramps in from 0 over this")
+    ramp_out: float = spec(0.5, unit="s", ge=0.0,
+                           doc="interactive: and out to 0 over this at the stop or the end")
 
 
 class ControlSettings(Protocol):

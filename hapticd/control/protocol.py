@@ -7,7 +7,7 @@ virtual wall goes (inf: no wall). :func:`make_protocol` builds the one a config 
 
 import math
 
-__all__ = ["ConstantForce", "Chirp", "make_protocol", "protocol_problems",
+__all__ = ["ConstantForce", "Chirp", "Interactive", "make_protocol", "protocol_problems",
            "settle_position"]
 
 
@@ -89,8 +89,76 @@ class Chirp:
                 - self.stiffness * x - self.damping * v)
 
 
+class Interactive:
+    """A person at the handle: the protocol adds no force (f_h = 0), it only says how much
+    of the wall is rendered. The wall goes ``start_distance`` (m) ahead of where the
+    handle is when the session starts (the encoder is zeroed there: x = 0).
+
+    ``gain(t)`` (0 to 1) scales the wall's force: it ramps in from 0 over ``ramp_in`` s
+    and out to 0 over ``ramp_out`` s before ``t_end`` (s), the end of a fixed duration
+    (inf: none). :meth:`stop` at ``t`` moves ``t_end`` so that the gain goes down from
+    where it is at the ramp-out's rate, reaching 0 at the new ``t_end``.
+    """
+
+    def __init__(self, start_distance: float, ramp_in: float, ramp_out: float,
+                 t_end: float = math.inf):
+        if not ramp_in >= 0.0 or not ramp_out >= 0.0:
+            raise ValueError(f"ramps must be >= 0 s, got {ramp_in!r} and {ramp_out!r}")
+        self.start_distance = float(start_distance)
+        self.ramp_in, self.ramp_out = float(ramp_in), float(ramp_out)
+        self.t_end = self._planned_end = float(t_end)
+
+    @property
+    def wall_position(self) -> float:
+        """Where the wall goes, in the run's coordinates (m)."""
+        return self.start_distance
+
+    def reset(self) -> None:
+        """A new session: no stop asked for yet."""
+        self.t_end = self._planned_end
+
+    def push(self, t: float, x: float, v: float) -> float:
+        """f_h (N): nothing; the person pushes."""
+        return 0.0
+
+    def gain(self, t: float) -> float:
+        """The share of the wall's force rendered at ``t`` s (0 to 1)."""
+        ramp_in, ramp_out = self.ramp_in, self.ramp_out
+        if t >= ramp_in:
+            g = 1.0
+        else:  # ramping in (nothing before the start)
+            g = t / ramp_in if t > 0.0 else 0.0
+        left = self.t_end - t
+        if left <= ramp_out * g:  # ramping out (ramp_out 0: a step at t_end)
+            g = left / ramp_out if left > 0.0 else 0.0
+        return g
+
+    def stop(self, t: float) -> float:
+        """Ramp out from ``t`` s on; returns when the gain reaches 0 (s)."""
+        self.t_end = min(self.t_end, t + self.ramp_out * self.gain(t))
+        return self.t_end
+
+    def batch(self, t):
+        """f_h (N) for an array of ``t`` (s): zeros."""
+        import numpy as np  # as in ConstantForce.batch
+        return np.zeros(len(t))
+
+    def batch_gain(self, t):
+        """gain() for an array of ``t`` (s), element by element, with this ``t_end``."""
+        import numpy as np  # as in ConstantForce.batch
+        t = np.asarray(t, np.float64)
+        with np.errstate(all="ignore"):  # the branch not taken may divide by 0
+            g = np.where(t >= self.ramp_in, 1.0, np.where(t > 0.0, t / self.ramp_in, 0.0))
+            left = self.t_end - t
+            out = np.where(left > 0.0, left / self.ramp_out, 0.0)
+            return np.where(left <= self.ramp_out * g, out, g)
+
+
 def make_protocol(section):
     """The protocol a config's ``protocol:`` section names."""
+    if section.kind == "interactive":  # duration 0: until stopped
+        return Interactive(section.start_distance, section.ramp_in, section.ramp_out,
+                           section.duration or math.inf)
     if section.kind == "chirp":
         return Chirp(section.force, section.chirp_f0, section.chirp_f1, section.duration,
                      section.centring_stiffness, section.centring_damping)
@@ -102,8 +170,13 @@ def protocol_problems(section, device, safety) -> list[tuple[str, str]]:
 
     A chirp's amplitude must be within the device's force limit (current_limit ×
     force_per_amp), and its static excursion on the centring spring, force / stiffness,
-    within half the nearer ``safety`` workspace limit.
+    within half the nearer ``safety`` workspace limit. Only an interactive session may
+    have no duration (0: until stopped).
     """
+    if section.kind != "interactive" and not section.duration > 0.0:
+        return [("duration", f"must be > 0 s for protocol.kind {section.kind}, got "
+                             f"{section.duration:g} (0, until stopped, is for interactive "
+                             f"sessions only)")]
     if section.kind != "chirp":
         return []
     force_limit = device.current_limit * device.force_per_amp

@@ -2,7 +2,8 @@
 
 Every tick the loop passes the encoder reading, the controller's current request and the
 tick's deadline through :meth:`Safety.limit`. It returns the current that may go to the
-device — the request clipped to the device's ``current_limit`` — or, when a limit is
+device — the request clipped to the device's ``current_limit`` (for an interactive
+session, to ``interactive_force_limit`` if that is lower) — or, when a limit is
 broken, latches a :class:`Fault` and raises :class:`SafetyFault`; the loop then puts the
 driver in the safe state (zero current, amplifier disabled) in the same tick. The fault
 stays latched, refusing every later tick, until :meth:`clear`.
@@ -40,6 +41,9 @@ class SafetySection:
                                  doc="fastest handle motion allowed (from encoder counts)")
     max_jump: float = spec(0.002, unit="m", gt=0.0,
                            doc="an encoder change larger than this in one tick is a fault")
+    interactive_force_limit: float = spec(5.0, unit="N", gt=0.0,
+                                          doc="interactive sessions: largest force rendered "
+                                              "(the device's own limit applies if lower)")
 
     def problems(self) -> list[tuple[str, str]]:
         """(key, why) for limits that contradict each other."""
@@ -74,10 +78,14 @@ class SafetyFault(Exception):
 class Safety:
     """Limits applied to every command, whatever the controller asked for."""
 
-    def __init__(self, device: Device, limits: SafetySection, rate_hz: float):
+    def __init__(self, device: Device, limits: SafetySection, rate_hz: float,
+                 interactive: bool = False):
         self.device = device
         self.limits = limits
         self.current_limit = float(device.current_limit)
+        if interactive:  # a person holds the handle: the lower of the two limits
+            self.current_limit = min(self.current_limit,
+                                     limits.interactive_force_limit * (1.0 / device.force_per_amp))
         cpm = device.counts_per_m
         self._m_per_count = 1.0 / cpm
         self._rate_hz = float(rate_hz)
@@ -97,8 +105,10 @@ class Safety:
 
     @classmethod
     def for_config(cls, config: Any) -> "Safety":
-        """The safety layer of a :class:`hapticd.config.Config`: its device, limits, rate."""
-        return cls(config.device, config.safety, config.loop.rate_hz)
+        """The safety layer of a :class:`hapticd.config.Config`: its device, limits, rate
+        (and the interactive force limit for an interactive session)."""
+        return cls(config.device, config.safety, config.loop.rate_hz,
+                   config.protocol.kind == "interactive")
 
     def reset(self, counts: int = 0) -> None:
         """A new run starts from ``counts``; a latched fault stays latched."""

@@ -1,4 +1,5 @@
-"""One wall-hit run, offline: driver + controller + safety + loop + MCAP log + metrics."""
+"""One run, offline: driver + controller + safety + loop + MCAP log + metrics (the wall
+hit, a chirp, or an interactive session with the sim driver's hand model)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ from pathlib import Path
 from typing import Callable
 
 from hapticd.config import Config
-from hapticd.control.controller import WallHitController
+from hapticd.control.controller import make_controller
 from hapticd.control.safety import Safety
 from hapticd.drivers.base import load_driver
 from hapticd.logs.writer import LogWriter
@@ -26,15 +27,19 @@ def run_wall_hit(config: Config, pc: bool, out_dir: str | Path,
                  stamp: str | None = None) -> RunReport:
     """Run one offline wall hit with the PC ``pc`` and log it into ``out_dir``.
 
-    ``progress(n)`` is called after each logged batch of ``n`` ticks.
+    ``progress(n)`` is called after each logged batch of ``n`` ticks. An interactive
+    session must have a duration here: offline, nobody can stop it.
     """
+    if config.protocol.duration == 0.0:
+        raise ValueError(f"{config.source}: protocol.duration: 0 (until stopped) is for "
+                         f"daemon sessions; an offline run needs a duration > 0 s")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     plan = RunPlan.build(config, pc, out_dir, "offline", stamp)
     n_ticks, period_ns = plan.n_ticks, plan.period_ns
     driver_cls = load_driver(config.driver.kind)
     driver = driver_cls(config.device, config.driver.params, config.loop.rate_hz)
-    controller = WallHitController(config, pc)
+    controller = make_controller(config, pc)
     safety = Safety.for_config(config)
     meter = plan.meter()
     path = plan.log_path

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from hapticd.control.metrics import WallHitMetrics
+from hapticd.control.metrics import InteractiveMetrics, WallHitMetrics
 from hapticd.units import si
 
 __all__ = ["RunReport", "summary_table"]
@@ -15,7 +15,7 @@ __all__ = ["RunReport", "summary_table"]
 class RunReport:
     pc: bool
     log_path: Path
-    metrics: WallHitMetrics
+    metrics: WallHitMetrics | InteractiveMetrics
     ticks: int
     wall_time: float  # s
     fault: str | None
@@ -33,15 +33,18 @@ def summary_table(reports: list[RunReport]) -> str:
     def row(label: str, cells) -> None:
         rows.append((label, [cells(r) for r in reports]))
 
-    row("first contact", lambda r: si(r.metrics.first_contact, "s", "no contact"))
-    row("contact exits (bounces)", lambda r: str(r.metrics.contact_exits))
-    row("settling time after contact",
-        lambda r: si(r.metrics.settling_time, "s",
-                      "not settled" if r.metrics.first_contact is not None else "—"))
-    row("E final", lambda r: si(r.metrics.E_final, "J"))
-    row("E min", lambda r: si(r.metrics.E_min, "J"))
-    row("E drift, last quarter", lambda r: si(r.metrics.E_drift, "W"))
-    row("peak wall force", lambda r: si(r.metrics.peak_wall_force, "N"))
+    if reports and isinstance(reports[0].metrics, InteractiveMetrics):
+        _interactive_rows(row)
+    else:
+        row("first contact", lambda r: si(r.metrics.first_contact, "s", "no contact"))
+        row("contact exits (bounces)", lambda r: str(r.metrics.contact_exits))
+        row("settling time after contact",
+            lambda r: si(r.metrics.settling_time, "s",
+                          "not settled" if r.metrics.first_contact is not None else "—"))
+        row("E final", lambda r: si(r.metrics.E_final, "J"))
+        row("E min", lambda r: si(r.metrics.E_min, "J"))
+        row("E drift, last quarter", lambda r: si(r.metrics.E_drift, "W"))
+        row("peak wall force", lambda r: si(r.metrics.peak_wall_force, "N"))
     row("ticks simulated", lambda r: f"{r.ticks} ({r.metrics.duration:g} s)")
     row("wall time", lambda r: f"{r.wall_time:.3f} s ({r.speed:.0f}x real time)")
     row("fault", lambda r: r.fault or "none")
@@ -51,3 +54,16 @@ def summary_table(reports: list[RunReport]) -> str:
              for label, cells in rows]
     lines += [f"log ({'PC on' if r.pc else 'PC off'}): {r.log_path}" for r in reports]
     return "\n".join(lines)
+
+
+def _interactive_rows(row) -> None:
+    """The rows of an interactive session (:class:`InteractiveMetrics`)."""
+    row("contacts", lambda r: str(r.metrics.contacts))
+    row("contact time", lambda r: si(r.metrics.contact_time, "s"))
+    row("peak force rendered", lambda r: si(r.metrics.peak_force, "N"))
+    row("peak penetration", lambda r: si(r.metrics.peak_penetration, "m"))
+    row("E final", lambda r: si(r.metrics.E_final, "J"))
+    row("E min", lambda r: si(r.metrics.E_min, "J"))
+    row("E drift in contact", lambda r: si(r.metrics.E_drift_contact, "W"))
+    row("PC active in contact", lambda r: f"{100 * r.metrics.pc_active:.1f} %")
+    row("force limited", lambda r: f"{r.metrics.force_limited} ticks")
