@@ -18,6 +18,7 @@ from pathlib import Path
 import click
 
 from hapticd.cli.common import fail, load
+from hapticd.cli.keys import KEY_HELP, SessionKeys
 from hapticd.daemon.protocol import ControlError, call
 
 RUN_DIR = Path("/run/hapticd")
@@ -85,22 +86,76 @@ def session() -> None:
 
 
 @session.command("start")
-@click.option("--protocol", type=click.Choice(["wall-hit"]), default="wall-hit",
-              show_default=True, help="The experiment.")
+@click.option("--protocol", type=click.Choice(["wall-hit", "interactive"]),
+              default="wall-hit", show_default=True,
+              help="The experiment: the automated wall hit, or a person at the handle "
+                   "feeling the wall (see `hapticd session watch` for the e-stop key).")
 @click.option("--pc", type=click.Choice(["on", "off"]),
               help="Passivity controller on or off (default: the daemon's config).")
-@click.option("--duration", type=float, metavar="SECONDS", help="Length of the session.")
+@click.option("--duration", type=float, metavar="SECONDS",
+              help="Length of the session (interactive: default until `hapticd session "
+                   "stop`).")
 @click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
               help="Change the session's gains (estimator, wall, passivity, protocol).")
 @SOCKET_OPT
 def session_start(protocol: str, pc: str | None, duration: float | None,
                   overrides: tuple[str, ...], socket_path: str | None) -> None:
     """Start a session; print its id and log path."""
+    if protocol == "interactive" and duration is None:
+        duration = 0.0  # until stopped
     r = _call(socket_path, "session.start", {"protocol": protocol, "pc": pc,
                                              "duration": duration, "set": list(overrides)})
-    click.echo(f"session {r['session']} started: PC {r['pc']}, {r['duration_s']:g} s "
-               f"({r['ticks']} ticks)")
+    length = (f"{r['duration_s']:g} s ({r['ticks']} ticks)" if r["duration_s"]
+              else "until `hapticd session stop`")
+    click.echo(f"session {r['session']} started: PC {r['pc']}, {length}")
     click.echo(f"log: {r['log']}")
+
+
+@session.command("watch")
+@SOCKET_OPT
+def session_watch(socket_path: str | None) -> None:
+    """Follow the running session in this terminal, with the keys of the person at the
+    device: SPACE, e or Enter e-stop it (safe state at once), s stops it (the wall ramps
+    out), q stops watching; Ctrl-C is an e-stop too. Exit status 1 if it ended in a
+    fault."""
+    r = _call(socket_path, "status")
+    if not r.get("session"):
+        fail("no session is running", 1)
+    sid = r["session"]["id"]
+    click.echo(f"watching session {sid}; {KEY_HELP}", err=True)
+    ended = watch_session(socket_path, sid)
+    if ended is None:
+        click.echo(f"stopped watching session {sid}; it goes on")
+        return
+    click.echo(f"session {sid} ended: {ended.get('end', '?')}")
+    if ended.get("end") not in ("completed", "stopped"):
+        sys.exit(1)
+
+
+def watch_session(socket_path: str | None, sid: str, stream=None) -> dict | None:
+    """Follow session ``sid`` until it ends, acting on the keys of :mod:`hapticd.cli.keys`
+    read from ``stream`` (default: stdin); the ``last_session`` record at its end, or
+    None if the person quit watching. A waiting command (``session start --wait``)
+    calls this to give its terminal the e-stop key."""
+    with SessionKeys(stream) as keys:
+        while True:
+            try:
+                action = keys.poll(0.1)
+                if action == "quit":
+                    return None
+                if action == "stop":
+                    _call(socket_path, "session.stop")
+                    click.echo("stopping: the wall ramps out", err=True)
+                r = _call(socket_path, "status")
+            except KeyboardInterrupt:
+                action, r = "estop", None
+            if action == "estop":
+                _call(socket_path, "estop", {"reason": "key at the device"})
+                click.echo("e-stop sent", err=True)
+                continue
+            last = r.get("last_session") or {}
+            if last.get("id") == sid and (r.get("session") or {}).get("id") != sid:
+                return last
 
 
 @session.command("stop")
@@ -180,8 +235,9 @@ def format_status(r: dict) -> str:
     s = r.get("session")
     if s:
         p = s.get("progress") or {}
+        of = f"of {s['duration_s']:g} s" if s["duration_s"] else "s, until stopped"
         lines.append(f"session      {s['id']} (by {s['user']}): PC {s['pc']}, "
-                     f"{s['elapsed_s']:.1f} of {s['duration_s']:g} s")
+                     f"{s['elapsed_s']:.1f} {of}")
         if p:
             lines.append(f"  now        tick {p['tick']}, x {p['x'] * 1e3:.3f} mm, "
                          f"f_e {p['f_e']:.3f} N, E {p['E'] * 1e3:.3f} mJ")
@@ -195,7 +251,13 @@ def format_status(r: dict) -> str:
     if last:
         lines.append(f"last session {last['id']}: {last['end']}; log {last['log']}")
         m, t = last.get("metrics") or {}, last.get("timing") or {}
-        if m:
+        if m and "contact_time" in m:  # an interactive session
+            lines.append(f"  interactive {m['contacts']} contacts, "
+                         f"{float(m['contact_time']):.3f} s in contact, peak "
+                         f"{float(m['peak_force']):.3f} N, E drift in contact "
+                         f"{float(m['E_drift_contact']) * 1e3:.3f} mW, PC active "
+                         f"{100 * float(m['pc_active']):.0f} %")
+        elif m:
             settled = (f"settled {_ms(m['settling_time'])} after contact"
                        if m.get("settling_time") else "not settled")
             lines.append(f"  wall hit   first contact {_ms(m.get('first_contact'))}, "

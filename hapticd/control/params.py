@@ -91,10 +91,11 @@ class ProtocolSection:
                                      doc="chirp: spring that keeps the handle near x = 0")
     centring_damping: float = spec(0.0, unit="N·s/m", ge=0.0,
                                    doc="chirp: damper on v_e beside the centring spring")
-    ramp_in: float = spec(0.5, unit="s", ge=0.0,
+    ramp_in: float = spec(0.5, unit="s", ge=0.0, le=5.0,
                           doc="interactive: the rendered force ramps in from 0 over this")
-    ramp_out: float = spec(0.5, unit="s", ge=0.0,
-                           doc="interactive: and out to 0 over this at the stop or the end")
+    ramp_out: float = spec(0.5, unit="s", ge=0.0, le=5.0,
+                           doc="interactive: and out to 0 over this at the stop or the end "
+                               "(a stopping loop has 10 s before it is killed)")
 
 
 class ControlSettings(Protocol):

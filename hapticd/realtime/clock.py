@@ -68,7 +68,9 @@ class VirtualClock:
 
 # The control word a RealtimeClock polls once per tick (word 0 of a shared int64
 # memoryview, e.g. hapticd.realtime.ring.Ring.control), written by other processes: RUN carries on,
-# STOP ends the run cleanly after the current tick, any other code ends it with a fault.
+# STOP ends the run cleanly after the current tick (or after the ticks the clock's
+# ``stop_after`` asks for: an interactive session's ramp-out), any other code ends it with
+# a fault at once, a ramp-out included.
 RUN, STOP, CONSUMER_GONE, ESTOP = 0, 1, 2, 3
 STOP_REASONS = {CONSUMER_GONE: "the logger process died: samples can no longer be logged",
                 ESTOP: "e-stop"}
@@ -94,6 +96,13 @@ class _Policed:
         self.max_lateness_ns = 0
         self.max_late_run = 0
         self.end_tick = 0
+        # A STOP seen before tick k runs asks stop_after(k) how many ticks the run has
+        # (k: none more; more: a ramp-out); None: the run ends at once.
+        self.stop_after: Callable[[int], int] | None = None
+
+    def _stop(self, k: int, n_ticks: int) -> int:
+        """The run's length after a STOP seen before tick ``k`` (off the fast path)."""
+        return k if self.stop_after is None else min(self.stop_after(k), n_ticks)
 
 
 def _stopped(code: int, tick: int, lateness: int) -> TickFault:
@@ -152,6 +161,7 @@ class RealtimeClock(_Policed):
         k = 0
         run = 0  # ticks in a row late or after missed periods
         missed_before = False
+        stopping = False
         t = now()
         if t0 <= t:  # started after tick 0's deadline: those periods are missed, not run
             k = min((t - t0) // period + 1, n_ticks)
@@ -169,9 +179,13 @@ class RealtimeClock(_Policed):
                 lateness = t - deadline
                 if control is not None and control[0]:
                     code = control[0]
-                    if code == STOP:
+                    if code != STOP:
+                        raise _stopped(code, k, lateness)
+                    if not stopping:  # once: the ramp-out's ticks, if any, then the end
+                        stopping = True
+                        n_ticks = self._stop(k, n_ticks)
+                    if k >= n_ticks:
                         return
-                    raise _stopped(code, k, lateness)
                 if lateness > self.max_lateness_ns:
                     self.max_lateness_ns = lateness
                 if lateness >= late_ns:
@@ -287,13 +301,18 @@ class BoardClock(_Policed):
         if self.start_ns is None:
             self.start_ns = self._now()
         k = 0
+        stopping = False
         try:
             while k < n_ticks:
                 if control is not None and control[0]:
                     code = control[0]
-                    if code == STOP:
+                    if code != STOP:
+                        raise _stopped(code, k, 0)
+                    if not stopping:  # as in RealtimeClock.ticks
+                        stopping = True
+                        n_ticks = self._stop(k, n_ticks)
+                    if k >= n_ticks:
                         return
-                    raise _stopped(code, k, 0)
                 self._tick = k
                 self.ticks_run += 1
                 yield k

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from hapticd.config import Config
-from hapticd.control.controller import WallHitController
+from hapticd.control.controller import make_controller
 from hapticd.control.fault import Fault
 from hapticd.control.safety import Safety
 from hapticd.realtime.clock import RUN, STOP
@@ -128,7 +128,7 @@ def _session(job: SessionJob, driver, safety: Safety, conn, state: dict) -> None
     ring = Ring.attach(job.ring_path)
     state["control"] = ring.control
     try:
-        controller = WallHitController(config, job.pc)
+        controller = make_controller(config, job.pc)
         sink = ring_sink(ring, config.loop.rate_hz)
         board = bool(driver.paces_loop)
         clock = make_clock(config.realtime, config.loop.rate_hz, ring.control, board=board)

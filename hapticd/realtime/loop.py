@@ -13,6 +13,7 @@ MCAP writer; real time: the shared-memory ring).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 from typing import Callable, Protocol
@@ -95,8 +96,15 @@ def run_loop(driver: Driver, controller: WallHitController, safety: Safety,
     :class:`TickFault` from the clock (an overrun), recorded against the tick the clock
     refused to run. A clock with ``pace`` (a :class:`BoardClock`) wraps the driver's read,
     and a tick's lateness is known once the read returns.
+
+    A clock with ``stop_after`` (the real-time ones) asks the controller at a STOP how
+    long the run goes on: :meth:`WallHitController.stop` (the wall hit: not at all; an
+    interactive session: until its ramp-out ends).
     """
     period_ns = clock.period_ns
+    if hasattr(clock, "stop_after"):
+        clock.stop_after = lambda k: _ticks_before(controller.stop(k * period_ns * 1e-9),
+                                                   period_ns)
     pace = getattr(clock, "pace", None)
     paced = pace is not None
     read = pace(driver.read) if paced else driver.read
@@ -153,3 +161,9 @@ def run_loop(driver: Driver, controller: WallHitController, safety: Safety,
     wall = time.perf_counter() - wall0
     driver.safe()
     return LoopResult(ticks=tick + 1 if cause else tick, wall_time=wall, cause=cause)
+
+
+def _ticks_before(t_end: float, period_ns: int) -> int:
+    """How many ticks start before ``t_end`` (s): ticks k with k × period < t_end."""
+    end_ns = round(t_end * 1e9)
+    return -(-end_ns // period_ns) if math.isfinite(t_end) else 1 << 62

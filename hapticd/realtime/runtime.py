@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from hapticd.config import Config, RealtimeSection
-from hapticd.control.controller import WallHitController
+from hapticd.control.controller import make_controller
 from hapticd.control.safety import Safety
 from hapticd.drivers.base import load_driver
 from hapticd.drivers.sim import SimDriver
@@ -56,7 +56,7 @@ def warm_up(config: Config, pc: bool, n_ticks: int = 2000) -> None:
     for clock in (VirtualClock(config.loop.rate_hz),
                   RealtimeClock(config.loop.rate_hz * 100, wait="spin"),
                   BoardClock(config.loop.rate_hz)):
-        run_loop(plant, WallHitController(config, pc), Safety.for_config(config), clock,
+        run_loop(plant, make_controller(config, pc), Safety.for_config(config), clock,
                  BatchSink(100, []), n_ticks)
     plant.close()
 

@@ -1,0 +1,116 @@
+"""An interactive session end to end: a real ``hapticd serve`` on the sim driver, whose
+hand model (``driver.hand_*``) stands in for the person, driven only through the CLI."""
+
+from __future__ import annotations
+
+import subprocess
+import time
+
+import numpy as np
+
+from conftest import HAPTICD
+from hapticd.control.record import CONTACT, FAULT
+from hapticd.logs.reader import read_log
+from test_daemon import Served, last_session, served  # noqa: F401  (the fixture)
+
+RATE = 10_000.0
+# a hand that reaches the wall (2 mm ahead) 0.3 s in and presses 4 mm past it, ~1.2 N
+HAND = ["driver.hand_stiffness=300", "driver.hand_damping=3", "driver.hand_mass=0.3",
+        "driver.hand_target=0.006", "driver.hand_at=0.2", "driver.hand_hold=60"]
+
+
+def wait_for_contact(d: Served, timeout: float = 20.0) -> None:
+    give_up = time.monotonic() + timeout
+    while time.monotonic() < give_up:
+        p = (d.status().get("session") or {}).get("progress") or {}
+        if p.get("f_e", 0.0) > 0.5:
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"the hand never pressed into the wall: {d.status()}")
+
+
+def test_a_session_until_stopped_ramps_the_wall_in_and_out_and_logs_what_was_felt(served):
+    d = served(*HAND)
+    p = d.cli("session", "start", "--protocol", "interactive", "--pc", "on",
+              "--set", "protocol.ramp_in=0.2", "--set", "protocol.ramp_out=0.4")
+    assert p.returncode == 0, p.stderr
+    assert "until `hapticd session stop`" in p.stdout
+    log_path = p.stdout.splitlines()[-1][5:]
+    s = d.wait_state("running")
+    assert s["session"]["duration_s"] == 0.0
+    wait_for_contact(d)
+    assert "until stopped" in d.cli("status").stdout
+    asked = time.monotonic()
+    p = d.cli("session", "stop")
+    assert p.returncode == 0 and "stopping" in p.stdout
+    s = last_session(d)
+    last = s["last_session"]
+    assert last["end"] == "stopped" and s["fault"] is None
+    m = last["metrics"]
+    assert int(m["contacts"]) >= 1 and float(m["contact_time"]) > 0.1
+    assert 0.5 < float(m["peak_force"]) <= 5.0  # safety.interactive_force_limit
+    assert "interactive" in d.cli("status").stdout
+    log = read_log(log_path)
+    f_c, flags = np.asarray(log["f_c"]), np.asarray(log["flags"])
+    t = np.asarray(log["t_ns"]) * 1e-9
+    assert not np.asarray(log["f_h"]).any() and not (flags & FAULT).any()
+    # the ramp-out: the last 0.4 s take the force the hand felt down to nothing
+    end = t[-1] + 1 / RATE
+    tail = t > end - 0.4
+    assert (flags[tail] & CONTACT).all()  # the hand still presses: only the ramp lets go
+    assert np.all(np.abs(f_c[tail]) <= 5.0 * (end - t[tail]) / 0.4 + 1e-9)
+    before = np.abs(f_c[(t > end - 0.6) & (t < end - 0.45)]).mean()
+    assert before > 0.5 and abs(f_c[-1]) < 0.02 * before
+    assert time.monotonic() - asked >= 0.4  # the loop ran on for the ramp-out
+    assert log.metadata["hapticd"]["protocol"] == "interactive"
+    assert float(log.metadata["hapticd.summary"]["contact_time"]) > 0.1
+    assert d.stop() == 0
+
+
+def test_an_estop_during_the_ramp_out_cuts_the_force_at_once(served):
+    d = served(*HAND)
+    log_path = d.start_session("--protocol", "interactive", "--set",
+                               "protocol.ramp_in=0.2", "--set", "protocol.ramp_out=5")
+    d.wait_state("running")
+    wait_for_contact(d)
+    assert d.cli("session", "stop").returncode == 0  # a 5 s ramp-out begins
+    time.sleep(0.3)
+    t0 = time.monotonic()
+    assert d.cli("estop").returncode == 0
+    s = last_session(d)
+    assert time.monotonic() - t0 < 3.0  # not the 5 s of the ramp
+    assert s["state"] == "faulted" and s["fault"]["reason"] == "estop"
+    log = read_log(log_path)
+    assert np.asarray(log["flags"])[-1] & FAULT and np.asarray(log["current"])[-1] == 0.0
+    assert abs(np.asarray(log["f_c"])[-2]) > 0.3  # it was still rendering when cut
+    assert d.cli("fault", "clear").returncode == 0
+    assert d.stop() == 0
+
+
+def test_the_estop_key_of_the_person_at_the_device(served):
+    d = served(*HAND)
+    d.start_session("--protocol", "interactive", "--duration", "60")
+    d.wait_state("running")
+    exe = [str(HAPTICD)] if HAPTICD.exists() else ["python", "-m", "hapticd"]
+    watch = subprocess.Popen([*exe, "session", "watch", "--socket", str(d.sock)],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(1.0)
+        assert watch.poll() is None  # watching, with nothing pressed
+        watch.stdin.write("x")  # not a key of ours: nothing happens
+        watch.stdin.flush()
+        time.sleep(0.5)
+        assert d.status()["state"] == "running"
+        watch.stdin.write(" ")  # SPACE: e-stop
+        watch.stdin.flush()
+        out, err = watch.communicate(timeout=30)
+    finally:
+        if watch.poll() is None:
+            watch.kill()
+    assert watch.returncode == 1 and "e-stop sent" in err and "ended: " in out
+    assert "e-stop" in out
+    s = last_session(d)
+    assert s["fault"]["reason"] == "estop"
+    assert d.cli("fault", "clear").returncode == 0
+    assert d.stop() == 0
