@@ -9,8 +9,9 @@ import time
 import numpy as np
 
 from conftest import HAPTICD
-from hapticd.control.record import CONTACT, FAULT
+from hapticd.control.record import CONTACT, FAULT, STOPPING
 from hapticd.logs.reader import read_log
+from hapticd.logs.replay import replay
 from test_daemon import Served, last_session, served  # noqa: F401  (the fixture)
 
 RATE = 10_000.0
@@ -64,6 +65,9 @@ def test_a_session_until_stopped_ramps_the_wall_in_and_out_and_logs_what_was_fel
     assert time.monotonic() - asked >= 0.4  # the loop ran on for the ramp-out
     assert log.metadata["hapticd"]["protocol"] == "interactive"
     assert float(log.metadata["hapticd.summary"]["contact_time"]) > 0.1
+    # the replay finds the stop from the STOPPING flag: the session again, bit for bit
+    assert (flags[tail] & STOPPING).all() and not (flags[t < end - 0.41] & STOPPING).any()
+    assert all(diff.identical for diff in replay(log).differences())
     assert d.stop() == 0
 
 

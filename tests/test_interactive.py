@@ -19,6 +19,7 @@ from hapticd.control.safety import Safety
 from hapticd.drivers.plant import amp_coefficients, hand_coefficients
 from hapticd.drivers.sim import SimDriver
 from hapticd.logs.reader import read_log
+from hapticd.logs.replay import replay, replay_reference, replay_signals, stop_time
 from hapticd.runs.offline import run_wall_hit
 
 T = 1e-4
@@ -108,17 +109,21 @@ def test_the_interactive_force_limit_caps_the_safety_layers_current_too():
 
 @settings(max_examples=30, deadline=None)
 @given(counts=st.lists(st.integers(-500, 4500), max_size=300), data=st.data(),
-       pc=st.booleans(), stop=st.one_of(st.none(), st.floats(0.0, 0.03)))
+       pc=st.booleans(), stop=st.one_of(st.none(), st.integers(0, 300)))
 def test_the_batch_form_is_n_steps_bit_for_bit(counts, data, pc, stop):
+    """As a replay does it: the loop stops before tick ``stop``; the batch is told the
+    stop's time first."""
     cfg = interactive("safety.interactive_force_limit=4", "protocol.ramp_in=0.01",
                       "protocol.ramp_out=0.01")
     one, blocks = make_controller(cfg, pc), make_controller(cfg, pc)
-    if stop is not None:
-        one.stop(stop), blocks.stop(stop)
     t = np.arange(len(counts)) * T
+    if stop is not None:
+        blocks.stop(stop * T)
     names = WallHitController.SIGNALS
     expect = {n: [] for n in names}
-    for k, tk in zip(counts, t.tolist()):
+    for i, (k, tk) in enumerate(zip(counts, t.tolist())):
+        if i == stop:
+            one.stop(tk)
         one.step(k, tk)
         for n, v in zip(names, (one.x, one.v_e, one.pc.v_c, one.v_m, one.f_e, one.f_c,
                                 one.f_h, one.current, one.pc.E, one.pc.dE, one.flags)):
@@ -245,9 +250,35 @@ def test_a_session_without_a_hand_renders_nothing(tmp_path):
     assert report.metrics.contacts == 0 and report.metrics.peak_force == 0.0
 
 
-def test_replay_refuses_an_interactive_log(cli, tmp_path):
-    cfg = interactive()
+def test_an_interactive_log_replays_bit_for_bit_and_with_other_gains(cli, tmp_path):
+    cfg = interactive("safety.interactive_force_limit=1.0")
     log = run_wall_hit(cfg, True, tmp_path, stamp="t").log_path
+    rep = replay(log)
+    assert all(d.identical for d in rep.differences())
+    ref = replay_reference(rep.log["counts"], rep.log["t_ns"], rep.config, True)
+    for name in ("v_m", "f_c", "E", "flags"):
+        assert bits(ref[name]) == bits(rep.signals[name]) if name != "flags" else \
+            np.array_equal(ref[name], rep.signals[name])
+    other = replay(log, ["wall.stiffness=5000"])
+    assert not all(d.identical for d in other.differences())
     p = cli("replay", str(log), "--out", str(tmp_path / "r.mcap"))
-    assert p.returncode == 2 and "'interactive'" in p.stderr
-    assert not (tmp_path / "r.mcap").exists()
+    assert p.returncode == 0, p.stderr
+
+
+def test_a_stopped_session_replays_from_its_stopping_flag():
+    cfg = interactive("protocol.duration=0", "protocol.ramp_out=0.05")
+    counts = np.full(3000, 2300, np.int64)  # held 0.3 mm in the wall
+    t_ns = np.arange(3000, dtype=np.int64) * 100_000
+    live = make_controller(cfg, True)
+    flags, f_c = [], []
+    for k, t in zip(counts.tolist(), t_ns.tolist()):
+        if t == 200_000_000:  # the stop, 0.2 s in
+            live.stop(t * 1e-9)
+        live.step(k, t * 1e-9)
+        flags.append(live.flags)
+        f_c.append(live.f_c)
+    stop_ns = stop_time(np.array(flags), t_ns)
+    assert stop_ns == 200_000_000
+    out = replay_signals(counts, t_ns, cfg, True, np.zeros(3000), stop_ns=stop_ns)
+    assert bits(out["f_c"]) == bits(f_c) and list(out["flags"]) == flags
+    assert out["f_c"][2500] == 0.0 and out["f_c"][2000] > 0.0  # ramped out by 0.25 s

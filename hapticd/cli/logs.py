@@ -97,8 +97,9 @@ def replay(log: str, estimator: str | None, pc: str | None, overrides: tuple[str
              f"(choose another --out)")
     recorded = read(log)
     kind = recorded.metadata.get("hapticd.config", {}).get("protocol.kind", "wall_hit")
-    if kind != "wall_hit":  # replay recomputes f_h and the wall as the wall hit's
-        fail(f"{log}: recorded with protocol {kind!r}; replay knows the wall hit only")
+    if kind not in ("wall_hit", "interactive"):  # replay recomputes f_h and the wall
+        fail(f"{log}: recorded with protocol {kind!r}; replay knows the wall hit and "
+             f"interactive sessions only")
     with input_errors():
         with bar(len(recorded), "replaying", _BAR_TICKS) as update:
             result = rp.replay(recorded, overrides, estimator,

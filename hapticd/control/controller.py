@@ -21,7 +21,7 @@ import numpy as np
 
 from hapticd.control.estimators import make_estimator
 from hapticd.control.passivity import DeltaPPC
-from hapticd.control.flags import CONTACT, FORCE_LIMITED, PC_ON, VC_SATURATED
+from hapticd.control.flags import CONTACT, FORCE_LIMITED, PC_ON, STOPPING, VC_SATURATED
 from hapticd.control.protocol import make_protocol
 from hapticd.control.params import ControlSettings
 from hapticd.control.wall import VirtualWall
@@ -136,7 +136,8 @@ class InteractiveController(WallHitController):
     the wall's output *before* the ΔP-PC, so that f_c = f_e (eq. 11)
     holds for the force really rendered and the observer's E counts the work of that
     force (a ramp applied after the PC would make it count work no one felt). The
-    FORCE_LIMITED flag marks the ticks clipped. f_h = 0: the person supplies the push.
+    FORCE_LIMITED flag marks the ticks clipped, STOPPING those from a stop on (which
+    is how a replay finds when the ramp-out began). f_h = 0: the person supplies the push.
     """
 
     def __init__(self, config: ControlSettings, pc: bool | None = None,
@@ -149,9 +150,14 @@ class InteractiveController(WallHitController):
     def reset(self) -> None:
         super().reset()
         self.protocol.reset()
+        self._flags_pc &= ~STOPPING
+        self.t_stop = math.inf  # when the first stop was asked for (s)
 
     def stop(self, t: float) -> float:
-        """Ramp the wall out from ``t`` s; the last tick's time (s) is returned."""
+        """Ramp the wall out from ``t`` s on; returns when it reaches 0 (s): the ticks
+        before that still run."""
+        self.t_stop = min(self.t_stop, t)
+        self._flags_pc |= STOPPING
         return self.protocol.stop(t)
 
     def step(self, counts: int, t: float) -> float:
@@ -188,8 +194,9 @@ class InteractiveController(WallHitController):
 
     def batch(self, counts: np.ndarray, t: np.ndarray | None = None,
               f_h: np.ndarray | None = None) -> dict[str, np.ndarray]:
-        """``len(counts)`` calls of :meth:`step`, bit for bit, with the protocol's
-        ``t_end`` as it stands (call :meth:`stop` first to replay a stopped session).
+        """``len(counts)`` calls of :meth:`step`, bit for bit, with the stop as it stands:
+        to replay a stopped session call :meth:`stop` with its time first (the ticks
+        before it come out as they were, STOPPING from it on).
         ``t`` (s) is needed: the ramp depends on it. The estimator runs as one batch; the
         PC and the rendered wall tick by tick through their per-sample forms (each tick's
         correction needs the last tick's rendered force)."""
@@ -205,7 +212,7 @@ class InteractiveController(WallHitController):
         pc, force, limit = self.pc, self.wall.force, self.force_limit
         cols = {name: array("d") for name in ("v_c", "v_m", "f_e", "E", "dE")}
         flag = array("I")
-        base = self._flags_pc
+        base = self._flags_pc & ~STOPPING
         for x_k, ve_k, g_k in zip(x.tolist(), v_e.tolist(), gain.tolist()):
             v_m = pc.velocity(x_k, ve_k)  # eq. 8-10, 12, 13
             f_e = force(x_k, v_m)
@@ -228,6 +235,7 @@ class InteractiveController(WallHitController):
                for name, col in cols.items()}
         flags = np.frombuffer(flag, np.uint32).copy() if len(flag) else np.zeros(0, np.uint32)
         np.bitwise_or(flags, CONTACT, out=flags, where=x > self._x_wall)
+        np.bitwise_or(flags, STOPPING, out=flags, where=np.asarray(t) >= self.t_stop)
         f_h = np.zeros(len(x))
         current = (f_h - out["f_e"]) * self._amp_per_newton
         if len(x):

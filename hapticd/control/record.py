@@ -10,11 +10,11 @@ import struct
 import numpy as np
 
 from hapticd.control.flags import (CONTACT, CURRENT_SATURATED, FAULT, FLAGS, LATE, PC_ON,  # noqa: F401
-                                   VC_SATURATED, FORCE_LIMITED)
+                                   VC_SATURATED, FORCE_LIMITED, STOPPING)
 
 __all__ = ["SIGNALS", "RECORD", "RECORD_DTYPE", "UNITS", "FLAGS",
            "PC_ON", "VC_SATURATED", "CONTACT", "FAULT", "CURRENT_SATURATED", "LATE",
-           "FORCE_LIMITED"]
+           "FORCE_LIMITED", "STOPPING"]
 
 # name, struct code, unit, meaning. The order is the record's byte layout.
 SIGNALS = (

@@ -22,9 +22,9 @@ from typing import Callable, Iterable, Mapping
 import numpy as np
 
 from hapticd.config import Config, ConfigError, config_from_dict, parse_override
-from hapticd.control.controller import WallHitController
-from hapticd.control.record import (CONTACT, CURRENT_SATURATED, FAULT, PC_ON, RECORD_DTYPE,
-                                    UNITS, VC_SATURATED)
+from hapticd.control.controller import WallHitController, make_controller
+from hapticd.control.record import (CONTACT, CURRENT_SATURATED, FAULT, FORCE_LIMITED, PC_ON,
+                                    RECORD_DTYPE, STOPPING, UNITS, VC_SATURATED)
 from hapticd.control.safety import Safety
 from hapticd.logs.reader import Log, LogError, read_log
 from hapticd.logs.recover import write_log_copy
@@ -38,7 +38,7 @@ REPLAY_TOPIC = "/hapticd/replay"
 #: The signals a replay computes (the others are copied from the recording).
 REPLAYED = WallHitController.SIGNALS
 #: Flag bits the controller and the safety layer set (FAULT and LATE come from the loop).
-CONTROL_FLAGS = PC_ON | VC_SATURATED | CONTACT | CURRENT_SATURATED
+CONTROL_FLAGS = PC_ON | VC_SATURATED | CONTACT | CURRENT_SATURATED | FORCE_LIMITED | STOPPING
 #: What a replay may change: it runs on the recorded counts, so nothing that would have
 #: moved the handle differently.
 REPLAY_SECTIONS = ("estimator", "passivity", "wall")
@@ -101,7 +101,8 @@ def replay_config(log: Log, overrides: Iterable[str] = (), estimator: str | None
 # -- the replay core -----------------------------------------------------------------
 def replay_signals(counts: np.ndarray, t_ns: np.ndarray, config: Config,
                    pc: bool | None = None, f_h: np.ndarray | None = None,
-                   progress: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
+                   progress: Callable[[int], None] | None = None,
+                   stop_ns: int | None = None) -> dict[str, np.ndarray]:
     """The controller's signals for recorded ``counts`` (one per tick, in order).
 
     ``pc`` overrides ``config.passivity.enabled``. ``f_h``: the recorded protocol force,
@@ -110,19 +111,20 @@ def replay_signals(counts: np.ndarray, t_ns: np.ndarray, config: Config,
     :class:`Safety` would have produced them: their batch forms, block after block of
     ticks, the state carried from one to the next (so that the numpy temporaries stay
     small whatever the length of the log). ``progress(n)`` after each block.
+
+    An interactive session's ramp depends on when it was stopped: ``stop_ns``, the
+    ``t_ns`` of its first STOPPING tick (:func:`stop_time`).
     """
     n = len(counts)
-    controller = WallHitController(config, pc)
+    controller = _controller(config, pc, stop_ns)
     safety = Safety.for_config(config)
     counts = np.asarray(counts, np.int64)
     t_ns = np.asarray(t_ns, np.int64)
     out = {name: np.empty(n, RECORD_DTYPE[name]) for name in REPLAYED}
     for i in range(0, n, _BLOCK):
         j = min(i + _BLOCK, n)
-        if f_h is None:
-            block = controller.batch(counts[i:j], t_ns[i:j] * 1e-9)
-        else:
-            block = controller.batch(counts[i:j], f_h=f_h[i:j])
+        block = controller.batch(counts[i:j], t_ns[i:j] * 1e-9,
+                                 None if f_h is None else f_h[i:j])
         current, flags = safety.clip(block["current"])  # open loop: no fault checks
         block["current"] = current
         np.bitwise_or(block["flags"], flags, out=block["flags"])
@@ -133,14 +135,31 @@ def replay_signals(counts: np.ndarray, t_ns: np.ndarray, config: Config,
     return out
 
 
+def _controller(config: Config, pc: bool | None, stop_ns: int | None) -> WallHitController:
+    """The run's controller, told when the session was stopped (if it was)."""
+    controller = make_controller(config, pc)
+    if stop_ns is not None:
+        controller.stop(stop_ns * 1e-9)
+    return controller
+
+
+def stop_time(flags: np.ndarray, t_ns: np.ndarray) -> int | None:
+    """When an interactive session was stopped: the t_ns of its first STOPPING tick."""
+    at = np.flatnonzero(np.asarray(flags) & STOPPING)
+    return int(np.asarray(t_ns)[at[0]]) if len(at) else None
+
+
 def replay_reference(counts: np.ndarray, t_ns: np.ndarray, config: Config,
-                     pc: bool | None = None) -> dict[str, np.ndarray]:
+                     pc: bool | None = None, stop_ns: int | None = None
+                     ) -> dict[str, np.ndarray]:
     """The same as :func:`replay_signals`, by stepping the real controller and safety
     layer tick by tick (slow; the yardstick of the fast path)."""
-    c = WallHitController(config, pc)
+    c = make_controller(config, pc)
     safety = Safety.for_config(config)
     out = {name: [] for name in REPLAYED}
     for k, t in zip(np.asarray(counts).tolist(), np.asarray(t_ns).tolist()):
+        if t == stop_ns:  # as the loop does: the stop before the tick
+            c.stop(t * 1e-9)
         current = safety.limit(k, c.step(k, t * 1e-9), t)
         for name, value in (("x", c.x), ("v_e", c.v_e), ("v_c", c.pc.v_c), ("v_m", c.v_m),
                             ("f_e", c.f_e), ("f_c", c.f_c), ("f_h", c.f_h),
@@ -256,7 +275,8 @@ def replay(log: Log | str | Path, overrides: Iterable[str] = (),
     overrides = list(overrides)
     config, on = replay_config(log, overrides, estimator, pc)
     f_h = log.signals.get("f_h")
-    signals = replay_signals(log["counts"], log["t_ns"], config, on, f_h, progress)
+    stop_ns = stop_time(log["flags"], log["t_ns"]) if "flags" in log.signals else None
+    signals = replay_signals(log["counts"], log["t_ns"], config, on, f_h, progress, stop_ns)
     return Replay(log=log, config=config, pc=on, signals=signals, overrides=overrides)
 
 
