@@ -83,8 +83,11 @@ class Requests:
             raise ControlError("internal", f"session could not start: {exc}") from None
         self.session = session
         self.state = "running"
-        self.say(f"session {sid} started by {peer.user}: PC {'on' if pc else 'off'}, "
-                 f"{config.protocol.duration:g} s; log {plan.log_path}")
+        length = f"{config.protocol.duration:g} s" if config.protocol.duration \
+            else "until stopped"
+        self.say(f"session {sid} started by {peer.user}: "
+                 f"{config.protocol.kind.replace('_', ' ')}, PC {'on' if pc else 'off'}, "
+                 f"{length}; log {plan.log_path}")
         return {"session": sid, "log": str(plan.log_path), "pc": "on" if pc else "off",
                 "duration_s": config.protocol.duration, "ticks": plan.n_ticks}
 
