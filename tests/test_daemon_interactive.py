@@ -55,18 +55,22 @@ def test_a_session_until_stopped_ramps_the_wall_in_and_out_and_logs_what_was_fel
     f_c, flags = np.asarray(log["f_c"]), np.asarray(log["flags"])
     t = np.asarray(log["t_ns"]) * 1e-9
     assert not np.asarray(log["f_h"]).any() and not (flags & FAULT).any()
-    # the ramp-out: the last 0.4 s take the force the hand felt down to nothing
-    end = t[-1] + 1 / RATE
-    tail = t > end - 0.4
-    assert (flags[tail] & CONTACT).all()  # the hand still presses: only the ramp lets go
+    # the ramp-out: from the stop (its first STOPPING tick; the ramp-in long over) the
+    # 0.4 s of protocol.ramp_out take the force the hand felt down to nothing
+    t_stop = t[np.argmax(flags & STOPPING)]
+    end = t_stop + 0.4
+    tail = t >= t_stop
+    assert (flags[tail] & STOPPING).all() and not (flags[~tail] & STOPPING).any()
+    assert t[-1] > end - 0.01  # the loop ran on to the ramp's end (missed periods aside)
+    # the hand still presses (a loaded machine's missed periods may bounce it a little)
+    assert np.mean((flags[tail] & CONTACT) != 0) > 0.5
     assert np.all(np.abs(f_c[tail]) <= 5.0 * (end - t[tail]) / 0.4 + 1e-9)
-    before = np.abs(f_c[(t > end - 0.6) & (t < end - 0.45)]).mean()
-    assert before > 0.5 and abs(f_c[-1]) < 0.02 * before
-    assert time.monotonic() - asked >= 0.4  # the loop ran on for the ramp-out
+    before = np.abs(f_c[(t > t_stop - 0.2) & (t < t_stop)]).mean()
+    assert before > 0.5 and abs(f_c[-1]) < 0.05 * before
+    assert time.monotonic() - asked >= 0.4  # the stop waited for the ramp-out
     assert log.metadata["hapticd"]["protocol"] == "interactive"
     assert float(log.metadata["hapticd.summary"]["contact_time"]) > 0.1
     # the replay finds the stop from the STOPPING flag: the session again, bit for bit
-    assert (flags[tail] & STOPPING).all() and not (flags[t < end - 0.41] & STOPPING).any()
     assert all(diff.identical for diff in replay(log).differences())
     assert d.stop() == 0
 

@@ -194,57 +194,39 @@ class InteractiveController(WallHitController):
 
     def batch(self, counts: np.ndarray, t: np.ndarray | None = None,
               f_h: np.ndarray | None = None) -> dict[str, np.ndarray]:
-        """``len(counts)`` calls of :meth:`step`, bit for bit, with the stop as it stands:
-        to replay a stopped session call :meth:`stop` with its time first (the ticks
-        before it come out as they were, STOPPING from it on).
-        ``t`` (s) is needed: the ramp depends on it. The estimator runs as one batch; the
-        PC and the rendered wall tick by tick through their per-sample forms (each tick's
-        correction needs the last tick's rendered force)."""
+        """``len(counts)`` calls of :meth:`step` (:data:`SIGNALS` as arrays), with the
+        stop as it stands: to replay a stopped session call :meth:`stop` with its time
+        first (the ticks before it come out as they were, STOPPING from it on). ``t``
+        (s) is needed: the ramp depends on it. Each tick's correction needs the last
+        tick's rendered force, and the ramp and the limit sit inside that loop, so this
+        runs :meth:`step` itself, tick by tick: nothing here is coded twice."""
         if t is None:
             raise ValueError("InteractiveController.batch needs t (s): the rendered "
                              "force ramps in and out with it")
         if f_h is not None and np.any(np.asarray(f_h) != 0.0):
             raise ValueError("an interactive session has f_h = 0; the person's push is "
                              "not in the log, only its effect on the handle")
-        x = np.asarray(counts, np.int64) * self._m_per_count
-        v_e = self.estimator.batch(x)  # eq. 3-5 (or FDM)
-        gain = self.protocol.batch_gain(t)
-        pc, force, limit = self.pc, self.wall.force, self.force_limit
-        cols = {name: array("d") for name in ("v_c", "v_m", "f_e", "E", "dE")}
+        t = np.asarray(t, np.float64)
+        pc, step = self.pc, self.step
+        names = ("x", "v_e", "v_c", "v_m", "f_e", "current", "E", "dE")
+        cols = {name: array("d") for name in names}
         flag = array("I")
-        base = self._flags_pc & ~STOPPING
-        for x_k, ve_k, g_k in zip(x.tolist(), v_e.tolist(), gain.tolist()):
-            v_m = pc.velocity(x_k, ve_k)  # eq. 8-10, 12, 13
-            f_e = force(x_k, v_m)
-            flags = base
-            if f_e > limit:
-                f_e = limit
-                flags |= FORCE_LIMITED
-            elif f_e < -limit:
-                f_e = -limit
-                flags |= FORCE_LIMITED
-            f_e = g_k * f_e
-            pc.force(f_e)  # eq. 11
-            if pc.saturated:
-                flags |= VC_SATURATED
-            for name, value in (("v_c", pc.v_c), ("v_m", v_m), ("f_e", f_e), ("E", pc.E),
-                                ("dE", pc.dE)):
+        for k, tk in zip(np.asarray(counts, np.int64).tolist(), t.tolist()):
+            current = step(k, tk)
+            for name, value in zip(names, (self.x, self.v_e, pc.v_c, self.v_m, self.f_e,
+                                           current, pc.E, pc.dE)):
                 cols[name].append(value)
-            flag.append(flags)
+            flag.append(self.flags)
         out = {name: np.frombuffer(col, np.float64) if len(col) else np.zeros(0)
                for name, col in cols.items()}
-        flags = np.frombuffer(flag, np.uint32).copy() if len(flag) else np.zeros(0, np.uint32)
-        np.bitwise_or(flags, CONTACT, out=flags, where=x > self._x_wall)
-        np.bitwise_or(flags, STOPPING, out=flags, where=np.asarray(t) >= self.t_stop)
-        f_h = np.zeros(len(x))
-        current = (f_h - out["f_e"]) * self._amp_per_newton
-        if len(x):
-            self.x, self.v_e, self.v_m = float(x[-1]), float(v_e[-1]), float(out["v_m"][-1])
-            self.f_e = self.f_c = float(out["f_e"][-1])
-            self.f_h, self.current, self.flags = 0.0, float(current[-1]), int(flags[-1])
-        return {"x": x, "v_e": v_e, "v_c": out["v_c"], "v_m": out["v_m"], "f_e": out["f_e"],
-                "f_c": out["f_e"], "f_h": f_h, "current": current, "E": out["E"],
-                "dE": out["dE"], "flags": flags}
+        flags = np.frombuffer(flag, np.uint32) if len(flag) else np.zeros(0, np.uint32)
+        flags = flags & np.uint32(~STOPPING & 0xFFFFFFFF)  # STOPPING from the stop on
+        np.bitwise_or(flags, STOPPING, out=flags, where=t >= self.t_stop)
+        if len(flags):
+            self.flags = int(flags[-1])
+        return {"x": out["x"], "v_e": out["v_e"], "v_c": out["v_c"], "v_m": out["v_m"],
+                "f_e": out["f_e"], "f_c": out["f_e"], "f_h": np.zeros(len(flags)),
+                "current": out["current"], "E": out["E"], "dE": out["dE"], "flags": flags}
 
 
 def make_controller(config, pc: bool | None = None) -> WallHitController:
