@@ -90,7 +90,7 @@ def test_an_estop_during_the_ramp_out_cuts_the_force_at_once(served):
     assert s["state"] == "faulted" and s["fault"]["reason"] == "estop"
     log = read_log(log_path)
     assert np.asarray(log["flags"])[-1] & FAULT and np.asarray(log["current"])[-1] == 0.0
-    assert abs(np.asarray(log["f_c"])[-2]) > 0.3  # it was still rendering when cut
+    assert np.abs(np.asarray(log["f_c"])[-50:-1]).mean() > 0.3  # still rendering when cut
     assert d.cli("fault", "clear").returncode == 0
     assert d.stop() == 0
 

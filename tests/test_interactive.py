@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from hapticd.config import ConfigError, load_config
 from hapticd.control.controller import (InteractiveController, WallHitController,
                                         make_controller)
-from hapticd.control.flags import CONTACT, FORCE_LIMITED
+from hapticd.control.flags import CONTACT, FAULT, FORCE_LIMITED, STOPPING
 from hapticd.control.params import Device
 from hapticd.control.protocol import Interactive
 from hapticd.control.safety import Safety
@@ -282,3 +282,62 @@ def test_a_stopped_session_replays_from_its_stopping_flag():
     out = replay_signals(counts, t_ns, cfg, True, np.zeros(3000), stop_ns=stop_ns)
     assert bits(out["f_c"]) == bits(f_c) and list(out["flags"]) == flags
     assert out["f_c"][2500] == 0.0 and out["f_c"][2000] > 0.0  # ramped out by 0.25 s
+
+
+# -- the loop: a stop runs on for the ramp-out; an e-stop does not --------------------
+def stopped_run(cfg, stop_at, then=None, board=False, n=20_000):
+    """An interactive session on the sim driver and a real-time clock (fake time), the
+    control word set to STOP before tick ``stop_at`` and to ``then`` 100 ticks later."""
+    from test_realtime_clock import FakeTime, clock
+
+    from hapticd.realtime.clock import BoardClock, STOP
+    from hapticd.realtime.loop import BatchSink, run_loop
+
+    control = memoryview(bytearray(8)).cast("q")
+    clk = BoardClock(10_000, control=control) if board else clock(FakeTime(), control=control)
+    driver = SimDriver(cfg.device, cfg.driver.params, 10_000.0)
+    driver.open()
+    driver.enable()
+    records = []
+    ctrl = make_controller(cfg, True)
+    real_step = ctrl.step
+
+    def step(counts, t):  # the supervisor writes the word between ticks
+        k = round(t * 1e4)
+        if k == stop_at - 1:
+            control[0] = STOP
+        if then is not None and k == stop_at + 99:
+            control[0] = then
+        return real_step(counts, t)
+
+    ctrl.step = step
+    result = run_loop(driver, ctrl, Safety.for_config(cfg), clk,
+                      BatchSink(1000, [lambda r: records.append(r.copy())]), n)
+    driver.close()
+    return result, np.concatenate(records)
+
+
+def test_a_stop_runs_the_ramp_out_then_ends_cleanly():
+    cfg = interactive("protocol.duration=0", "protocol.ramp_out=0.05", "driver.hand_hold=60")
+    for board in (False, True):
+        result, rec = stopped_run(cfg, 6000, board=board)
+        assert result.cause is None and len(rec) == 6500  # 0.05 s of ramp at gain 1
+        flags, f_c = rec["flags"], rec["f_c"]
+        assert (flags[6000:] & STOPPING).all() and not (flags[:6000] & STOPPING).any()
+        held = np.abs(f_c[5900:6000]).mean()  # the hand presses ~1.2 N into the wall
+        assert held > 0.5 and abs(f_c[-1]) < 0.02 * held
+
+
+def test_an_estop_during_the_ramp_out_ends_the_run_at_once():
+    from hapticd.realtime.clock import ESTOP
+
+    cfg = interactive("protocol.duration=0", "protocol.ramp_out=0.05", "driver.hand_hold=60")
+    result, rec = stopped_run(cfg, 6000, then=ESTOP)
+    assert result.cause.reason == "estop" and len(rec) == 6101
+    assert rec["flags"][-1] & FAULT and rec["current"][-1] == 0.0
+    assert np.abs(rec["f_c"][-50:-1]).mean() > 0.3  # cut while still rendering
+
+
+def test_the_wall_hit_still_stops_after_the_current_tick():
+    result, rec = stopped_run(load_config(None, ["protocol.duration=2"]), 3000)
+    assert result.cause is None and len(rec) == 3000
