@@ -19,14 +19,37 @@ from array import array
 
 import numpy as np
 
-from hapticd.control.estimators import make_estimator
-from hapticd.control.passivity import DeltaPPC
+from hapticd.control.estimators import Estimator, FiniteDifference, Levant
+from hapticd.control.implicit import ImplicitLevant
+from hapticd.control.linear import HighGainObserver, LowPassFDM
+from hapticd.control.passivity_variants import make_pc
 from hapticd.control.flags import CONTACT, FORCE_LIMITED, PC_ON, STOPPING, VC_SATURATED
 from hapticd.control.protocol import make_protocol
 from hapticd.control.params import ControlSettings
 from hapticd.control.wall import VirtualWall
 
-__all__ = ["WallHitController", "InteractiveController", "make_controller"]
+__all__ = ["WallHitController", "InteractiveController", "make_controller", "ESTIMATORS",
+           "make_estimator"]
+
+# estimator.kind -> class; each builds itself from the estimator section (from_section).
+ESTIMATORS: dict[str, type] = {
+    "levant": Levant,
+    "fdm": FiniteDifference,
+    "implicit": ImplicitLevant,
+    "fdm_lowpass": LowPassFDM,
+    "hgo": HighGainObserver,
+}
+
+
+def make_estimator(section, period: float) -> Estimator:
+    """The estimator ``section.kind`` names, with its gains from ``section`` (an
+    :class:`~hapticd.control.params.EstimatorSection`), at sample period ``period`` (s)."""
+    try:
+        cls = ESTIMATORS[section.kind]
+    except KeyError:
+        raise ValueError(f"unknown estimator {section.kind!r}; allowed: "
+                         f"{', '.join(map(repr, ESTIMATORS))}") from None
+    return cls.from_section(section, period)
 
 
 class WallHitController:
@@ -38,10 +61,9 @@ class WallHitController:
     def __init__(self, config: ControlSettings, pc: bool | None = None):
         self.config = config
         period = config.period
-        est = config.estimator
-        self.estimator = make_estimator(est.kind, period, est.alpha, est.lam, est.output)
+        self.estimator = make_estimator(config.estimator, period)
         enabled = config.passivity.enabled if pc is None else bool(pc)
-        self.pc = DeltaPPC(period, config.passivity.dv, enabled)
+        self.pc = make_pc(config.passivity.variant, period, config.passivity.dv, enabled)
         proto = config.protocol
         self.protocol = make_protocol(proto)  # the wall hit, or a chirp (no wall)
         self.wall = VirtualWall(config.wall.stiffness, config.wall.damping,
@@ -65,8 +87,8 @@ class WallHitController:
         return self.pc.enabled
 
     def stop(self, t: float) -> float:
-        """A stop asked for at ``t`` (s): the time of the last tick to run (s). The wall
-        hit stops at once (``t``)."""
+        """A stop asked for at ``t`` (s): when the run ends (s); the ticks before that
+        still run. The wall hit ends at once (``t``: no tick more)."""
         return t
 
     def step(self, counts: int, t: float) -> float:

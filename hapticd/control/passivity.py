@@ -124,7 +124,8 @@ class DeltaPPC:
             E = np.add.accumulate(np.concatenate(([self.E], dE)))[1:]  # eq. 9, in order
             if self.enabled:
                 active = f_before != 0.0
-                raw = dE / np.where(active, p_f, 1.0)  # eq. 10 (where f_e != 0)
+                raw = self._correction_energy(dx, f_before, p_f, dE, v_e) \
+                    / np.where(active, p_f, 1.0)  # eq. 10 (where f_e != 0)
                 v_c, saturated = clip(raw, -dv, dv)  # eq. 13
                 v_c = np.where(active, v_c, 0.0)
                 saturated &= active
@@ -137,6 +138,12 @@ class DeltaPPC:
             self._x_prev, self._v_m = float(x[-1]), float(v_m[-1])
             self._f_e = self._f_c = float(f_e[-1])
         return PCBlock(v_c, v_m, f_e, dE, E, saturated)
+
+    def _correction_energy(self, dx: np.ndarray, f_before: np.ndarray, p_f: np.ndarray,
+                           dE: np.ndarray, v_e: np.ndarray) -> np.ndarray:
+        """The energy eq. 10 divides by T f_e: the measured ΔE (a variant measures
+        another; :mod:`hapticd.control.passivity_variants`)."""
+        return dE
 
     def _corrected_velocity(self, dx: np.ndarray, v_e: np.ndarray, d: np.ndarray,
                             wall: VirtualWall) -> np.ndarray:
