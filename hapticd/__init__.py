@@ -14,6 +14,8 @@ Sign conventions, stated once for the whole package
   ``f_c = f_e`` (eq. 11) is what the passivity controller passes on to the device.
 * ``f_h`` is the wall-hit protocol's constant push, positive **towards the wall**. The
   actuator produces ``f_h - f_c`` (the human is emulated by the motor, as in the paper).
+  In an interactive session a person pushes instead: ``f_h = 0``, and ``f_e`` is the
+  wall as rendered, ramped in and out and limited (``InteractiveController``).
 * ``E`` is the energy stored in the ΔP-PC block (eq. 8-9): the work the handle really did
   against the rendered force (``f_c Δx``) minus the work the virtual environment believes
   it absorbed (``T_s f_e v_m``). ``E < 0`` means the velocity estimate made the wall
