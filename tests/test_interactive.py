@@ -341,3 +341,25 @@ def test_an_estop_during_the_ramp_out_ends_the_run_at_once():
 def test_the_wall_hit_still_stops_after_the_current_tick():
     result, rec = stopped_run(load_config(None, ["protocol.duration=2"]), 3000)
     assert result.cause is None and len(rec) == 3000
+
+
+def test_the_meter_counts_contacts_time_force_and_the_energy_in_contact():
+    from hapticd.control.metrics import InteractiveMeter
+
+    n = 10
+    rec = {"t_ns": np.arange(n) * 100_000, "x": np.full(n, 0.0021),
+           "flags": np.array([0, 4, 4, 0, 4, 4, 4, 0, 0, 4 | FORCE_LIMITED], np.uint32),
+           "v_c": np.array([0, 0.1, 0, 0, 0.2, 0, 0, 0, 0, 0.1]),
+           "dE": np.array([1.0, -1, -2, 5, -1, 0, 0, 7, 0, -1]) * 1e-6,
+           "f_c": np.array([0, 1, 2, 0, -3, 1, 1, 0, 0, 4.0])}
+    rec["E"] = np.cumsum(rec["dE"])
+    whole, parts = InteractiveMeter(1e-4, 0.002), InteractiveMeter(1e-4, 0.002)
+    whole.update(rec)
+    for i, j in ((0, 2), (2, 2), (2, 5), (5, 10)):  # batches split anywhere, empty ones too
+        parts.update({k: v[i:j] for k, v in rec.items()})
+    for m in (whole.result(), parts.result()):
+        assert m.ticks == 10 and m.contacts == 3 and m.contact_time == pytest.approx(6e-4)
+        assert m.peak_force == 4.0 and m.peak_penetration == pytest.approx(1e-4)
+        assert m.E_drift_contact == pytest.approx(-5e-6 / 6e-4)  # only the contact ticks
+        assert m.pc_active == pytest.approx(3 / 6) and m.force_limited == 1
+        assert m.E_final == pytest.approx(8e-6) and m.E_min == pytest.approx(-2e-6)
