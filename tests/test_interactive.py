@@ -363,3 +363,28 @@ def test_the_meter_counts_contacts_time_force_and_the_energy_in_contact():
         assert m.E_drift_contact == pytest.approx(-5e-6 / 6e-4)  # only the contact ticks
         assert m.pc_active == pytest.approx(3 / 6) and m.force_limited == 1
         assert m.E_final == pytest.approx(8e-6) and m.E_min == pytest.approx(-2e-6)
+
+
+def test_the_keys_read_a_terminal_in_cbreak_mode_and_restore_it():
+    import os
+    import pty
+    import termios
+
+    from hapticd.cli.keys import SessionKeys
+
+    master, slave = pty.openpty()
+    try:
+        with os.fdopen(os.dup(slave), "rb", buffering=0) as stream:
+            before = termios.tcgetattr(slave)
+            assert before[3] & termios.ICANON  # a line-buffered terminal
+            with SessionKeys(stream) as keys:
+                assert not termios.tcgetattr(slave)[3] & termios.ICANON  # keys at once
+                assert keys.poll(0.05) is None
+                for key, action in ((b"s", "stop"), (b" ", "estop"), (b"e", "estop"),
+                                    (b"\r", "estop"), (b"x", None), (b"q", "quit")):
+                    os.write(master, key)
+                    assert keys.poll(1.0) == action, key
+            assert termios.tcgetattr(slave) == before
+    finally:
+        os.close(master)
+        os.close(slave)
