@@ -388,3 +388,14 @@ def test_the_keys_read_a_terminal_in_cbreak_mode_and_restore_it():
     finally:
         os.close(master)
         os.close(slave)
+
+
+def test_every_trip_still_applies_in_an_interactive_session(tmp_path):
+    # the hand presses 0.1 mm into the wall: past a workspace limit set there, the same
+    # workspace fault as ever, zero current at once
+    cfg = interactive("safety.workspace_max=0.0021")
+    report = run_wall_hit(cfg, True, tmp_path, stamp="t")
+    assert report.fault is not None and "workspace" in report.fault
+    log = read_log(report.log_path)
+    assert np.asarray(log["flags"])[-1] & FAULT and np.asarray(log["current"])[-1] == 0.0
+    assert np.asarray(log["x"])[-2] <= 0.0021 and len(log["t_ns"]) < 8000
