@@ -76,9 +76,9 @@ class NidaqmxDriver(Driver):
         device: str = spec("Dev1", doc="NI-DAQmx device name, as NI MAX / nidaqmx lists it")
         counter: str = spec("ctr0", doc="counter input of the handle's encoder")
         analog_output: str = spec("ao0", doc="analog output to the amplifier")
-        amp_gain: float = spec(1.0, unit="A/V", gt=0.0,
+        amp_gain: float = spec(1.0, unit="A/V", gt=0.0, le=1000.0,
                                doc="amplifier transconductance: motor amperes per volt")
-        voltage_limit: float = spec(10.0, unit="V", gt=0.0,
+        voltage_limit: float = spec(10.0, unit="V", gt=0.0, le=100.0,
                                     doc="largest |voltage| ever written")
         encoder_sign: int = spec(1, choices=(1, -1),
                                  doc="-1 if the encoder counts down towards the wall")
@@ -87,10 +87,10 @@ class NidaqmxDriver(Driver):
         pacing: str = spec("board", choices=("board", "host"),
                            doc="board: hardware-timed single point on the board's sample "
                                "clock; host: on-demand I/O, the loop's clock paces")
-        watchdog: float = spec(0.01, unit="s", ge=0.0,
+        watchdog: float = spec(0.01, unit="s", ge=0.0, le=60.0,
                                doc="device watchdog: output to 0 V if not reset (0: none)")
-        max_late: int = spec(3, ge=1, doc="sample clocks missed in a row before a fault")
-        timeout: float = spec(1.0, unit="s", gt=0.0,
+        max_late: int = spec(3, ge=1, le=1_000_000, doc="sample clocks missed in a row before a fault")
+        timeout: float = spec(1.0, unit="s", gt=0.0, le=60.0,
                               doc="wait for a sample or a write at most this long")
 
     @classmethod

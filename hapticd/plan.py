@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from hapticd import __version__
-from hapticd.config import Config
+from hapticd.config import MAX_TICKS, Config
 from hapticd.control.metrics import InteractiveMeter, WallHitMeter
 from hapticd.control.protocol import settle_position
 from hapticd.units import utc_iso
@@ -26,9 +26,9 @@ from hapticd.units import utc_iso
 __all__ = ["RunPlan", "tick_count", "period_ns", "log_name", "config_settle_position",
            "record_start", "UNTIL_STOPPED"]
 
-#: The ticks of a session without a duration (protocol.duration 0, interactive): a stop
-#: ends it long before (3.5 years at 10 kHz).
-UNTIL_STOPPED = 1 << 40
+#: The ticks of a session without a duration (protocol.duration 0, interactive): the
+#: most a run may have (27.7 h at 10 kHz); a stop ends it long before.
+UNTIL_STOPPED = MAX_TICKS
 
 _CLOCKS = {"offline": "virtual", "realtime": "CLOCK_MONOTONIC", "daemon": "CLOCK_MONOTONIC"}
 
