@@ -98,7 +98,7 @@ def test_hostile_requests_get_error_answers_and_the_session_runs_on(served, tmp_
     assert "deeper than" in by_line[HOSTILE_LINES[0]]["error"]["message"]
     assert "args.set must be a list" in by_line[_req("session.start", {"set": 5})][
         "error"]["message"]
-    assert "args.duration must be a number > 0 and <= 604800" in by_line[
+    assert "args.duration must be a number >= 0 and <= 604800" in by_line[
         _req("session.start", {"duration": 1e308})]["error"]["message"]
     assert "wall.stiffness" in by_line[_req("session.start", {
         "set": ["wall.stiffness=1e308"]})]["error"]["message"]

@@ -32,6 +32,8 @@ def wait_for_contact(d: Served, timeout: float = 20.0) -> None:
 
 def test_a_session_until_stopped_ramps_the_wall_in_and_out_and_logs_what_was_felt(served):
     d = served(*HAND)
+    p = d.cli("session", "start", "--duration", "0")  # until stopped: interactive only
+    assert p.returncode == 2 and "interactive sessions only" in p.stderr
     p = d.cli("session", "start", "--protocol", "interactive", "--pc", "on",
               "--set", "protocol.ramp_in=0.2", "--set", "protocol.ramp_out=0.4")
     assert p.returncode == 0, p.stderr

@@ -45,7 +45,7 @@ class SafetySection:
                                  doc="fastest handle motion allowed (from encoder counts)")
     max_jump: float = spec(0.002, unit="m", gt=0.0, le=1000.0,
                            doc="an encoder change larger than this in one tick is a fault")
-    interactive_force_limit: float = spec(5.0, unit="N", gt=0.0,
+    interactive_force_limit: float = spec(5.0, unit="N", gt=0.0, le=1000.0,
                                           doc="interactive sessions: largest force rendered "
                                               "(the device's own limit applies if lower)")
 

@@ -30,6 +30,7 @@ class Arg:
     kind: str
     choices: tuple[str, ...] = ()
     gt: float | None = None
+    ge: float | None = None  # instead of gt, where the config's key allows its bound
     le: float | None = None
     max_len: int = MAX_TEXT
     max_items: int = MAX_SET
@@ -52,23 +53,28 @@ class Arg:
                 raise refuse(f"a list of at most {self.max_items} strings "
                              f"(SECTION.KEY=VALUE) of at most {self.max_len} characters")
         elif self.kind == "number":
-            allowed = f"a number > {self.gt:g} and <= {self.le:g}"
+            low = f">= {self.ge:g}" if self.ge is not None else f"> {self.gt:g}"
+            allowed = f"a number {low} and <= {self.le:g}"
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise refuse(allowed)
             try:
                 number = float(value)
             except OverflowError:
                 raise refuse(allowed) from None
-            if not math.isfinite(number) or not self.gt < number <= self.le:
+            above = number >= self.ge if self.ge is not None else number > self.gt
+            if not math.isfinite(number) or not above or not number <= self.le:
                 raise refuse(allowed)
             return number
         return value
 
 
 def _range_of(cls: Any, name: str) -> dict[str, float]:
-    """The config's own range for a key, so the socket and the YAML agree."""
+    """The config's own range for a key, so the socket and the YAML agree (duration:
+    0 is an interactive session until stopped; the config refuses it for the others)."""
     meta = {f.name: f.metadata for f in dataclasses.fields(cls)}[name]
-    return {"gt": meta["gt"] if meta["gt"] is not None else meta["ge"], "le": meta["le"]}
+    if meta["gt"] is not None:
+        return {"gt": meta["gt"], "le": meta["le"]}
+    return {"ge": meta["ge"], "le": meta["le"]}
 
 
 def _protocols() -> tuple[str, ...]:
