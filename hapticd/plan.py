@@ -20,11 +20,11 @@ from typing import Any
 from hapticd import __version__
 from hapticd.config import MAX_TICKS, Config
 from hapticd.control.metrics import InteractiveMeter, WallHitMeter
-from hapticd.control.protocol import settle_position
+from hapticd.control.protocol import make_protocol, settle_position
 from hapticd.units import utc_iso
 
 __all__ = ["RunPlan", "tick_count", "period_ns", "log_name", "config_settle_position",
-           "record_start", "UNTIL_STOPPED"]
+           "config_wall_position", "meter_for", "record_start", "UNTIL_STOPPED"]
 
 #: The ticks of a session without a duration (protocol.duration 0, interactive): the
 #: most a run may have (27.7 h at 10 kHz); a stop ends it long before.
@@ -51,9 +51,25 @@ def log_name(config: Config, pc: bool, stamp: str) -> str:
 
 
 def config_settle_position(config: Config) -> float:
-    """The wall hit's static equilibrium for this config (m)."""
-    return settle_position(config.wall.stiffness, config.protocol.start_distance,
+    """The static equilibrium for this config's protocol (m): x_w + f_h / K_e."""
+    return settle_position(config.wall.stiffness, config_wall_position(config),
                            config.protocol.force)
+
+
+def config_wall_position(config: Config) -> float:
+    """Where this config's protocol puts the wall (m)."""
+    if config.protocol.kind != "in_contact":  # the wall hit's is defined without a spring
+        return config.protocol.start_distance
+    return make_protocol(config.protocol, config.wall.stiffness).wall_position
+
+
+def meter_for(config: Config) -> WallHitMeter | InteractiveMeter:
+    """A fresh meter of the figures of a run of ``config``: an interactive session's, or
+    the wall hit's."""
+    if config.protocol.kind == "interactive":
+        return InteractiveMeter(config.period, config.protocol.start_distance)
+    return WallHitMeter(tick_count(config), config.period, config_settle_position(config),
+                        config.protocol.settle_band)
 
 
 @dataclass
@@ -122,12 +138,8 @@ class RunPlan:
         return config_settle_position(self.config)
 
     def meter(self) -> WallHitMeter | InteractiveMeter:
-        """A fresh meter of this run's figures: the wall hit's, or an interactive
-        session's."""
-        if self.config.protocol.kind == "interactive":
-            return InteractiveMeter(self.config.period, self.config.protocol.start_distance)
-        return WallHitMeter(self.n_ticks, self.config.period, self.settle_position,
-                            self.config.protocol.settle_band)
+        """A fresh meter of this run's figures."""
+        return meter_for(self.config)
 
     def started(self, wall_start_ns: int) -> None:
         """Record in the metadata when tick 0 really was (epoch ns)."""

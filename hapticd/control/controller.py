@@ -53,7 +53,7 @@ def make_estimator(section, period: float) -> Estimator:
 
 
 class WallHitController:
-    """Estimator + ΔP-PC + virtual wall + constant-force protocol, as configured.
+    """Estimator + ΔP-PC + virtual wall + protocol (wall hit or in contact), as configured.
 
     ``pc`` overrides ``config.passivity.enabled``; the energy observer runs either way.
     """
@@ -64,8 +64,8 @@ class WallHitController:
         self.estimator = make_estimator(config.estimator, period)
         enabled = config.passivity.enabled if pc is None else bool(pc)
         self.pc = make_pc(config.passivity.variant, period, config.passivity.dv, enabled)
-        proto = config.protocol
-        self.protocol = make_protocol(proto)  # the wall hit, or a chirp (no wall)
+        # the wall hit, the in-contact test (preloaded on this wall) or a chirp (no wall)
+        self.protocol = make_protocol(config.protocol, config.wall.stiffness)
         self.wall = VirtualWall(config.wall.stiffness, config.wall.damping,
                                 self.protocol.wall_position)
         self._m_per_count = 1.0 / config.device.counts_per_m
