@@ -63,6 +63,10 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
         if live is not None and live >= 0:
             overrides = overrides + (f"live.port={live}",)
     cfg = load(config, overrides)
+    if cfg.protocol.duration == 0.0:
+        fail(f"{cfg.source}: protocol.duration: 0 (until stopped) is for daemon sessions "
+             f"(`hapticd session start --protocol interactive`); `hapticd run` needs a "
+             f"duration > 0 s, e.g. --duration 5")
     out_dir = Path(out if out is not None else cfg.log.dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)

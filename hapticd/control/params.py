@@ -98,17 +98,19 @@ class PassivitySection:
 
 @dataclasses.dataclass(frozen=True)
 class ProtocolSection:
-    kind: str = spec("wall_hit", choices=("wall_hit", "in_contact", "chirp"),
+    kind: str = spec("wall_hit", choices=("wall_hit", "in_contact", "chirp", "interactive"),
                      doc="experiment: wall_hit (the paper's), in_contact (the linear "
-                         "Z-width test: starts preloaded in the wall, kicked) or chirp "
-                         "(identify the device)")
+                         "Z-width test: starts preloaded in the wall, kicked), chirp "
+                         "(identify the device) or interactive (a person at the handle "
+                         "feels the wall)")
     force: float = spec(2.0, unit="N", gt=0.0, le=1000.0,
                         doc="constant push f_h towards the wall (chirp: its amplitude)")
     ramp: float = spec(0.0, unit="s", ge=0.0, le=3600.0, doc="time to ramp f_h up from 0 (0 = step)")
     start_distance: float = spec(0.002, unit="m", ge=0.0, le=1.0,
                                  doc="gap between the handle at rest and the wall")
-    duration: float = spec(1.0, unit="s", gt=0.0, le=604800.0,
-                           doc="length of a run (at most 7 days, and 1e9 ticks at loop.rate_hz)")
+    duration: float = spec(1.0, unit="s", ge=0.0, le=604800.0,
+                           doc="length of a run (at most 7 days, and 1e9 ticks at "
+                               "loop.rate_hz); interactive: 0 = until `hapticd session stop`")
     settle_band: float = spec(2.0e-5, unit="m", gt=0.0, le=1.0,
                               doc="settled: in contact and within this of f_h/K_e deep")
     kick: float = spec(1.0e-3, unit="N·s", ge=0.0, le=100.0,
@@ -121,6 +123,11 @@ class ProtocolSection:
                                      doc="chirp: spring that keeps the handle near x = 0")
     centring_damping: float = spec(0.0, unit="N·s/m", ge=0.0, le=1.0e5,
                                    doc="chirp: damper on v_e beside the centring spring")
+    ramp_in: float = spec(0.5, unit="s", ge=0.0, le=5.0,
+                          doc="interactive: the rendered force ramps in from 0 over this")
+    ramp_out: float = spec(0.5, unit="s", ge=0.0, le=5.0,
+                           doc="interactive: and out to 0 over this at the stop or the end "
+                               "(a stopping loop has 10 s before it is killed)")
 
 
 class ControlSettings(Protocol):
