@@ -190,8 +190,10 @@ def _rows(path):
 
 def test_ctrl_c_keeps_results_and_a_rerun_finishes_the_map(tmp_path):
     out = tmp_path / "map"
+    # Points long enough (uncompiled, ~0.1 s each) that the signal lands mid-sweep even
+    # when this test is slow to notice the third row on a loaded machine.
     args = ["zwidth", "--out", str(out), "--no-figure", "--engine", "python",
-            "--workers", "1", "--chunk", "1", "--duration", "0.05",
+            "--workers", "1", "--chunk", "1", "--duration", "1",
             "--axis=wall.stiffness=5000:40000:8", "--axis=wall.damping=0:10:5"]
     proc = subprocess.Popen([str(HAPTICD), *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)

@@ -161,17 +161,27 @@ def _run(base, grid, todo, store, workers, scheduler, chunk, compiled) -> bool:
 
     if not todo:
         return False
+    import signal
+
     show = sys.stderr.isatty()
-    results = run_points(base, grid.keys, todo, workers=workers, scheduler=scheduler,
-                         chunk=chunk, compiled=compiled)
+    results = None
     try:
+        results = run_points(base, grid.keys, todo, workers=workers, scheduler=scheduler,
+                             chunk=chunk, compiled=compiled)
         with click.progressbar(length=len(todo), label="points", show_eta=True,
                                show_pos=True, file=sys.stderr, hidden=not show) as bar:
             for rows in results:
                 store.add(rows)
                 bar.update(len(rows))
     except KeyboardInterrupt:
-        results.close()
+        # One Ctrl-C ends the sweep; a second one while the workers wind down must not
+        # cut the clean-up short (the rows so far are already on disk).
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if results is not None:
+            try:
+                results.close()
+            except (KeyboardInterrupt, Exception):  # a pool torn down mid-shutdown
+                pass
         return True
     except RuntimeError as exc:
         fail(str(exc), code=1)
