@@ -322,7 +322,7 @@ def as_nobody(sock: Path, cmd: str) -> tuple[str, str]:
     """The CLI's client call, made from a process running as nobody:nogroup (forked,
     not exec'd, so the venv's files need not be readable to nobody)."""
     from hapticd.daemon.client import call
-    from hapticd.daemon.protocol import ControlError
+    from hapticd.daemon.wire import ControlError
     r, w = os.pipe()
     pid = os.fork()
     if pid == 0:  # the child: drop to nobody, ask, report through the pipe

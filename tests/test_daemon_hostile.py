@@ -107,7 +107,7 @@ def test_hostile_requests_get_error_answers_and_the_session_runs_on(served, tmp_
         s = d.status()
         assert d.proc.poll() is None and s["state"] == "running" and s["fault"] is None
         assert s["session"]["id"] == before["id"]
-        if s["session"]["progress"]["tick"] > before["progress"].get("tick", 0) + 1000:
+        if s["session"]["progress"].get("tick", 0) > before["progress"].get("tick", 0) + 1000:
             break
         assert time.monotonic() < give_up, s
         time.sleep(0.1)

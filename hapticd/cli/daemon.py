@@ -20,7 +20,7 @@ from hapticd.cli.common import (CONFIG_ARG, JSON_OPT, complete_set, emit_json, f
                                 load)
 from hapticd.cli.keys import KEY_HELP, SessionKeys
 from hapticd.daemon.client import call
-from hapticd.daemon.protocol import ControlError
+from hapticd.daemon.wire import ControlError
 
 RUN_DIR = Path("/run/hapticd")
 SOCKET_OPT = click.option("--socket", "socket_path", metavar="PATH", envvar="HAPTICD_SOCKET",

@@ -18,7 +18,7 @@ from typing import Iterator
 import click
 
 from hapticd.cli.common import JSON_OPT, complete_set, emit_json, fail
-from hapticd.control.params import ESTIMATOR_KINDS
+from hapticd.control.kinds import ESTIMATOR_KINDS
 
 # Paths are checked by check_log_path, so that a directory gets hapticd's error line.
 LOG_ARG = click.argument("log", metavar="LOG.mcap")

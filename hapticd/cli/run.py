@@ -11,7 +11,6 @@ import click
 
 from hapticd import __version__
 from hapticd.cli.common import CONFIG_ARG, JSON_OPT, SET_OPT, emit_json, fail, load
-from hapticd.drivers.base import DriverError
 
 if TYPE_CHECKING:
     from hapticd.config import Config
@@ -48,6 +47,7 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
     after its current tick: the log is finished, the summary printed (the runs not begun
     are skipped) and the exit status is 0.
     """
+    from hapticd.drivers.base import DriverError
     from hapticd.plan import tick_count
     from hapticd.runs.offline import run_wall_hit
     from hapticd.runs.report import summary_table
@@ -133,6 +133,7 @@ def _say_stopped(stop: list, reports: list, modes: list[bool]) -> None:
 
 
 def _run_realtime(cfg: Config, modes: list[bool], out_dir: Path, as_json: bool) -> None:
+    from hapticd.drivers.base import DriverError
     from hapticd.realtime.supervisor import EngineError
     from hapticd.runs.realtime import run_realtime_wall_hit
     from hapticd.runs.report import summary_table
@@ -206,6 +207,7 @@ def sim_drive(config: str | None, overrides: tuple[str, ...], duration: float | 
     """
     import signal
 
+    from hapticd.drivers.base import DriverError
     from hapticd.drivers.can_sim import DriveSimulator, open_bus
     from hapticd.drivers.sim import SimDriver
 

@@ -11,14 +11,12 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Protocol
 
-__all__ = ["ESTIMATOR_KINDS", "PC_VARIANTS", "spec", "Device", "LoopSection", "EstimatorSection", "WallSection",
-           "PassivitySection", "ProtocolSection", "ControlSettings"]
-
-
 # estimator.kind and passivity.variant: the names (the classes are in controller.ESTIMATORS
 # and passivity_variants.PC_VARIANTS; a test holds the two lists equal)
-ESTIMATOR_KINDS = ("levant", "fdm", "implicit", "fdm_lowpass", "hgo")
-PC_VARIANTS = ("paper", "ve")
+from hapticd.control.kinds import ESTIMATOR_KINDS, PC_VARIANTS  # noqa: F401
+
+__all__ = ["ESTIMATOR_KINDS", "PC_VARIANTS", "spec", "Device", "LoopSection", "EstimatorSection", "WallSection",
+           "PassivitySection", "ProtocolSection", "ControlSettings"]
 
 
 def spec(default: Any, *, unit: str = "", doc: str = "", gt: float | None = None,

@@ -15,7 +15,7 @@ import math
 from typing import Any
 
 from hapticd.control.params import ProtocolSection
-from hapticd.daemon.protocol import ControlError
+from hapticd.daemon.wire import ControlError
 
 __all__ = ["Arg", "REQUESTS", "check_request"]
 

@@ -10,7 +10,7 @@ import socket
 import time
 from pathlib import Path
 
-from hapticd.daemon.protocol import PROTOCOL, ControlError, _line
+from hapticd.daemon.wire import PROTOCOL, ControlError, encode_line
 
 __all__ = ["call"]
 
@@ -63,7 +63,7 @@ def call(path: str | Path, cmd: str, args: dict | None = None,
     """
     sock = _connect(path, timeout, connect_retry)
     try:
-        sock.sendall(_line({"v": PROTOCOL, "id": 1, "cmd": cmd, "args": args or {}}))
+        sock.sendall(encode_line({"v": PROTOCOL, "id": 1, "cmd": cmd, "args": args or {}}))
         buf = bytearray()
         while b"\n" not in buf:
             try:

@@ -39,26 +39,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from hapticd.daemon.wire import PROTOCOL, ControlError, encode_line  # noqa: F401 (re-exported)
+
 __all__ = ["PROTOCOL", "MAX_REQUEST", "MAX_DEPTH", "MAX_PENDING", "MAX_CLIENTS", "BACKLOG",
            "ControlError", "Peer", "ControlServer", "parse_request", "json_depth"]
 
-PROTOCOL = 1
 MAX_REQUEST = 64 * 1024  # bytes in one request line
 MAX_DEPTH = 8  # levels of JSON nesting in one request (a request needs 3)
 MAX_PENDING = 1 << 20  # bytes of replies a client may leave unread before it is dropped
 MAX_CLIENTS = 64  # connected at once
 IDLE_TIMEOUT = 30.0  # s a client may stay connected without sending anything
 BACKLOG = 128  # connections the kernel queues before accept()
-
-
-class ControlError(Exception):
-    """A request failed; ``code`` is machine-readable, the message is for people."""
-
-    def __init__(self, code: str, message: str, rid: Any = None):
-        self.code = code
-        self.message = message
-        self.rid = rid  # the request's id, when the error is about a request
-        super().__init__(message)
 
 
 @dataclass(frozen=True)
@@ -85,10 +76,6 @@ def _groups_of(uid: int, gid: int) -> set[int]:
         return set(os.getgrouplist(pwd.getpwuid(uid).pw_name, gid))
     except KeyError:
         return {gid}
-
-
-def _line(obj: dict) -> bytes:
-    return json.dumps(obj, separators=(",", ":")).encode() + b"\n"
 
 
 _STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')
@@ -305,9 +292,9 @@ class ControlServer:
         else:
             msg["error"] = {"code": error[0], "message": error[1]}
         try:
-            data = _line(msg)
+            data = encode_line(msg)
         except (TypeError, ValueError) as exc:  # a result that is not plain data: a bug
-            data = _line({"v": PROTOCOL, "id": rid, "ok": False, "error": {
+            data = encode_line({"v": PROTOCOL, "id": rid, "ok": False, "error": {
                 "code": "internal", "message": f"reply not JSON: {str(exc)[:200]}"}})
         client.outbox += data
         if len(client.outbox) > MAX_PENDING:  # it sends but does not read: cut it off

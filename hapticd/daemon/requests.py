@@ -15,7 +15,8 @@ import time
 from hapticd import __version__
 from hapticd.control.fault import Fault
 from hapticd.daemon.arguments import check_request
-from hapticd.daemon.protocol import ControlError, Peer
+from hapticd.daemon.protocol import Peer
+from hapticd.daemon.wire import ControlError
 from hapticd.daemon.session import Session, session_config
 from hapticd.plan import RunPlan
 from hapticd.realtime.supervisor import EngineError, RealtimeRun, SessionRefused, describe_wait

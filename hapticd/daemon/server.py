@@ -42,7 +42,8 @@ from hapticd import __version__
 from hapticd.config import Config
 from hapticd.control.fault import Fault
 from hapticd.daemon.lock import DeviceLock, LockError
-from hapticd.daemon.protocol import ControlError, ControlServer
+from hapticd.daemon.protocol import ControlServer
+from hapticd.daemon.wire import ControlError
 from hapticd.daemon.requests import Requests
 from hapticd.daemon.sdnotify import notify, watchdog_interval
 from hapticd.daemon.session import SESSION_SECTIONS, Latched, Session

@@ -16,7 +16,7 @@ from typing import Any
 
 from hapticd.config import Config, ConfigError, config_from_dict, parse_override
 from hapticd.control.fault import Fault
-from hapticd.daemon.protocol import ControlError
+from hapticd.daemon.wire import ControlError
 from hapticd.realtime.supervisor import RealtimeOutcome, RealtimeRun
 from hapticd.units import utc_iso
 
