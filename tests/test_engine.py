@@ -46,6 +46,18 @@ def test_run_realtime_logs_every_tick_it_ran_and_the_timing_summary(cli, tmp_pat
     assert log.summary["first_contact"]  # the wall-hit figures, as offline
 
 
+def test_a_hapticd_folder_in_the_working_directory_does_not_shadow_the_package(cli, tmp_path):
+    """From a clone's root after `pip install .`, ./hapticd is the source tree (without
+    drivers/): the real-time and logger processes must import what the command did."""
+    decoy = tmp_path / "hapticd"
+    decoy.mkdir()
+    (decoy / "__init__.py").write_text("raise ImportError('the decoy hapticd/ of the cwd')\n")
+    p = cli("run", "--realtime", "--pc", "on", "--duration", "0.05", "--out", "logs",
+            *[a for o in NO_OVERRUN for a in ("--set", o)], cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "decoy" not in p.stderr and len(list((tmp_path / "logs").glob("*.mcap"))) == 1
+
+
 def test_a_forced_overrun_ends_the_run_in_the_safe_state_naming_the_tick(cli, tmp_path):
     # every tick counts as late (threshold 0 ns), and three in a row trip the policy
     p = cli("run", "--realtime", "--pc", "on", "--duration", "1", "--out", str(tmp_path),

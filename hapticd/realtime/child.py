@@ -1,7 +1,7 @@
 """Child processes: a Python function run in a fresh interpreter, talking over a pipe.
 
-``Child("hapticd.realtime.logger:logger_main", job)`` starts ``python -m hapticd.realtime.child`` with one
-end of a socket pair, sends it ``job`` (pickled), and the child calls
+``Child("hapticd.realtime.logger:logger_main", job)`` runs ``hapticd.realtime.child`` in a
+new interpreter with one end of a socket pair, sends it ``job`` (pickled), and the child calls
 ``logger_main(job, conn)``. A fresh interpreter inherits no threads, locks or state of
 the parent, and does not re-import the parent's ``__main__`` (which multiprocessing's
 "spawn" does). The pipe doubles as the sentinel: it reads end-of-file once the child
@@ -23,6 +23,13 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["Child", "describe_exit"]
+
+# `python -m` would put the working directory first on sys.path, so a `hapticd/` folder
+# there (a clone's root, after `pip install .`) would shadow the installed package: the
+# child drops that entry ('' under -c) and imports hapticd from PYTHONPATH, set below.
+_BOOT = ("import runpy, sys\n"
+         "if sys.path[:1] == ['']: del sys.path[0]\n"
+         "runpy.run_module('hapticd.realtime.child', run_name='__main__')")
 
 
 def describe_exit(code: int | None) -> str:
@@ -54,7 +61,7 @@ class Child:
             env[var] = "1"
         try:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "hapticd.realtime.child", target, str(theirs.fileno()),
+                [sys.executable, "-c", _BOOT, target, str(theirs.fileno()),
                  str(os.getpid()), self.name],
                 pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL, env=env)
         finally:
