@@ -55,7 +55,7 @@ def config(tmp_path):
 
 
 def in_ns(ns, *cmd, **kw):
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1]))
+    env = dict(os.environ)  # the installed hapticd: the repo's hapticd/ lacks drivers/
     # SCHED_FIFO 20 for both processes (the test runs as root): under nice alone, the
     # machine's other work starved either one for tens of ms now and then, and a lost
     # EMCY or a burst of late TPDOs failed the run. The master sleeps before it spins and

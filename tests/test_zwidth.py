@@ -286,9 +286,12 @@ def test_loops_from_numbas_disk_cache_run_their_own_code(tmp_path):
     from numba's disk cache and compiling others in one process must not mix them up."""
     env = {"XDG_CACHE_HOME": str(tmp_path / "cache")}
     for order in ("b", "ab", "cba"):
+        # cwd: under -c the working directory comes first on sys.path, and a clone's
+        # hapticd/ (no drivers/) would shadow the installed package
         p = subprocess.run([sys.executable, "-c", _CACHE_CHECK, order, str(tmp_path)],
                            capture_output=True, text=True, env={**__import__("os").environ,
-                                                                **env}, timeout=300)
+                                                                **env}, timeout=300,
+                           cwd=tmp_path)
         assert p.returncode == 0, (order, p.stderr[-2000:])
 
 
