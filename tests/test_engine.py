@@ -186,8 +186,8 @@ def gone(pid):
 
 def test_when_the_supervisor_is_killed_the_children_stop_cleanly_and_finish_the_log(tmp_path):
     path = tmp_path / "x.mcap"
-    sup = subprocess.Popen([sys.executable, "-c", SUPERVISOR, str(path)],
-                           stdout=subprocess.PIPE, text=True)
+    sup = subprocess.Popen([sys.executable, "-c", SUPERVISOR, str(path)],  # cwd: not a clone's
+                           stdout=subprocess.PIPE, text=True, cwd=tmp_path)   # hapticd/ first
     rt_pid, logger_pid = map(int, sup.stdout.readline().split())
     time.sleep(0.5)
     sup.kill()
