@@ -71,3 +71,17 @@ def test_the_envelope_keeps_every_extreme():
     assert len(yy) < 3000
     assert yy.max() == 5.0 and yy.min() == y.min()
     assert np.all(np.diff(tt) >= 0)
+
+
+def test_the_wall_is_named_in_the_legend_not_written_over_the_traces(pair, tmp_path, monkeypatch):
+    """A settled run rests just past the wall: a label on the wall's line was struck
+    through by its trace."""
+    import matplotlib.figure
+    figs = []
+    save = matplotlib.figure.Figure.savefig
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig",
+                        lambda fig, *a, **k: (figs.append(fig), save(fig, *a, **k))[1])
+    plot_logs([read_log(p) for p in pair], tmp_path / "f.png")
+    ax_x = figs[0].axes[0]
+    assert "wall x_w = 2 mm" in [t.get_text() for t in ax_x.get_legend().get_texts()]
+    assert not [t for t in ax_x.texts if "wall" in t.get_text()]

@@ -137,11 +137,8 @@ def plot_logs(logs: Sequence[Log], out: str | Path, title: str | None = None) ->
             walls.add(float(cfg["protocol.start_distance"]))
         except (KeyError, ValueError):
             pass
-    for w in sorted(walls):
-        ax_x.axhline(w * 1e3, color="0.35", lw=1.0, ls="--")
-        ax_x.annotate(f"wall x_w = {w * 1e3:g} mm", (1.0, w * 1e3),
-                      xycoords=("axes fraction", "data"), xytext=(-4, 3),
-                      textcoords="offset points", color="0.35", fontsize=8, ha="right")
+    for w in sorted(walls):  # named in the legend: a label on the line sat on the traces
+        ax_x.axhline(w * 1e3, color="0.35", lw=1.0, ls="--", label=f"wall x_w = {w * 1e3:g} mm")
     ax_e.axhline(0.0, color="0.6", lw=0.8)
     ax_x.set_ylabel("position x (mm)")
     ax_e.set_ylabel("ΔP-PC energy E (mJ)")
