@@ -18,19 +18,26 @@ from pathlib import Path
 from typing import Any
 
 from hapticd import __version__
-from hapticd.config import Config
-from hapticd.control.metrics import WallHitMeter
+from hapticd.config import MAX_TICKS, Config
+from hapticd.control.metrics import InteractiveMeter, WallHitMeter
 from hapticd.control.protocol import make_protocol, settle_position
 from hapticd.units import utc_iso
 
 __all__ = ["RunPlan", "tick_count", "period_ns", "log_name", "config_settle_position",
-           "config_wall_position", "meter_for", "record_start"]
+           "config_wall_position", "meter_for", "record_start", "UNTIL_STOPPED"]
+
+#: The ticks of a session without a duration (protocol.duration 0, interactive): the
+#: most a run may have (27.7 h at 10 kHz); a stop ends it long before.
+UNTIL_STOPPED = MAX_TICKS
 
 _CLOCKS = {"offline": "virtual", "realtime": "CLOCK_MONOTONIC", "daemon": "CLOCK_MONOTONIC"}
 
 
 def tick_count(config: Config) -> int:
-    """Ticks in a run of ``protocol.duration`` at ``loop.rate_hz`` (at least one)."""
+    """Ticks in a run of ``protocol.duration`` at ``loop.rate_hz`` (at least one);
+    :data:`UNTIL_STOPPED` for a duration of 0 (an interactive session until stopped)."""
+    if config.protocol.duration == 0.0:
+        return UNTIL_STOPPED
     return max(round(config.protocol.duration * config.loop.rate_hz), 1)
 
 
@@ -56,8 +63,11 @@ def config_wall_position(config: Config) -> float:
     return make_protocol(config.protocol, config.wall.stiffness).wall_position
 
 
-def meter_for(config: Config) -> WallHitMeter:
-    """A fresh meter of the figures of a run of ``config``."""
+def meter_for(config: Config) -> WallHitMeter | InteractiveMeter:
+    """A fresh meter of the figures of a run of ``config``: an interactive session's, or
+    the wall hit's."""
+    if config.protocol.kind == "interactive":
+        return InteractiveMeter(config.period, config.protocol.start_distance)
     return WallHitMeter(tick_count(config), config.period, config_settle_position(config),
                         config.protocol.settle_band)
 
@@ -127,8 +137,8 @@ class RunPlan:
     def settle_position(self) -> float:
         return config_settle_position(self.config)
 
-    def meter(self) -> WallHitMeter:
-        """A fresh meter of this run's wall-hit figures."""
+    def meter(self) -> WallHitMeter | InteractiveMeter:
+        """A fresh meter of this run's figures."""
         return meter_for(self.config)
 
     def started(self, wall_start_ns: int) -> None:

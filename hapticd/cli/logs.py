@@ -17,12 +17,13 @@ from typing import Iterator
 
 import click
 
-from hapticd.cli.common import fail
+from hapticd.cli.common import JSON_OPT, complete_set, emit_json, fail
 from hapticd.control.params import ESTIMATOR_KINDS
 
 # Paths are checked by check_log_path, so that a directory gets hapticd's error line.
 LOG_ARG = click.argument("log", metavar="LOG.mcap")
 SET_OPT = click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
+                       shell_complete=complete_set,
                        help="Change a setting of the logged run (repeatable), e.g. "
                             "--set estimator.alpha=20.")
 # Bars only where someone watches and the work takes a while.
@@ -100,8 +101,9 @@ def default_out(log_path: str | Path, suffix: str) -> Path:
 @click.option("--out", type=click.Path(dir_okay=False), metavar="NEW.mcap",
               help="Where to write the recording and the replay side by side "
                    "(default: LOG-replay.mcap beside LOG).")
+@JSON_OPT
 def replay(log: str, estimator: str | None, pc: str | None, overrides: tuple[str, ...],
-           out: str | None) -> None:
+           out: str | None, as_json: bool) -> None:
     """Run the estimator and ΔP-PC again, open loop, on LOG's recorded encoder counts.
 
     Prints how v_e, v_m, f_e, E, ... differ from the recording (with LOG's own settings:
@@ -118,14 +120,21 @@ def replay(log: str, estimator: str | None, pc: str | None, overrides: tuple[str
              f"(choose another --out)")
     recorded = read(log)
     kind = recorded.metadata.get("hapticd.config", {}).get("protocol.kind", "wall_hit")
-    if kind != "wall_hit":  # replay recomputes f_h and the wall as the wall hit's
-        fail(f"{log}: recorded with protocol {kind!r}; replay knows the wall hit only")
+    if kind not in ("wall_hit", "interactive"):  # replay recomputes f_h and the wall
+        fail(f"{log}: recorded with protocol {kind!r}; replay knows the wall hit and "
+             f"interactive sessions only")
     with input_errors():
         with bar(len(recorded), "replaying", _BAR_TICKS) as update:
             result = rp.replay(recorded, overrides, estimator,
                                None if pc is None else pc == "on", progress=update)
         with bar(len(recorded), "writing", _BAR_TICKS) as update:
             path = rp.write_replay(result, target, progress=update)
+    if as_json:
+        emit_json({"log": recorded.path, "out": path, "topic": rp.REPLAY_TOPIC,
+                   "pc": result.pc, "overrides": result.overrides,
+                   "identical": all(d.identical for d in result.differences()),
+                   "differences": result.differences()})
+        return
     click.echo(rp.replay_summary(result))
     click.echo(f"wrote {path}: recording on /hapticd/samples, replay on {rp.REPLAY_TOPIC}")
 
@@ -181,27 +190,34 @@ def resim(log: str, pc: str | None, overrides: tuple[str, ...], out: str | None)
 
 @click.command()
 @LOG_ARG
-def info(log: str) -> None:
+@JSON_OPT
+def info(log: str, as_json: bool) -> None:
     """What is inside LOG: device, driver, gains, rate, duration, samples, timing, faults,
     events, session id, and what could not be read if the file is damaged."""
-    from hapticd.logs.info import log_info
+    from hapticd.logs.info import log_facts, log_info
 
     recorded = read(log, need_samples=False)
+    if as_json:
+        emit_json(log_facts(recorded))
+        return
     click.echo(log_info(recorded))
 
 
 @click.command()
 @LOG_ARG
-@click.option("--format", "fmt", type=click.Choice(["csv", "npz"]), required=True,
+@click.option("--format", "fmt", type=click.Choice(["csv", "npz", "mat", "parquet"]),
+              required=True,
               help="csv: a header of signal names, one line per tick (lossless text); "
-                   "npz: one numpy array per signal.")
+                   "npz: one numpy array per signal; mat: MATLAB, one column vector per "
+                   "signal (needs scipy: hapticd[mat]); parquet: Apache Parquet, one column "
+                   "per signal (needs pyarrow: hapticd[parquet]).")
 @click.option("-o", "--out", type=click.Path(dir_okay=False), metavar="PATH",
               help="Output file (default: LOG with .csv or .npz beside it).")
 @click.option("--signals", metavar="NAME,NAME,...",
               help="Only these signals, in this order (default: all).")
 def export(log: str, fmt: str, out: str | None, signals: str | None) -> None:
-    """Write LOG's signals as columns: CSV for MATLAB, pandas and spreadsheets, npz for
-    numpy."""
+    """Write LOG's signals as columns: CSV for spreadsheets, npz for numpy, .mat for
+    MATLAB, Parquet for pandas, polars, R and DuckDB."""
     from hapticd.logs import export as ex
     from hapticd.logs.recover import same_file
 
@@ -216,7 +232,8 @@ def export(log: str, fmt: str, out: str | None, signals: str | None) -> None:
             with bar(len(recorded), "writing CSV", _BAR_TICKS // 10) as update:
                 path = ex.export_csv(recorded, target, names, progress=update)
         else:
-            path = ex.export_npz(recorded, target, names)
+            path = {"npz": ex.export_npz, "mat": ex.export_mat,
+                    "parquet": ex.export_parquet}[fmt](recorded, target, names)
     click.echo(f"wrote {path}: {len(recorded)} rows × "
                f"{len(names) if names else len(recorded.signals)} signals")
 
@@ -226,21 +243,59 @@ def export(log: str, fmt: str, out: str | None, signals: str | None) -> None:
 @click.option("-o", "--out", type=click.Path(dir_okay=False), metavar="FIGURE",
               help="Figure file: .png, .svg or .pdf (default: the first LOG with .png).")
 @click.option("--title", help="Figure title (default: the device and what is shown).")
-def plot(logs: tuple[str, ...], out: str | None, title: str | None) -> None:
+@click.option("--signals", metavar="NAME,NAME,...",
+              help="Panels, top to bottom (default: x,E,contact): any of x, E, dE, v_e, "
+                   "v_m, v_c, f_e, f_c, f_h, current, counts, lateness_ns, compute_ns, "
+                   "contact.")
+@click.option("--time", "time_range", metavar="START:END",
+              help="Time range in s, e.g. 0.01:0.2 or 0.5: (default: the whole run).")
+@click.option("--size", metavar="WxH", help="Figure size in inches, e.g. 3.5x2.8 for one "
+                                             "IEEE column (default: 9 wide).")
+def plot(logs: tuple[str, ...], out: str | None, title: str | None, signals: str | None,
+         time_range: str | None, size: str | None) -> None:
     """The paper's figures from logs: handle position and ΔP-PC energy vs time, the runs
-    overlaid (e.g. PC off and on), contact and faults marked."""
-    from hapticd.logs.plot import plot_logs
+    overlaid (e.g. PC off and on), contact and faults marked, the gains under the title.
+    PDFs embed TrueType fonts."""
+    from hapticd.logs.plot import DEFAULT_PANELS, PANELS, panel_signals, plot_logs
     from hapticd.logs.recover import same_file
+
+    panels = [p.strip() for p in signals.split(",") if p.strip()] if signals else \
+        list(DEFAULT_PANELS)
+    unknown = [p for p in panels if p not in PANELS]
+    if unknown or not panels:
+        fail(f"--signals {signals}: no panel {', '.join(unknown) or '(none given)'}; "
+             f"panels: {', '.join(PANELS)}")
+    window = _pair(time_range, ":", "--time", "START:END, e.g. 0.01:0.2", optional=True)
+    figsize = _pair(size, "x", "--size", "WxH in inches, e.g. 3.5x2.8", optional=False)
+    if window and None not in window and window[1] <= window[0]:
+        fail(f"--time {time_range}: the end must come after the start")
+    if figsize and min(figsize) <= 0:
+        fail(f"--size {size}: width and height must be positive")
 
     target = Path(out) if out else Path(logs[0]).with_suffix(".png")
     for src in logs:
         if same_file(src, target):
             fail(f"{target}: is an input log; hapticd never writes over its input "
                  f"(choose another -o)")
-    read_logs = [read(path, signals=["t", "x", "E", "flags"]) for path in logs]
+    read_logs = [read(path, signals=panel_signals(panels)) for path in logs]
     with input_errors():
-        path = plot_logs(read_logs, target, title)
+        path = plot_logs(read_logs, target, title, signals=panels, size=figsize,
+                         time_range=window)
     click.echo(f"wrote {path}")
+
+
+def _pair(text: str | None, sep: str, option: str, expected: str, optional: bool):
+    """'A<sep>B' as two floats (either may be empty when ``optional``), or None."""
+    if text is None:
+        return None
+    a, found, b = text.partition(sep)
+    try:
+        values = tuple(None if (optional and not v.strip()) else float(v) for v in (a, b))
+    except ValueError:
+        values = ()
+    if not found or len(values) != 2 or values == (None, None):
+        fail(f"{option} {text}: expected {expected}")
+    return values
 
 
 @click.command()

@@ -30,16 +30,21 @@ import os
 import signal
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from hapticd.logs.state import state_every
 from hapticd.logs.writer import LogWriter
 from hapticd.plan import period_ns as plan_period_ns
 from hapticd.realtime.clock import RUN, STOP
+from hapticd.realtime.live import LiveLog, start_live
 from hapticd.realtime.ring import DONE, Ring, RingReader
 from hapticd.realtime.setup import RealtimeSetup, pin_to
 from hapticd.realtime.timing import TimingStats, TimingSummary, timing_summary
+
+if TYPE_CHECKING:
+    from hapticd.config import LiveSection
 
 __all__ = ["LoggerJob", "LoggerResult", "logger_main"]
 
@@ -61,6 +66,8 @@ class LoggerJob:
     progress_interval: float = 0.25  # s between progress reports to the supervisor
     trim_interval: float = 30.0  # s between handing freed heap back to the OS (trim_heap)
     producer_grace: float = 2.0  # s to wait for the supervisor's word once the loop is gone
+    state_rate: float = 1000.0  # Hz of /hapticd/state in the log (log.state_rate)
+    live: LiveSection | None = None  # serve the live view (hapticd.realtime.live); None: not
 
 
 @dataclass
@@ -81,21 +88,33 @@ def logger_main(job: LoggerJob, conn) -> None:
     reader = RingReader(ring)
     terminate = []
     signal.signal(signal.SIGTERM, lambda *_: terminate.append(1))
-    conn.send(("attached", os.getpid(), setup.as_metadata()))
+    live, live_why = (start_live(job.live.host, job.live.port, job.live.rate, job.rate_hz)
+                      if job.live is not None else (None, ""))
+    attached = setup.as_metadata()
+    if job.live is not None:
+        attached["live"] = live.url if live is not None else f"failed: {live_why}"
+    conn.send(("attached", os.getpid(), attached))
     try:
         msg = conn.recv()
     except EOFError:  # the supervisor is gone before the start
         msg = ("abort",)
     if msg[0] != "start":
+        if live is not None:
+            live.stop()
         reader.close()
         ring.close()
         return
     _, metadata, start_ns, events, setup = msg
-    writer = LogWriter(job.log_path, job.compression, job.batch, job.flush_interval)
+    args = (job.log_path, job.compression, job.batch, job.flush_interval)
+    every = state_every(job.rate_hz, job.state_rate)
+    writer = LiveLog(live, *args, state_every=every) if live is not None else \
+        LogWriter(*args, state_every=every)
     try:
         writer.start(metadata, start_ns)
         for level, kind, text in events:
             writer.add_event(0, level, kind, text)
+        if live_why:
+            writer.add_event(0, "warning", "live", live_why)
         result = _drain(job, ring, reader, writer, conn, terminate, setup)
     except BaseException as exc:
         writer.add_event(0, "error", "error", f"logger failed: {type(exc).__name__}: {exc}")

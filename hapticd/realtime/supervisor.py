@@ -164,7 +164,8 @@ class RealtimeRun:
                 compression=cfg.log.compression, batch=cfg.log.batch,
                 flush_interval=cfg.log.flush_interval, rate_hz=rate,
                 ticks_planned=self.n_ticks, late_ns=round(rt.late_periods * period_ns(rate)),
-                wait=wait, cpus=self.logger_cpus, meter=self.meter)
+                wait=wait, cpus=self.logger_cpus, meter=self.meter,
+                state_rate=cfg.log.state_rate, live=cfg.live if cfg.live.enabled else None)
             self.logger = Child("hapticd.realtime.logger:logger_main", job, "logger")
             self.logger_alive = True
             _, _, logger_setup = self._expect_logger()

@@ -1,4 +1,5 @@
-"""One wall-hit run, offline: driver + controller + safety + loop + MCAP log + metrics.
+"""One run, offline: driver + controller + safety + loop + MCAP log + metrics (the wall
+hit, a chirp, or an interactive session with the sim driver's hand model).
 
 A run can be stopped from outside (a signal handler appending to ``stop``): the loop
 ends after the tick in progress, and the log, the metrics and the report cover the ticks
@@ -10,10 +11,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable, Iterator
 
-from hapticd.config import Config
-from hapticd.control.controller import WallHitController
+from hapticd.config import Config, ConfigError
+from hapticd.control.controller import make_controller
 from hapticd.control.safety import Safety
 from hapticd.drivers.base import load_driver
+from hapticd.logs.state import state_every
 from hapticd.logs.writer import LogWriter
 from hapticd.realtime.loop import BatchSink, VirtualClock, run_loop
 from hapticd.plan import RunPlan
@@ -52,20 +54,25 @@ def run_wall_hit(config: Config, pc: bool, out_dir: str | Path,
 
     ``progress(n)`` is called after each logged batch of ``n`` ticks. ``stop``: a list;
     once it holds something (e.g. "SIGTERM"), the run ends after the current tick and the
-    report's ``stopped`` says so.
+    report's ``stopped`` says so. An interactive session must have a duration here
+    (offline, nobody stops it with a ramp-out).
     """
+    if config.protocol.duration == 0.0:
+        raise ConfigError([f"{config.source}: protocol.duration: 0 (until stopped) is for "
+                           f"daemon sessions; an offline run needs a duration > 0 s"])
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     plan = RunPlan.build(config, pc, out_dir, "offline", stamp)
     n_ticks, period_ns = plan.n_ticks, plan.period_ns
     driver_cls = load_driver(config.driver.kind)
     driver = driver_cls(config.device, config.driver.params, config.loop.rate_hz)
-    controller = WallHitController(config, pc)
+    controller = make_controller(config, pc)
     safety = Safety.for_config(config)
     meter = plan.meter()
     path = plan.log_path
     writer = LogWriter(path, config.log.compression, config.log.batch,
-                       config.log.flush_interval)
+                       config.log.flush_interval,
+                       state_every=state_every(config.loop.rate_hz, config.log.state_rate))
     try:
         writer.start(plan.metadata, plan.metadata["hapticd"]["start_ns"])
         consumers = [writer.add_batch, meter.update]
