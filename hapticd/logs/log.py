@@ -9,6 +9,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from hapticd.config import Config, config_from_dict
+from hapticd.control.flags import FLAGS
 from hapticd.control.record import RECORD_DTYPE
 
 __all__ = ["Log", "LogError", "NotMcapError", "LogFormatError", "NotHapticdLogError",
@@ -137,7 +138,6 @@ class Log:
         except ImportError:
             raise ImportError("Log.to_pandas() needs pandas, which is not installed: "
                               "pip install 'hapticd[pandas]'") from None
-        from hapticd.control.flags import FLAGS
 
         names = list(self.signals) if signals is None else list(signals)
         unknown = [n for n in names if n not in self.signals]

@@ -29,6 +29,7 @@ from hapticd.control.metrics import WallHitMetrics
 from hapticd.control.safety import Safety, SafetyFault
 from hapticd.drivers.base import load_driver
 from hapticd.plan import meter_for, period_ns, tick_count
+from hapticd.sweep.jit import jit_function, to_record
 
 __all__ = ["run_ticks", "PointResult", "run_point", "numba_available", "Engine",
            "uncompilable"]
@@ -126,8 +127,6 @@ class Engine:
         counts, x, E, f_e, flags, v_m, v_c = cols = self._columns(n)
         try:
             if self.compiled:
-                from hapticd.sweep.jit import to_record
-
                 args = [to_record(o)[0] for o in (driver, controller, safety)]
                 if any(callable(v) for o in (driver, controller, safety)
                        for v in vars(o).values()):
@@ -231,8 +230,6 @@ def _compiled_loop() -> Any:
     global _LOOP
     if _LOOP is None:
         import numba
-
-        from hapticd.sweep.jit import jit_function
 
         try:
             numba.config.CACHE_DIR = str(_cache_dir())
