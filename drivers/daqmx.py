@@ -37,6 +37,7 @@ import logging
 import time
 from typing import Any
 
+from hapticd.drivers.analog import amplifier_scale
 from hapticd.drivers.base import Driver, DriverError, DriverFault, DriverUnavailable, spec
 
 __all__ = ["NidaqmxDriver", "INSTALL_HINT", "LATE_CODES"]
@@ -120,14 +121,7 @@ class NidaqmxDriver(Driver):
         nidaqmx, c, errors, readers, writers, watchdog = daqmx_api()
         p = self.params
         self._DaqError = errors.DaqError
-        volts_needed = self.device.current_limit / p.amp_gain
-        if volts_needed > p.voltage_limit:
-            raise DriverError(
-                f"{self._who}: device.current_limit {self.device.current_limit:g} A needs "
-                f"{volts_needed:g} V at driver.amp_gain {p.amp_gain:g} A/V, above "
-                f"driver.voltage_limit {p.voltage_limit:g} V: commands would be clipped")
-        self._v_per_amp = p.output_sign / p.amp_gain
-        self._vmax = p.voltage_limit
+        self._v_per_amp, self._vmax = amplifier_scale(self._who, self.device, p)
         self._enc_sign = p.encoder_sign
         try:
             self._ao = nidaqmx.Task()

@@ -42,6 +42,7 @@ import math
 from array import array
 from typing import Any
 
+from hapticd.drivers.analog import amplifier_scale
 from hapticd.drivers.base import Driver, DriverError, DriverFault, DriverUnavailable, spec
 
 __all__ = ["QuanserDriver", "BOARD_RATES", "INSTALL_HINT", "hil_api"]
@@ -175,19 +176,12 @@ class QuanserDriver(Driver):
         p = self.params
         self._hw = hw
         self._HILError = hw.HILError
-        volts_needed = self.device.current_limit / p.amp_gain
-        if volts_needed > p.voltage_limit:
-            raise DriverError(
-                f"{self._who}: device.current_limit {self.device.current_limit:g} A needs "
-                f"{volts_needed:g} V at driver.amp_gain {p.amp_gain:g} A/V, above "
-                f"driver.voltage_limit {p.voltage_limit:g} V: commands would be clipped")
+        self._v_per_amp, self._vmax = amplifier_scale(self._who, self.device, p)
         self._enc_ch = _u32([p.encoder_channel])
         self._ao_ch = _u32([p.analog_channel])
         self._counts = array("i", [0])
         self._volts = array("d", [0.0])
         self._zero = array("d", [0.0])
-        self._v_per_amp = p.output_sign / p.amp_gain
-        self._vmax = p.voltage_limit
         self._enc_sign = p.encoder_sign
         card = hw.HIL()
         try:
