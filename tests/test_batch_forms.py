@@ -291,3 +291,48 @@ def test_safety_batch_passes_a_reading_after_skipped_periods_and_trips_a_jump():
 def test_controller_batch_needs_t_or_f_h():
     with pytest.raises(ValueError, match="needs t"):
         WallHitController(load_config()).batch(np.array([0, 1]))
+
+
+# -- the wall hit's meter -------------------------------------------------------------
+X_EQ, BAND = 2.2e-3, 2e-5  # the meter's settle position and band
+# a tick's signals: x near x_eq (inside the band, beyond the crossing resolution, far
+# off), contact on or off, E, f_e, v_m, v_c (with a NaN now and then in the last four)
+signal = st.one_of(st.floats(-5.0, 5.0), st.sampled_from([0.0, -0.0, 1.5]),
+                   st.sampled_from([math.nan]))
+meter_tick = st.tuples(
+    st.one_of(st.floats(X_EQ - 4 * BAND, X_EQ + 4 * BAND),
+              st.sampled_from([X_EQ, X_EQ + BAND / 4, X_EQ - BAND / 4, 0.0, 3e-3])),
+    st.sampled_from([0, 4, 4, 4, 5, 0x44]),  # flag sets, CONTACT = 4 most of the time
+    signal, signal, signal, signal)
+
+
+def meter_state(meter) -> dict:
+    """The meter's state, floats by their bytes."""
+    return {k: bits([v]) if type(v) is float else v for k, v in vars(meter).items()}
+
+
+@settings(max_examples=120, deadline=None)
+@given(ticks=st.lists(meter_tick, max_size=150), data=st.data(),
+       planned=st.integers(1, 200))
+def test_wall_hit_meter_update_is_n_samples(ticks, data, planned):
+    """The meter's batch form (update: offline runs, logs) and its per-sample form
+    (sample: the sweep's compiled loop) reach the same state, so the same figures."""
+    from hapticd.control.metrics import WallHitMeter
+
+    n = len(ticks)
+    cols = {"tick": np.arange(n, dtype=np.int64), "t_ns": np.arange(n, dtype=np.int64) * 100_000,
+            "x": np.array([t[0] for t in ticks], np.float64),
+            "flags": np.array([t[1] for t in ticks], np.uint32),
+            "E": np.array([t[2] for t in ticks], np.float64),
+            "f_e": np.array([t[3] for t in ticks], np.float64),
+            "v_m": np.array([t[4] for t in ticks], np.float64),
+            "v_c": np.array([t[5] for t in ticks], np.float64)}
+    one = WallHitMeter(planned, T, X_EQ, BAND)
+    for k, (x, flags, E, f_e, v_m, v_c) in enumerate(ticks):
+        one.sample(k, k * 100_000, x, E, f_e, flags, v_m, v_c)
+    blocks = WallHitMeter(planned, T, X_EQ, BAND)
+    for i, j in cuts(n, data):
+        blocks.update({name: col[i:j] for name, col in cols.items()})
+    assert meter_state(blocks) == meter_state(one)
+    assert repr(blocks.result()) == repr(one.result())
+

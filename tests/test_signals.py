@@ -5,6 +5,7 @@ a directory as LOG and a log with no readable sample are `hapticd: error:` lines
 from __future__ import annotations
 
 import os
+import re
 import signal
 import struct
 import subprocess
@@ -37,6 +38,8 @@ def test_a_signal_stops_an_offline_run_after_its_tick_with_log_and_summary(tmp_p
     assert p.returncode == 0, stderr
     assert "Traceback" not in stderr and f"stopped by {sig.name}" in stderr
     assert "ticks simulated" in stdout and f"by {sig.name} after" in stdout
+    # stopped long before the last quarter: its E drift was never measured, not 0 W
+    assert re.search(r"^E drift, last quarter +—$", stdout, re.M), stdout
     logs = sorted(out.iterdir())
     assert len(logs) == 1  # PC on was skipped
     with warnings.catch_warnings():

@@ -132,6 +132,40 @@ def _exact_boundary(b_e: float, mass: float, damping: float, period: float) -> f
     return lo
 
 
+@needs_numba
+def test_a_record_puts_back_what_the_compiled_run_changed():
+    """from_record is to_record's inverse, nested boxes and float tuples included: the
+    meter's state after a compiled run comes back to the Python meter for its figures."""
+    from hapticd.plan import meter_for
+    from hapticd.sweep.engine import build
+    from hapticd.sweep.jit import from_record, to_record
+
+    def bump(rec):  # every number changed, in the record alone
+        for name in rec.dtype.names:
+            if rec.dtype[name].names is not None:
+                bump(rec[name])
+            else:
+                rec[name] = (not rec[name]) if rec.dtype[name] == np.bool_ else rec[name] + 3
+
+    cfg = load_config()
+    objs = [*build(cfg, True), meter_for(cfg)]
+    for obj in objs:
+        rec = to_record(obj)[0]
+        before = {k: (type(v), v) for k, v in vars(obj).items() if not callable(v)}
+        bump(rec)
+        from_record(obj, rec)
+        for k, (kind, v) in before.items():
+            now = getattr(obj, k)
+            assert type(now) is kind, k
+            if kind in (int, float):
+                assert now == v + 3, k
+            elif kind is bool:
+                assert now is (not v), k
+            elif kind is tuple and v and type(v[0]) is float:
+                assert now == tuple(e + 3 for e in v), k
+    assert objs[1].pc.E == 3.0  # a nested box (the controller's PC)
+
+
 def test_exact_boundary_at_zero_damping_is_2B_over_T():
     m, b, t = 0.1, 0.5, 1e-4
     k = _exact_boundary(0.0, m, b, t)

@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Mapping
 
+import math
+
 import numpy as np
 
 from hapticd.control.record import CONTACT, FORCE_LIMITED, VC_SATURATED
@@ -27,7 +29,8 @@ class WallHitMetrics:
     settling_time: float | None  # s after first contact; None: not settled by the end
     E_final: float  # J
     E_min: float  # J (0 if E never went negative)
-    E_drift: float  # J/s over the last quarter of the run: ~0 once E has levelled off
+    E_drift: float | None  # J/s over the last quarter of the run: ~0 once E has levelled
+    #                        off; None: the run stopped before its last quarter
     peak_wall_force: float  # N, largest f_e
     # The oscillation about the equilibrium x_eq = x_w + f_h/K_e, while in contact:
     oscillation_hz: float | None = None  # from the crossings of x_eq; None: < 3 crossings
@@ -57,6 +60,14 @@ class WallHitMeter:
     > 0: growing). Its frequency counts the crossings of x_eq, each a change of side by
     more than a quarter of ``settle_band`` (which ignores the chatter of quantisation and
     of a settled handle): ``(crossings - 1) / (2 × time from the first to the last)``.
+
+    Two forms with one state: :meth:`update` takes a batch of records (numpy; offline
+    runs, the logger, a log read back), :meth:`sample` one tick's signals (plain floats;
+    the sweep's compiled loop calls it every tick). Fed the same ticks, in batches cut
+    anywhere or one by one, they reach the same state bit for bit (tested), so the
+    figures of a sweep point are those of ``hapticd run``. The state is plain numbers,
+    so that numba can hold it as a record (``hapticd.sweep.jit``); NaN signals are
+    skipped by the extremes. The ``_has_*`` flags say whether the value beside them is set.
     """
 
     def __init__(self, n_ticks: int, period: float, settle_position: float,
@@ -65,27 +76,83 @@ class WallHitMeter:
         self.settle_position = float(settle_position)
         self.settle_band = float(settle_band)
         self.resolution = self.settle_band / 4  # m: a crossing goes beyond this
-        self._half = n_ticks // 2  # first tick of the second half
-        self._amp = [0.0, 0.0]  # A1, A2 (m)
-        self._seen = [False, False]  # contact in each half
-        self._side = 0  # last side of x_eq seen beyond the resolution: -1, 0, 1
-        self._crossings = 0
-        self._t_cross = [None, None]  # first and last crossing (s)
-        self._quarter = max(n_ticks - n_ticks // 4 - 1, 0)  # tick where the drift window starts
+        self._half = int(n_ticks // 2)  # first tick of the second half
+        self._quarter = int(max(n_ticks - n_ticks // 4 - 1, 0))  # drift window's first tick
         self.ticks = 0
-        self._first_t = self._last_t = None
-        self._first_contact = None
+        self._first_t = self._last_t = 0.0  # s: the first and last tick's (once ticks > 0)
+        self._has_contact = False
+        self._first_contact = 0.0  # s
         self._in_contact = False
         self._exits = 0
-        self._last_bad_t = None  # time of the last tick that was not settled
+        self._has_bad = False
+        self._last_bad_t = 0.0  # s: the last tick that was not settled
         self._last_ok = False
-        self._E_q = self._t_q = None
+        self._has_q = False
+        self._E_q = self._t_q = 0.0  # E and t at the drift window's first tick
         self._E_final = 0.0
-        self._E_min = 0.0
-        self._f_peak = -np.inf
+        self._E_min = 0.0  # (0 if E never goes negative)
+        self._f_peak = -math.inf
+        self._amp_first = self._amp_last = 0.0  # A1, A2 (m)
+        self._seen_first = self._seen_last = False  # contact in each half
+        self._side = 0  # last side of x_eq seen beyond the resolution: -1, 0, 1
+        self._crossings = 0
+        self._t_cross_first = self._t_cross_last = 0.0  # s (once crossings > 0)
         self._vm_prev = 0.0  # v_m before the first tick, as the ΔP-PC starts
-        self._alt_sq = 0.0  # Σ ((v_m(k) - v_m(k-1)) / 2)²
-        self._pc_sum = 0.0  # Σ f_e v_c (times T in result())
+        self._alt_sq = 0.0  # Σ ((v_m(k) - v_m(k-1)) / 2)², summed in tick order
+        self._pc_sum = 0.0  # Σ f_e v_c, in tick order (times T in result())
+
+    def sample(self, tick: int, t_ns: int, x: float, E: float, f_e: float, flags: int,
+               v_m: float, v_c: float) -> None:
+        """Take one tick's signals (the per-sample form of :meth:`update`)."""
+        t = t_ns * 1e-9
+        contact = (flags & CONTACT) != 0
+        if self.ticks == 0:
+            self._first_t = t
+        if contact and not self._has_contact:
+            self._has_contact = True
+            self._first_contact = t
+        if self._in_contact and not contact:
+            self._exits += 1
+        self._in_contact = contact
+        d = x - self.settle_position
+        a = abs(d)
+        ok = contact and a <= self.settle_band
+        if not ok:
+            self._has_bad = True
+            self._last_bad_t = t
+        self._last_ok = ok
+        if not self._has_q and tick >= self._quarter:
+            self._has_q = True
+            self._E_q = E
+            self._t_q = t
+        self._E_final = E
+        if E < self._E_min:
+            self._E_min = E
+        if f_e > self._f_peak:
+            self._f_peak = f_e
+        if contact:
+            if tick < self._half:
+                self._seen_first = True
+                if a > self._amp_first:
+                    self._amp_first = a
+            else:
+                self._seen_last = True
+                if a > self._amp_last:
+                    self._amp_last = a
+            if a > self.resolution:
+                side = 1 if d > 0.0 else -1
+                if self._side != 0 and side != self._side:
+                    if self._crossings == 0:
+                        self._t_cross_first = t
+                    self._t_cross_last = t
+                    self._crossings += 1
+                self._side = side
+        self._last_t = t
+        alt = 0.5 * (v_m - self._vm_prev)
+        self._alt_sq += alt * alt
+        self._vm_prev = v_m
+        self._pc_sum += f_e * v_c
+        self.ticks += 1
 
     def update(self, records: Mapping[str, np.ndarray]) -> None:
         """Take the next batch (consecutive ticks; record array or dict of columns)."""
@@ -98,9 +165,10 @@ class WallHitMeter:
             return float(t_ns[i] * 1e-9)
 
         contact = (records["flags"] & CONTACT) != 0
-        if self._first_t is None:
+        if not self.ticks:
             self._first_t = t(0)
-        if self._first_contact is None and contact.any():
+        if not self._has_contact and contact.any():
+            self._has_contact = True
             self._first_contact = t(np.argmax(contact))
         exits = int(np.count_nonzero(contact[:-1] & ~contact[1:]))
         self._exits += exits + (self._in_contact and not contact[0])
@@ -109,16 +177,18 @@ class WallHitMeter:
         a = np.abs(d)
         ok = contact & (a <= self.settle_band)
         if not ok.all():
+            self._has_bad = True
             self._last_bad_t = t(n - 1 - int(np.argmin(ok[::-1])))
         self._last_ok = bool(ok[-1])
         E = records["E"]
         ticks = records["tick"]
-        if self._E_q is None and ticks[-1] >= self._quarter:
+        if not self._has_q and ticks[-1] >= self._quarter:
             i = int(np.searchsorted(ticks, self._quarter))
+            self._has_q = True
             self._E_q, self._t_q = float(E[i]), t(i)
         self._E_final = float(E[-1])
-        self._E_min = min(self._E_min, float(E.min()))
-        self._f_peak = max(self._f_peak, float(records["f_e"].max()))
+        self._E_min = _lowest(self._E_min, E)
+        self._f_peak = _highest(self._f_peak, records["f_e"])
         self._oscillation(d, a, contact, ticks, t_ns)
         self._last_t = t(n - 1)
         self._diagnose(records)
@@ -126,13 +196,15 @@ class WallHitMeter:
 
     def _oscillation(self, d: np.ndarray, a: np.ndarray, contact: np.ndarray,
                      ticks: np.ndarray, t_ns: np.ndarray) -> None:
-        a_in = np.where(contact, a, 0.0)  # |x - x_eq| in contact, 0 outside
         split = int(np.searchsorted(ticks, self._half))
-        for half, part in ((0, slice(0, split)), (1, slice(split, None))):
-            if contact[part].any():
-                self._seen[half] = True
-                self._amp[half] = max(self._amp[half], float(a_in[part].max()))
-        where = np.flatnonzero(a_in > self.resolution)  # in contact, beyond the resolution
+        first, last = contact[:split], contact[split:]
+        if first.any():
+            self._seen_first = True
+            self._amp_first = _highest(self._amp_first, a[:split][first])
+        if last.any():
+            self._seen_last = True
+            self._amp_last = _highest(self._amp_last, a[split:][last])
+        where = np.flatnonzero(contact & (a > self.resolution))  # in contact, beyond it
         if not len(where):
             return
         sides = d[where] > 0.0  # which side of x_eq
@@ -142,10 +214,10 @@ class WallHitMeter:
         if count:
             i_first = where[0] if first else where[change[0]]
             i_last = where[change[-1]] if len(change) else where[0]
-            if self._t_cross[0] is None:
-                self._t_cross[0] = float(t_ns[i_first] * 1e-9)
-            self._t_cross[1] = float(t_ns[i_last] * 1e-9)
-            self._crossings += count
+            if not self._crossings:
+                self._t_cross_first = float(t_ns[i_first] * 1e-9)
+            self._t_cross_last = float(t_ns[i_last] * 1e-9)
+            self._crossings += int(count)
         self._side = 1 if sides[-1] else -1
 
     def _diagnose(self, records: Mapping[str, np.ndarray]) -> None:
@@ -158,26 +230,28 @@ class WallHitMeter:
 
     def result(self) -> WallHitMetrics:
         if not self.ticks:
-            return WallHitMetrics(0, 0.0, None, 0, None, 0.0, 0.0, 0.0, 0.0)
+            return WallHitMetrics(0, 0.0, None, 0, None, 0.0, 0.0, None, 0.0)
+        first_contact = self._first_contact if self._has_contact else None
         settling = None
-        if self._first_contact is not None and self._last_ok:
-            since = self._first_t if self._last_bad_t is None \
-                else self._last_bad_t + self.period
-            settling = max(since - self._first_contact, 0.0)
-        span = (self._last_t - self._t_q) if self._t_q is not None else 0.0
-        drift = (self._E_final - self._E_q) / span if span > 0 else 0.0
+        if first_contact is not None and self._last_ok:
+            since = self._last_bad_t + self.period if self._has_bad else self._first_t
+            settling = max(since - first_contact, 0.0)
+        drift = None  # the run ended before the last quarter began
+        if self._has_q:
+            span = self._last_t - self._t_q
+            drift = (self._E_final - self._E_q) / span if span > 0 else 0.0
         duration = self._last_t - self._first_t + self.period
-        a1, a2 = self._amp
+        a1, a2 = self._amp_first, self._amp_last
         growth = None
-        if self._seen[0] and self._seen[1] and 0.0 < a1 < np.inf and a2 < np.inf:
-            growth = float(np.log(a2 / a1)) / (duration / 2) if a2 > 0.0 else -np.inf
+        if self._seen_first and self._seen_last and 0.0 < a1 < math.inf and a2 < math.inf:
+            growth = float(np.log(a2 / a1)) / (duration / 2) if a2 > 0.0 else -math.inf
         hz = None
-        if self._crossings >= 3 and self._t_cross[1] > self._t_cross[0]:
-            hz = (self._crossings - 1) / (2.0 * (self._t_cross[1] - self._t_cross[0]))
+        if self._crossings >= 3 and self._t_cross_last > self._t_cross_first:
+            hz = (self._crossings - 1) / (2.0 * (self._t_cross_last - self._t_cross_first))
         return WallHitMetrics(
             ticks=self.ticks,
             duration=duration,
-            first_contact=self._first_contact,
+            first_contact=first_contact,
             contact_exits=self._exits,
             settling_time=settling,
             E_final=self._E_final,
@@ -197,6 +271,18 @@ def _sum_in_order(start: float, values: np.ndarray) -> float:
     """start + values[0] + values[1] + ..., left to right (np.add.accumulate sums in
     order), so the figure does not depend on how a run was cut into batches."""
     return float(np.add.accumulate(np.concatenate(([start], values)))[-1])
+
+
+def _lowest(start: float, values: np.ndarray) -> float:
+    """min(start, values), NaN skipped (as ``if v < low: low = v`` does)."""
+    low = float(np.fmin.reduce(values))
+    return low if low < start else start
+
+
+def _highest(start: float, values: np.ndarray) -> float:
+    """max(start, values), NaN skipped."""
+    high = float(np.fmax.reduce(values))
+    return high if high > start else start
 
 
 def wall_hit_metrics(signals: Mapping[str, np.ndarray], period: float,

@@ -2,10 +2,11 @@
 
 A point is a :class:`~hapticd.config.Config` and a PC setting. It builds the very objects
 :func:`hapticd.runs.offline.run_wall_hit` builds (the driver, :class:`WallHitController`,
-:class:`Safety`), steps them with :func:`run_ticks`, the tick of
-:func:`hapticd.realtime.loop.run_loop` without the clock and the record packing, and
-measures the signals with the run's own :class:`~hapticd.control.metrics.WallHitMeter`.
-So its figures are those of ``hapticd run`` for that point, bit for bit.
+:class:`Safety`, and the run's :class:`~hapticd.control.metrics.WallHitMeter`), and steps
+them with :func:`run_ticks`: the tick of :func:`hapticd.realtime.loop.run_loop` without
+the clock and the record packing, each tick's signals going straight to the meter's
+per-sample form. That form and the batch form ``hapticd run`` feeds reach the same state
+bit for bit (tests/test_batch_forms.py), so a point's figures are ``hapticd run``'s.
 
 With numba installed (``pip install 'hapticd[fast]'``), :func:`run_ticks` and every
 method it reaches are compiled (:mod:`hapticd.sweep.jit`); without it, the same function
@@ -29,34 +30,29 @@ from hapticd.control.metrics import WallHitMetrics
 from hapticd.control.safety import Safety, SafetyFault
 from hapticd.drivers.base import load_driver
 from hapticd.plan import meter_for, period_ns, tick_count
-from hapticd.sweep.jit import jit_function, to_record
+from hapticd.sweep.jit import from_record, jit_function, to_record
 
 __all__ = ["run_ticks", "PointResult", "run_point", "numba_available", "Engine",
            "uncompilable"]
 
 
-def run_ticks(driver, controller, safety, n_ticks, period_ns, counts, x, E, f_e, flags,
-              v_m, v_c, done):
-    """``n_ticks`` ticks of read → step → limit → write, as run_loop steps them; the
-    signals the meter needs go into the arrays, ``done[0]`` counts the ticks finished.
-    A fault (the safety layer's, or a path only Python takes) raises out of it; the
-    caller records the faulted tick as run_loop does. (No try/except in here: numba
-    makes a loop inside one ten times slower.)"""
+def run_ticks(driver, controller, safety, meter, n_ticks, period_ns, counts):
+    """``n_ticks`` ticks of read → step → limit → write, as run_loop steps them, each
+    tick's signals going to the run's own meter (its per-sample form); the last two
+    encoder readings stay in ``counts`` for a fault's explanation. A fault (the safety
+    layer's, or a path only Python takes) raises out of it, ``meter.ticks`` ticks
+    finished; the caller records the faulted tick as run_loop does. (No try/except in
+    here: numba makes a loop inside one ten times slower.)"""
     tick = 0
     while tick < n_ticks:
         t_ns = tick * period_ns
         c = driver.read(t_ns)
-        counts[tick] = c
+        counts[tick & 1] = c
         current = safety.limit(c, controller.step(c, t_ns * 1e-9), t_ns)
         driver.write(current)
-        x[tick] = controller.x
-        E[tick] = controller.pc.E
-        f_e[tick] = controller.f_e
-        flags[tick] = controller.flags | safety.flags
-        v_m[tick] = controller.v_m
-        v_c[tick] = controller.pc.v_c
+        meter.sample(tick, t_ns, controller.x, controller.pc.E, controller.f_e,
+                     controller.flags | safety.flags, controller.v_m, controller.pc.v_c)
         tick += 1
-        done[0] = tick
     return tick
 
 
@@ -98,63 +94,40 @@ class Engine:
     def __init__(self, compiled: bool | None = None):
         self.compiled = numba_available() if compiled is None else bool(compiled)
         self._loop = _compiled_loop() if self.compiled else run_ticks
-        self._buffers: dict[int, tuple] = {}
-        self._done = np.zeros(1, np.int64)
-        self._ticks: dict[tuple, tuple] = {}
-
-    def _columns(self, n: int) -> tuple:
-        cols = self._buffers.get(n)
-        if cols is None:
-            cols = self._buffers[n] = (np.zeros(n, np.int64), np.zeros(n), np.zeros(n),
-                                       np.zeros(n), np.zeros(n, np.uint32), np.zeros(n),
-                                       np.zeros(n))
-        return cols
-
-    def _times(self, n: int, p_ns: int) -> tuple[np.ndarray, np.ndarray]:
-        """The tick numbers and loop times (ns) of a run of n ticks: every point of a
-        sweep shares them."""
-        key = (n, p_ns)
-        times = self._ticks.get(key)
-        if times is None:
-            tick = np.arange(n, dtype=np.int64)
-            times = self._ticks[key] = (tick, tick * p_ns)
-        return times
+        self._counts = np.zeros(2, np.int64)  # the last two readings (tick & 1)
 
     def run(self, config: Config, pc: bool) -> PointResult:
         n = tick_count(config)
         p_ns = period_ns(config.loop.rate_hz)
         driver, controller, safety = build(config, pc)
-        counts, x, E, f_e, flags, v_m, v_c = cols = self._columns(n)
+        meter = meter_for(config)
+        objs = (driver, controller, safety, meter)
+        counts = self._counts
         try:
             if self.compiled:
-                args = [to_record(o)[0] for o in (driver, controller, safety)]
-                if any(callable(v) for o in (driver, controller, safety)
-                       for v in vars(o).values()):
+                args = [to_record(o)[0] for o in objs]
+                if any(callable(v) for o in objs for v in vars(o).values()):
                     raise ValueError(f"{config.source}: {uncompilable(config)}: the "
                                      f"compiled loop would not run it; use the uncompiled "
                                      f"engine")
             else:
-                args = [driver, controller, safety]
-            done = self._done
-            done[0] = 0
+                args = list(objs)
             faulted = False
             try:
-                ticks = self._loop(*args, n, p_ns, *cols, done)
+                self._loop(*args, n, p_ns, counts)
             except Exception:  # the safe state; record the faulted tick as run_loop does
                 faulted = True
-                ticks = int(done[0]) + 1
-                _record_fault(args[1], ticks - 1, cols)
         finally:
             driver.safe()
             driver.close()
-        meter = meter_for(config)
-        tick, t_ns = self._times(n, p_ns)
-        meter.update({"tick": tick[:ticks], "t_ns": t_ns[:ticks], "x": x[:ticks],
-                      "E": E[:ticks], "f_e": f_e[:ticks], "flags": flags[:ticks],
-                      "v_m": v_m[:ticks], "v_c": v_c[:ticks]})
+        if self.compiled:
+            from_record(meter, args[3])
+        ticks = meter.ticks
         fault = reason = None
         if faulted:
-            fault, reason = _explain(config, counts, ticks - 1, p_ns)
+            _record_fault(meter, args[1], ticks, p_ns)
+            fault, reason = _explain(config, counts, ticks, p_ns)
+            ticks += 1
         return PointResult(meter.result(), ticks, fault, reason)
 
 
@@ -176,23 +149,22 @@ def uncompilable(config: Config) -> str | None:
     return None
 
 
-def _record_fault(controller: Any, tick: int, cols: tuple) -> None:
-    """The faulted tick's signals: the controller's values of that tick, FAULT flag."""
-    _, x, E, f_e, flags, v_m, v_c = cols
+def _record_fault(meter: Any, controller: Any, tick: int, p_ns: int) -> None:
+    """The faulted tick's signals to the meter: the controller's values of that tick,
+    FAULT flag."""
     if isinstance(controller, np.void):  # a record: fields by name
         c, pc = controller, controller["pc"]
     else:
         c, pc = vars(controller), vars(controller.pc)
-    x[tick], E[tick], f_e[tick] = c["x"], pc["E"], c["f_e"]
-    flags[tick] = c["flags"] | FAULT
-    v_m[tick], v_c[tick] = c["v_m"], pc["v_c"]
+    meter.sample(tick, tick * p_ns, float(c["x"]), float(pc["E"]), float(c["f_e"]),
+                 int(c["flags"]) | FAULT, float(c["v_m"]), float(pc["v_c"]))
 
 
 def _explain(config: Config, counts: np.ndarray, tick: int, p_ns: int) -> tuple[str, str]:
     """What the safety layer says of the reading that stopped the run (its own words)."""
     safety = Safety.for_config(config)
-    c = int(counts[tick])
-    prev = int(counts[tick - 1]) if tick > 0 else 0
+    c = int(counts[tick & 1])
+    prev = int(counts[(tick - 1) & 1]) if tick > 0 else 0
     try:
         safety._explain(c, c - prev, p_ns if tick > 0 else 0)
     except SafetyFault as exc:

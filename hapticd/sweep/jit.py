@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["struct_dtype", "to_record", "jit_function", "OffFastPath"]
+__all__ = ["struct_dtype", "to_record", "from_record", "jit_function", "OffFastPath"]
 
 
 class OffFastPath(Exception):
@@ -118,6 +118,40 @@ def to_record(obj: Any) -> np.ndarray:
     return arr
 
 
+def from_record(obj: Any, rec: np.void) -> None:
+    """Put a record's values back into ``obj`` (what a compiled run changed): the inverse
+    of :func:`to_record`."""
+    plain, nested, tuples = _unplan(rec.dtype)
+    d = vars(obj)
+    values = rec.item()  # Python bool/int/float, as the attributes were
+    for i, name in plain:
+        d[name] = values[i]
+    for name in nested:
+        from_record(d[name], rec[name])
+    for name, fields in tuples:
+        d[name] = tuple(values[i] for i in fields)
+
+
+_UNPLANS: dict[np.dtype, tuple] = {}
+
+
+def _unplan(dtype: np.dtype) -> tuple:
+    """(index, name) of the plain fields, the nested records' names, and (name, indices)
+    of the float tuples of records of ``dtype``."""
+    plan = _UNPLANS.get(dtype)
+    if plan is None:
+        plain, nested, tuples = [], [], {}
+        for i, name in enumerate(dtype.names):
+            if dtype[name].names is not None:
+                nested.append(name)
+            elif _TUPLE in name:
+                tuples.setdefault(name.split(_TUPLE)[0], []).append(i)
+            else:
+                plain.append((i, name))
+        plan = _UNPLANS[dtype] = (plain, nested, list(tuples.items()))
+    return plan
+
+
 def _register(cls: type, dtype: np.dtype) -> None:
     from numba import from_dtype
 
@@ -150,7 +184,7 @@ def jit_function(fn: Any, cache: bool = False) -> Any:
 # numba inlines the compiled methods into the tick loop (measured a little faster than
 # calls; compiling takes longer, once: the result is cached on disk).
 _INLINE = "always"
-_MAX_ARGS = 6  # positional arguments a compiled method may take, after self
+_MAX_ARGS = 8  # positional arguments a compiled method may take, after self
 
 
 def _overload(name: str) -> None:
