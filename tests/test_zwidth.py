@@ -111,6 +111,22 @@ def test_printed_line_reruns_the_point_with_the_same_figures(tmp_path):
             assert row[name] == summary[name], (line, name)
 
 
+@needs_numba
+def test_a_device_model_effect_runs_uncompiled_and_says_why(tmp_path):
+    """With friction on, the sim driver swaps in its model's read/write, which the
+    compiled loop would not call: the sweep says which and runs them uncompiled;
+    asked for numba outright, it refuses and writes nothing."""
+    args = ["zwidth", "--no-figure", "--duration", "0.05", "--set",
+            "driver.coulomb=0.05", "--axis=wall.stiffness=5000,20000"]
+    p = run_cli(*args, "--out", str(tmp_path / "map"))
+    assert p.returncode == 0, p.stderr
+    assert "note: SimDriver.read, SimDriver.write replaced" in p.stderr, p.stderr
+    assert len(list(csv.DictReader(open(tmp_path / "map" / "points.csv")))) == 2
+    p = run_cli(*args, "--engine", "numba", "--out", str(tmp_path / "no"))
+    assert p.returncode == 2 and "use --engine python" in p.stderr
+    assert not (tmp_path / "no").exists()
+
+
 def _exact_boundary(b_e: float, mass: float, damping: float, period: float) -> float:
     """Largest K_e with every eigenvalue of the sampled in-contact loop inside the unit
     circle: ZOH of M ẍ + B ẋ = F, F(k) = -K_e e(k) - B_e (e(k) - e(k-1))/T, state

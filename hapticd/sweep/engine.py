@@ -30,7 +30,7 @@ from hapticd.control.metrics import WallHitMetrics
 from hapticd.control.safety import Safety, SafetyFault
 from hapticd.drivers.base import load_driver
 from hapticd.plan import meter_for, period_ns, tick_count
-from hapticd.sweep.jit import from_record, jit_function, to_record
+from hapticd.sweep.jit import from_record, jit_function, swapped_methods, to_record
 
 __all__ = ["run_ticks", "PointResult", "run_point", "numba_available", "Engine",
            "uncompilable"]
@@ -106,7 +106,7 @@ class Engine:
         try:
             if self.compiled:
                 args = [to_record(o)[0] for o in objs]
-                if any(callable(v) for o in objs for v in vars(o).values()):
+                if any(swapped_methods(o) for o in objs):
                     raise ValueError(f"{config.source}: {uncompilable(config)}: the "
                                      f"compiled loop would not run it; use the uncompiled "
                                      f"engine")
@@ -137,15 +137,13 @@ def uncompilable(config: Config) -> str | None:
     None. The compiled loop calls the class's methods; the uncompiled one has no limit."""
     objs = build(config, config.passivity.enabled)
     try:
-        for obj in objs:
-            swapped = sorted(k for k, v in vars(obj).items()
-                             if callable(v) and hasattr(type(obj), k))
-            if swapped:
-                return (f"{type(obj).__name__} replaces its {', '.join(swapped)} for this "
-                        f"config (the sim driver does when a device-model effect is on)")
+        swapped = [name for obj in objs for name in swapped_methods(obj)]
     finally:
         objs[0].safe()
         objs[0].close()
+    if swapped:
+        return (f"{', '.join(swapped)} replaced for this config (the sim driver does "
+                f"when a device-model effect is on)")
     return None
 
 

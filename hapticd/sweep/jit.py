@@ -21,7 +21,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["struct_dtype", "to_record", "from_record", "jit_function", "OffFastPath"]
+__all__ = ["struct_dtype", "to_record", "from_record", "swapped_methods", "jit_function",
+           "OffFastPath"]
 
 
 class OffFastPath(Exception):
@@ -51,7 +52,7 @@ def _layout(obj: Any) -> tuple[tuple, tuple]:
     plan = _PLANS.get(key)
     if plan is None:
         plan = _PLANS[key] = _plan(obj)
-    scalars, scalar_shape, tuples, nested = plan
+    scalars, scalar_shape, tuples, nested, _ = plan
     values = list(scalars(d)) if scalar_shape else []
     shape = list(scalar_shape)
     for name, n in tuples:
@@ -68,13 +69,16 @@ _PLANS: dict[tuple, tuple] = {}
 
 def _plan(obj: Any) -> tuple:
     """How to read the state of objects shaped like ``obj``: a getter of its numbers, their
-    fields, its float tuples (name, length), its nested boxes."""
+    fields, its float tuples (name, length), its nested boxes, and the methods it has
+    replaced for itself (which the compiled code, calling its class's, would not run)."""
     from operator import itemgetter
 
-    names, shape, tuples, nested = [], [], [], []
+    names, shape, tuples, nested, swapped = [], [], [], [], []
     for name, value in vars(obj).items():
         kind = type(value)
-        if kind is bool or kind is float or kind is int:
+        if callable(value) and hasattr(type(obj), name):
+            swapped.append(name)
+        elif kind is bool or kind is float or kind is int:
             names.append(name)
             shape.append((name, kind))
         elif kind is tuple and value and all(type(v) is float for v in value):
@@ -88,7 +92,22 @@ def _plan(obj: Any) -> tuple:
         getter = lambda d: (d[one],)  # noqa: E731
     else:
         getter = itemgetter(*names) if names else None
-    return getter, tuple(shape), tuple(tuples), tuple(nested)
+    return getter, tuple(shape), tuple(tuples), tuple(nested), tuple(sorted(swapped))
+
+
+def swapped_methods(obj: Any) -> list[str]:
+    """The methods ``obj`` (or a box it holds) replaced for itself, as ``Type.name``: a
+    compiled run would call the class's instead. (Read from the cached layout plan, so
+    cheap for every point of a sweep.)"""
+    d = vars(obj)
+    plan = _PLANS.get((type(obj), tuple(d), tuple(map(type, d.values()))))
+    if plan is None:
+        _layout(obj)
+        return swapped_methods(obj)
+    out = [f"{type(obj).__name__}.{name}" for name in plan[4]]
+    for name in plan[3]:
+        out += swapped_methods(d[name])
+    return out
 
 
 _NUMPY = {bool: np.bool_, int: np.int64, float: np.float64}
