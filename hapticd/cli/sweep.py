@@ -4,6 +4,7 @@ combination, from thousands of runs of the configured loop on all cores or a clu
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -165,12 +166,14 @@ def _run(base, grid, todo, store, workers, scheduler, chunk, compiled) -> bool:
 
     show = sys.stderr.isatty()
     results = None
+    note = _compile_note(compiled is not False and scheduler is None)
     try:
         results = run_points(base, grid.keys, todo, workers=workers, scheduler=scheduler,
                              chunk=chunk, compiled=compiled)
         with click.progressbar(length=len(todo), label="points", show_eta=True,
                                show_pos=True, file=sys.stderr, hidden=not show) as bar:
             for rows in results:
+                note.cancel()
                 store.add(rows)
                 bar.update(len(rows))
     except KeyboardInterrupt:
@@ -185,7 +188,21 @@ def _run(base, grid, todo, store, workers, scheduler, chunk, compiled) -> bool:
         return True
     except RuntimeError as exc:
         fail(str(exc), code=1)
+    finally:
+        note.cancel()
     return False
+
+
+def _compile_note(compiled: bool) -> threading.Timer:
+    """A note, if the first points take long (numba compiling the loop: the first map
+    after an install or an update, ~5-20 s), that the wait is once, not every map."""
+    timer = threading.Timer(2.0, click.echo, ("hapticd: compiling the sweep loop for this "
+                                              "kind of point (once: later maps load it from "
+                                              "the cache) ...",), {"err": True})
+    timer.daemon = True
+    if compiled:
+        timer.start()
+    return timer
 
 
 def _read_rows(store, grid) -> list[dict]:
