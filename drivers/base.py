@@ -31,6 +31,7 @@ from abc import ABC, abstractmethod
 from typing import Any, ClassVar
 
 from hapticd.control.params import Device, spec
+from hapticd.drivers.device_lock import ResourceBusy, ResourceLock
 
 __all__ = [
     "Device",
@@ -92,7 +93,15 @@ class Driver(ABC):
         self.params = params if params is not None else self.Params()
         self.rate_hz = float(rate_hz)
         self.state = "closed"
+        self._lock: ResourceLock | None = None  # the device's, from open() to close()
         self._is_shutdown = False  # set last, as python-can does
+
+    def resource(self) -> str | None:
+        """The hardware this driver drives, named so that every process configured for
+        it names it alike (e.g. ``quanser-q8_usb-0``): ``open`` locks it, so one process
+        at a time drives it (:mod:`hapticd.drivers.device_lock`). None (the default): a
+        simulated device no other process can reach."""
+        return None
 
     @classmethod
     def check_rate(cls, params: Any, rate_hz: float) -> str | None:
@@ -104,8 +113,33 @@ class Driver(ABC):
         """Bring up communication; afterwards ``read`` works and the output is safe."""
         if self.state != "closed":
             raise DriverError(f"{self.kind} driver: open() called while {self.state}")
-        self._open()
+        self._lock_device()
+        try:
+            self._open()
+        except BaseException:
+            self._unlock_device()
+            raise
         self.state = "open"
+
+    def _lock_device(self) -> None:
+        resource = self.resource()
+        if resource is None:
+            return
+        lock = ResourceLock(resource)
+        try:
+            lock.acquire()
+        except ResourceBusy as exc:
+            raise DriverError(f"{self.kind} driver: {exc}") from None
+        except OSError as exc:
+            raise DriverError(f"{self.kind} driver: {lock.path}: cannot lock device "
+                              f"{resource}: {exc.strerror} (set HAPTICD_LOCK_DIR to a "
+                              f"directory every user of the device may write)") from None
+        self._lock = lock
+
+    def _unlock_device(self) -> None:
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
 
     def enable(self) -> None:
         """Turn the amplifier on; afterwards ``write`` sets the current."""
@@ -135,6 +169,7 @@ class Driver(ABC):
                 self._close()
             finally:
                 self.state = "closed"
+                self._unlock_device()
 
     def __enter__(self) -> "Driver":
         return self

@@ -2,9 +2,8 @@
 
 ``driver: {kind: can, interface: socketcan, channel: can0, bitrate: 1000000, node_id: 1}``
 
-Any python-can backend works (socketcan, pcan, kvaser, vector, virtual, udp_multicast…);
-the driver speaks CANopen itself so that **no thread but the caller's ever runs**
-(canopen's ``Network`` would start a notifier thread: millisecond GIL stalls).
+Any python-can backend works; the driver speaks CANopen itself so that **no thread but
+the caller's ever runs** (canopen's ``Network`` would start a notifier thread).
 
 Set-up (``open``: objects and PDOs, the drive pre-operational; ``enable``: NMT start,
 the cycle kept running through the 402 enable sequence) is :mod:`~hapticd.drivers.can_setup`.
@@ -23,10 +22,8 @@ but OPERATION ENABLED, or bit 12 clear (target torque ignored); heartbeat missin
 OPERATIONAL; bus-off (error frame, ``bus.state`` ERROR, a failed send); more than
 ``max_error_frames`` error frames. Other nodes' frames, remote, extended and malformed
 frames are counted and ignored. ``safe()``: zero torque, *disable voltage* by PDO and SDO.
-
-Bus load: SYNC + RPDO + TPDO, 265 bit times per cycle at worst (no other PDO: set-up
-disables them), plus two heartbeats; ``check_rate`` refuses what exceeds
-``max_bus_load`` (1881 Hz at 1 Mbit/s and 50 %), naming the rate that fits.
+Bus load: SYNC + RPDO + TPDO, 265 bit times per cycle at worst, plus two heartbeats;
+``check_rate`` refuses what exceeds ``max_bus_load`` (1881 Hz at 1 Mbit/s and 50 %).
 """
 
 from __future__ import annotations
@@ -51,13 +48,11 @@ log = logging.getLogger("hapticd.drivers.can")
 _TPDO = struct.Struct("<Hi")  # statusword, position actual value
 _RPDO = struct.Struct("<Hh")  # controlword, target torque
 
-# Frames read per tick at most: a flooded bus cannot keep ``read`` from returning.
-_MAX_FRAMES_PER_TICK = 256
+_MAX_FRAMES_PER_TICK = 256  # so that a flooded bus cannot keep ``read`` from returning
 class Can402Driver(Driver):
     """A CiA 402 drive over CANopen in cyclic synchronous torque mode (see the module)."""
 
     kind = "can"
-
     Params = CanParams
 
     @classmethod
@@ -93,6 +88,12 @@ class Can402Driver(Driver):
         self.stats = dict.fromkeys(
             ("frames", "tpdo", "foreign", "malformed", "error_frames", "missed_tpdo",
              "max_silent", "emcy_warnings"), 0)
+
+    def resource(self) -> str | None:
+        """The drive: bus and node-id (None on the ``virtual`` bus: this process's own)."""
+        p = self.params
+        return None if p.interface == "virtual" else \
+            f"can-{p.interface}-{p.channel}-node{p.node_id}"
 
     def clear_fault(self) -> None:
         """Acknowledge a latched fault; the next ``enable()`` resets the drive's fault."""
@@ -372,7 +373,6 @@ class Can402Driver(Driver):
     def _send_raw(self, can_id: int, data: bytes, what: str) -> None:
         self._send_setup(self._can.Message(arbitration_id=can_id, is_extended_id=False,
                                            data=data), what)
-
 
     def _setup_cycle(self) -> None:
         """One cycle during set-up: RPDO (present controlword, zero torque), SYNC, and

@@ -116,6 +116,10 @@ class NidaqmxDriver(Driver):
         self.late = False
         self._late_run = 0
 
+    def resource(self) -> str:
+        """The DAQ device, by its NI-DAQmx name."""
+        return f"nidaqmx-{self.params.device}"
+
     # -- lifecycle hooks ---------------------------------------------------------------
     def _open(self) -> None:
         nidaqmx, c, errors, readers, writers, watchdog = daqmx_api()

@@ -170,6 +170,10 @@ class QuanserDriver(Driver):
         #: The board's clock paces the loop when ``pacing`` is "board".
         self.paces_loop = p.pacing == "board"
 
+    def resource(self) -> str:
+        """The board: its type and identifier (one process opens it at a time)."""
+        return f"quanser-{self.params.board}-{self.params.identifier}"
+
     # -- lifecycle hooks ---------------------------------------------------------------
     def _open(self) -> None:
         hw = hil_api()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -13,6 +14,12 @@ from hapticd.config import load_config
 
 # The console script installed next to this interpreter, as a user would run it.
 HAPTICD = Path(sys.executable).with_name("hapticd")
+
+# Device locks (hapticd.drivers.device_lock) of this test session's own, for it and the
+# processes it starts: two test runs on one machine must not lock each other's fake
+# boards.
+_LOCKS = Path(tempfile.mkdtemp(prefix="hapticd-test-locks-"))
+os.environ.setdefault("HAPTICD_LOCK_DIR", str(_LOCKS))
 
 
 @pytest.fixture

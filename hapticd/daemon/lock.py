@@ -1,4 +1,5 @@
-"""One daemon per device: a lock file beside the control socket, held for the daemon's life."""
+"""One daemon per control socket: a lock file beside it, held for the daemon's life. (The
+device itself is locked by its driver's ``open``: hapticd.drivers.device_lock.)"""
 
 from __future__ import annotations
 
