@@ -18,7 +18,12 @@ __all__ = ["build_section", "section_to_dict", "yaml_scalar", "section_keys", "K
 
 # YAML keys that are Python keywords.
 KEY_ALIASES = {"lam": "lambda"}
-_FLOAT_TEXT = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+# Number text YAML 1.1 leaves a string (1e6, 1.0e6, -.5, 1_0e6, 0o17), in Python's syntax.
+_DIGITS = r"\d(?:_?\d)*"
+_DECIMAL_TEXT = re.compile(rf"[+-]?(?:{_DIGITS}\.?(?:{_DIGITS})?|\.{_DIGITS})"
+                           rf"(?:[eE][+-]?{_DIGITS})?")
+_BASED_TEXT = re.compile(r"[+-]?0(?:[xX](?:_?[0-9a-fA-F])+|[oO](?:_?[0-7])+|[bB](?:_?[01])+)")
+_NONFINITE_TEXT = re.compile(r"[+-]?\.?(?:inf(?:inity)?|nan)", re.IGNORECASE)
 MAX_TEXT = 4096  # characters in one string value (a path, a name, an option string)
 
 
@@ -65,30 +70,71 @@ def _is_names(typ: Any) -> bool:
     return typing.get_origin(typ) is tuple and typing.get_args(typ) == (str, ...)
 
 
+def _number(value: Any) -> int | float | None:
+    """``value`` as a number, whatever notation it was written in: as YAML read it (an int
+    or a float), or number text YAML 1.1 leaves a string (1e6, 1.0e6, -.5, 0o17, '5');
+    None if it is not a number. Infinities and NaN come back as such, for the caller."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, (int, float)):
+        return value
+    if not isinstance(value, str) or len(value) > 400:
+        return None
+    text = value.strip()
+    if _DECIMAL_TEXT.fullmatch(text):
+        return float(text) if any(c in text for c in ".eE") else int(text)
+    if _BASED_TEXT.fullmatch(text):
+        return int(text, 0)
+    if _NONFINITE_TEXT.fullmatch(text):
+        return float(text.replace(".", ""))
+    return None
+
+
+def _refused(allowed: str, value: Any, why: str = "") -> ValueError:
+    """What is allowed and the value refused; a number shown the same whatever its
+    notation (1e6, 1_000_000 and 1000000 all as 1000000), other values as repr."""
+    if why:
+        shown = value
+    elif isinstance(value, float) and value.is_integer() and abs(value) < 1e16:
+        shown = str(int(value))
+    else:
+        shown = show(value)
+    return ValueError(f"must be {allowed}, got {shown}{why}")
+
+
+def _coerce_number(value: Any, typ: type, allowed: str) -> int | float:
+    """``value`` as a finite number of type ``typ`` (float, or int for a whole number in
+    any notation), or ValueError showing it as the number it was read as."""
+    number = _number(value)
+    if number is None:
+        raise _refused(allowed, value)
+    try:
+        as_float = float(number)
+    except OverflowError:  # an integer beyond any double
+        raise _refused(allowed, number) from None
+    if not math.isfinite(as_float):  # inf, nan, or text beyond any double (1e400)
+        text = value.strip()[:60] if isinstance(value, str) else repr(number)
+        raise _refused(allowed, text, " (not a finite number)")
+    if typ is float:
+        return as_float
+    if isinstance(number, float):
+        if not number.is_integer():
+            raise _refused(allowed, repr(number), " (not a whole number)")
+        return int(number)
+    return number
+
+
 def _coerce(value: Any, f: dataclasses.Field, typ: type) -> Any:
     """The value as the field's type, or raise ValueError saying what is allowed."""
     allowed = _describe(f, typ)
-    refused = ValueError(f"must be {allowed}, got {show(value)}")
-    if typ is float:
-        if isinstance(value, str) and len(value) < 400 and _FLOAT_TEXT.match(value.strip()):
-            value = float(value)  # YAML 1.1 reads "1e4" as a string; take it as meant
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise refused
-        try:
-            value = float(value)
-        except OverflowError:  # an integer beyond any double
-            raise refused from None
-        if not math.isfinite(value):
-            raise refused
-    elif typ is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise refused
+    if typ is float or typ is int:
+        value = _coerce_number(value, typ, allowed)
     elif typ is bool:
         if not isinstance(value, bool):
-            raise refused
+            raise _refused(allowed, value)
     elif typ is str:
         if not isinstance(value, str) or len(value) > MAX_TEXT or "\0" in value:
-            raise refused
+            raise _refused(allowed, value)
     elif _is_names(typ):
         if isinstance(value, str):
             value = [value]
@@ -98,13 +144,13 @@ def _coerce(value: Any, f: dataclasses.Field, typ: type) -> Any:
         value = tuple(value)
     m = f.metadata
     if m.get("choices") and value not in m["choices"]:
-        raise refused
+        raise _refused(allowed, value)
     if m.get("pattern") and not re.fullmatch(m["pattern"][0], value):
-        raise refused
+        raise _refused(allowed, value)
     if (m.get("gt") is not None and not value > m["gt"]) or \
             (m.get("ge") is not None and not value >= m["ge"]) or \
             (m.get("le") is not None and not value <= m["le"]):
-        raise refused
+        raise _refused(allowed, value)
     return value
 
 

@@ -5,8 +5,10 @@ without blocking (a FIFO or a device is refused, never waited on), and requires 
 :func:`load_yaml` parses with :class:`BoundedLoader`, PyYAML's safe loader with limits:
 nesting depth, alias count and the size of the document with every alias expanded
 (a "billion laughs" bomb is refused before anything walks it), number of digits in an
-integer, and no duplicate keys in a mapping (both lines named). Every refusal is a
-:class:`YamlRefused` whose message names the line; nothing here raises anything else.
+integer, and no duplicate keys in a mapping (both lines named); YAML 1.1's base-60 and
+leading-zero octal numbers (``1:30`` is 90, ``010`` is 8) are refused, not misread. Every
+refusal is a :class:`YamlRefused` whose message names the line; nothing here raises
+anything else.
 """
 
 from __future__ import annotations
@@ -148,10 +150,34 @@ class BoundedLoader(yaml.SafeLoader):
         if digits > MAX_DIGITS:
             raise YamlRefused(f"line {node.start_mark.line + 1}: an integer of {digits} "
                               f"digits; numbers in a config have at most {MAX_DIGITS}")
-        return super().construct_yaml_int(node)
+        value = super().construct_yaml_int(node)
+        _refuse_surprising_number(node, value)
+        return value
+
+    def construct_yaml_float(self, node: Any) -> Any:
+        value = super().construct_yaml_float(node)
+        _refuse_surprising_number(node, value)
+        return value
 
 
 BoundedLoader.add_constructor("tag:yaml.org,2002:int", BoundedLoader.construct_yaml_int)
+BoundedLoader.add_constructor("tag:yaml.org,2002:float", BoundedLoader.construct_yaml_float)
+
+
+def _refuse_surprising_number(node: Any, value: Any) -> None:
+    """YamlRefused for the YAML 1.1 numbers nobody means in a config: base 60 (``1:30`` is
+    90) and octal by a leading zero (``010`` is 8); 0o10, 0x10 and 1_000 stay numbers."""
+    text = str(node.value).replace("_", "").lstrip("+-")
+    where = f"line {node.start_mark.line + 1}: {node.value}"
+    if ":" in text:
+        raise YamlRefused(f"{where} is a base-60 number in YAML 1.1 (= {value}); write "
+                          f"{value} for that number, or quote it to mean text")
+    decimal = str(node.value).replace("_", "")
+    if isinstance(value, int) and text[:1] == "0" and text[1:].isdigit() and \
+            int(decimal, 10) != value:
+        raise YamlRefused(f"{where} is an octal number in YAML 1.1 (= {value}, not "
+                          f"{int(decimal, 10)}); write the number without the leading zero, "
+                          f"or quote it to mean text")
 
 
 def _expanded_size(node: Any, memo: dict[int, int], open_: set[int], total: int) -> int:

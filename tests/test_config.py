@@ -99,3 +99,54 @@ def test_the_flat_form_reads_back_to_the_same_config():
     c = load_config(None, ["estimator.alpha=13000", "device.name=x.y_z"])
     again = config_from_dict({}, "flat", [f"{k}={v}" for k, v in c.flat().items()])
     assert again.to_dict() == c.to_dict()
+
+
+RATE = "--set loop.rate_hz={}: loop.rate_hz: must be a number >= 1 and <= 100000 (Hz), got "
+BATCH = "--set log.batch={}: log.batch: must be an integer >= 1 and <= 100000 (samples), got "
+
+
+@pytest.mark.parametrize("text", ["1e6", "1E6", "1e+6", "1.0e6", "1_000_000", "1000000",
+                                  "1000000.0", "0xF4240", "0o3641100", " 1e6 "])
+def test_an_out_of_range_number_shows_as_the_same_number_in_any_notation(text):
+    assert refusal(None, f"loop.rate_hz={text}") == \
+        RATE.format(text) + "1000000"
+    assert refusal(None, f"log.batch={text}") == BATCH.format(text) + "1000000"
+
+
+@pytest.mark.parametrize("text, rate, batch", [
+    ("1e4", 10000.0, None), ("1_0e3", 10000.0, None), ("10_000", 10000.0, 10000),
+    ("0x10", 16.0, 16), ("0o17", 15.0, 15), ("0b11", 3.0, 3), (".5e1", 5.0, 5),
+    ("5.", 5.0, 5), ("+1e3", 1000.0, 1000), ("2e3", 2000.0, 2000), ("'50'", 50.0, 50)])
+def test_numbers_in_any_notation_are_taken_as_meant(text, rate, batch):
+    c = load_config(None, [f"loop.rate_hz={text}", f"log.batch={text}"]) \
+        if batch is not None else load_config(None, [f"loop.rate_hz={text}"])
+    assert c.loop.rate_hz == rate and isinstance(c.loop.rate_hz, float)
+    if batch is not None:
+        assert c.log.batch == batch and type(c.log.batch) is int
+
+
+@pytest.mark.parametrize("text, shown", [
+    ("inf", "inf"), (".inf", "inf"), ("-.inf", "-inf"), ("Infinity", "Infinity"),
+    ("nan", "nan"), (".nan", "nan"), ("NaN", "NaN"), ("1e400", "1e400")])
+def test_infinities_and_nan_are_refused_as_not_finite(text, shown):
+    assert refusal(None, f"loop.rate_hz={text}") == \
+        RATE.format(text) + f"{shown} (not a finite number)"
+    assert refusal(None, f"log.batch={text}") == \
+        BATCH.format(text) + f"{shown} (not a finite number)"
+
+
+@pytest.mark.parametrize("text, shown", [(".5", "0.5"), ("2.5e-1", "0.25"), ("1e-3", "0.001")])
+def test_a_fraction_for_an_integer_key_is_refused_as_not_whole(text, shown):
+    assert refusal(None, f"log.batch={text}") == BATCH.format(text) + \
+        f"{shown} (not a whole number)"
+    assert refusal(None, f"loop.rate_hz={text}") == RATE.format(text) + shown
+
+
+@pytest.mark.parametrize("text, message", [
+    ("1:30", "1:30 is a base-60 number in YAML 1.1 (= 90)"),
+    ("010", "010 is an octal number in YAML 1.1 (= 8, not 10)")])
+def test_yaml_1_1_base_60_and_leading_zero_octal_are_refused_not_misread(tmp_path, text,
+                                                                         message):
+    assert message in refusal(None, f"log.batch={text}")
+    assert message in refusal(write(tmp_path, f"log:\n  batch: {text}\n"))
+    assert load_config(None, ["log.batch=07", "device.name='010'"]).device.name == "010"
