@@ -218,13 +218,34 @@ def test_estop_during_a_session_and_while_idle(served):
     d = served()
     path = d.start_session("--duration", "30")
     d.wait_state("running")
-    time.sleep(0.3)
-    p = d.cli("estop", "--reason", "test")
-    assert p.returncode == 0 and "fault latched" in p.stdout
+    exe = [str(HAPTICD)] if HAPTICD.exists() else ["python", "-m", "hapticd"]
+    watch = subprocess.Popen([*exe, "session", "watch", "--socket", str(d.sock)],
+                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(0.5)
+        p = d.cli("estop", "--reason", "hand slipped off the handle")
+        assert p.returncode == 0 and "fault latched" in p.stdout
+        out, _ = watch.communicate(timeout=30)
+    finally:
+        if watch.poll() is None:
+            watch.kill()
     s = last_session(d)
-    assert s["fault"]["reason"] == "estop" and "test" in s["fault"]["message"]
     log = read_log(path)
     assert log["flags"][-1] & FAULT and log["current"][-1] == 0.0
+    # the reason reaches the session's end, the log and the latched fault, though only
+    # the control word reached the loop: one Fault, the loop's (with its tick)
+    f = s["fault"]
+    (event,) = [e for e in log.events if e["kind"] == "fault"]
+    assert f["reason"] == "estop" and f["message"] == "e-stop: hand slipped off the handle"
+    assert f["tick"] == int(log["tick"][-1]) == event["tick"] and f["session"]
+    line = f"{f['kind']}: {f['message']}"
+    assert s["last_session"]["end"] == line
+    assert log.metadata["hapticd.session"]["end"] == line
+    assert event["message"] == f"safe state at tick {f['tick']}: {line}"
+    assert watch.returncode == 1 and out.endswith(f"ended: {line}\n")
+    assert f"fault        estop: e-stop: hand slipped off the handle (tick {f['tick']}" in \
+        d.cli("status").stdout
     d.cli("fault", "clear")
     assert d.cli("estop").returncode == 0  # idle: latched all the same
     assert d.status()["fault"]["reason"] == "estop"

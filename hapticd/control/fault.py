@@ -39,6 +39,11 @@ class Fault:
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
+    def because(self, why: str) -> "Fault":
+        """This fault with ``why`` added to its message (an e-stop's reason, which reaches
+        only the supervisor: the loop sees the control word alone)."""
+        return dataclasses.replace(self, message=f"{self.message}: {why}")
+
     def at(self, tick: int) -> "Fault":
         """This fault, found at ``tick``."""
         return self if self.tick == tick else dataclasses.replace(self, tick=tick)

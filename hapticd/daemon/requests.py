@@ -115,11 +115,13 @@ class Requests:
 
     def _cmd_estop(self, args: dict, peer: Peer) -> dict:
         why = str(args.get("reason") or f"by {peer.user}")
-        if self.session is not None and self.session.run.estop():
-            pass  # the loop goes safe at its next tick
+        fault = Fault("estop", f"e-stop: {why}")
+        if self.session is not None and self.session.run.estop(why):
+            self.session.estop = fault  # the loop goes safe at its next tick; its own
+            #                             fault (with the reason and tick) then replaces it
         elif self.device is not None:
             self.device.send(("estop", why))
-        self._latch(Fault("estop", f"e-stop: {why}"))
+        self._latch(fault, self.session.id if self.session else None)
         self.say(f"e-stop: {why}")
         return {"state": self.state, "fault": self.fault.as_dict()}
 

@@ -236,6 +236,9 @@ class Daemon(Requests):
         report = s.run.report or {}
         latched = report.get("latched") if report.get("fault") else None
         if latched is not None:
+            if s.estop is not None and self.fault is not None and \
+                    self.fault.fault is s.estop and latched.reason == "estop":
+                self.fault = Latched(latched, self.fault.time_utc, s.id)  # with its tick
             self._latch(latched, s.id)
         ended = s.ended()
         self.last_session = ended

@@ -35,6 +35,7 @@ class Session:
     stop_asked: float | None = None
     seq_seen: int = 0  # ring slots published when the watchdog last looked
     seq_time: float = field(default_factory=time.monotonic)
+    estop: Fault | None = None  # latched when an e-stop was asked for, until the loop's own
 
     @property
     def config(self) -> Config:

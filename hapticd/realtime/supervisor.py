@@ -114,6 +114,7 @@ class RealtimeRun:
         self.killed_by: str | None = None
         self.log_failure: str | None = None
         self.device_alive = self.logger_alive = False
+        self.estop_why = ""  # the reason of an e-stop asked for (see estop())
 
     @classmethod
     def from_plan(cls, plan: RunPlan, **kw: Any) -> "RealtimeRun":
@@ -232,10 +233,13 @@ class RealtimeRun:
         if self.ring is not None and self.report is None and self.ring.control[0] == RUN:
             self.ring.control[0] = STOP
 
-    def estop(self) -> bool:
-        """E-stop the loop at its next tick; False if the loop has already ended."""
+    def estop(self, why: str = "") -> bool:
+        """E-stop the loop at its next tick; False if the loop has already ended. ``why``
+        stays here (the control word is all the loop sees) and joins the loop's e-stop
+        fault when the loop reports it, before the log and the session's end have it."""
         if self.report is not None or not self.device_alive:
             return False
+        self.estop_why = why
         self.ring.control[0] = ESTOP
         return True
 
@@ -269,6 +273,10 @@ class RealtimeRun:
     def _on_device(self, msg: tuple) -> None:
         if msg[0] == "done" and self.report is None:
             self.report = msg[1]
+            for key in ("fault", "latched") if self.estop_why else ():
+                f = self.report.get(key)
+                if isinstance(f, Fault) and f.reason == "estop":
+                    self.report[key] = f.because(self.estop_why)
             extra = self.end_metadata(self.report) if self.end_metadata else None
             self._tell_logger(("finish", self.report) + ((extra,) if extra else ()))
             if self._own_device:  # its one session is over
