@@ -123,12 +123,13 @@ def test_a_daemon_session_is_live_and_session_start_wait_json_reports_its_end(tm
         p = d.cli("session", "start", "--duration", "20", "--json")
         assert p.returncode == 0, p.stderr
         started = json.loads(p.stdout)
-        give_up = time.monotonic() + 30
-        url = None
-        while url is None and time.monotonic() < give_up:
-            m = re.search(r"live view on (ws://\S+)", d.stderr())
-            url = m.group(1) if m else time.sleep(0.1)
-        assert url, d.stderr()
+        # status names the live view's URL while the session runs (as the logger's
+        # line on the daemon's stderr does)
+        s = d.wait_state("running")
+        url = s["session"]["live"]
+        assert re.fullmatch(r"ws://127\.0\.0\.1:\d+", url) and not url.endswith(":0")
+        assert f"live view on {url}" in d.stderr()
+        assert f"  live       {url} (Foxglove: Open connection" in d.cli("status").stdout
         client = FoxgloveClient(url)
         client.wait_for_channels({STATE_TOPIC, "/hapticd/events"})
         client.subscribe({STATE_TOPIC, "/hapticd/events"})
@@ -145,6 +146,9 @@ def test_a_daemon_session_is_live_and_session_start_wait_json_reports_its_end(tm
         done = json.loads(p.stdout)
         assert done["ended"]["id"] == done["session"] and done["ended"]["end"] == "completed"
         assert done["ended"]["log"] == done["log"]
+        s = d.status()  # a session over has no live view
+        assert s["session"] is None and "live" not in s["last_session"]
+        assert "  live " not in d.cli("status").stdout
     finally:
         assert d.stop() == 0
 
@@ -186,3 +190,24 @@ def test_a_late_subscriber_gets_the_events_so_far_and_no_one_gets_them_twice():
         second.close()
     finally:
         live.stop()
+
+
+def test_status_says_why_a_daemon_session_has_no_live_view(tmp_path):
+    import socket
+
+    from test_daemon import Served
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        d = Served(tmp_path, f"live.port={port}")
+        try:
+            d.start_session("--duration", "20")
+            s = d.wait_state("running")["session"]
+            assert s["live"] is None
+            assert s["live_error"].startswith(f"no live view on 127.0.0.1:{port}")
+            assert f"  live       no live view on 127.0.0.1:{port}" in d.cli("status").stdout
+            d.cli("session", "stop")
+        finally:
+            assert d.stop() == 0

@@ -277,6 +277,11 @@ def format_status(r: dict) -> str:
                          f"{_ns(p['lateness_p99_ns'])}, max {_ns(p['lateness_max_ns'])}; "
                          f"{p['late']} late of {p['ticks_logged']}")
         lines.append(f"  log        {s['log']}")
+        if s.get("live"):
+            lines.append(f"  live       {s['live']} (Foxglove: Open connection, Foxglove "
+                         f"WebSocket)")
+        elif s.get("live_error"):
+            lines.append(f"  live       {s['live_error']}")
     else:
         lines.append("session      none")
     last = r.get("last_session")

@@ -50,17 +50,25 @@ class Session:
         return session_end(self.run.outcome(), self.stop_asked is not None)
 
     def summary(self) -> dict[str, Any]:
-        return {"id": self.id, "pc": "on" if self.run.pc else "off", "log": str(self.log_path),
-                "user": self.user, "started_utc": utc_iso(int(self.started * 1e9)),
-                "elapsed_s": round(time.time() - self.started, 3),
-                "duration_s": self.config.protocol.duration,
-                "ticks_planned": self.run.n_ticks, "progress": dict(self.run.progress)}
+        """The running session, as ``status`` shows it: ``live`` is the live view's URL
+        (None: not asked for, or it failed, and then ``live_error`` says why)."""
+        live = self.run.live or ""
+        out = {"id": self.id, "pc": "on" if self.run.pc else "off", "log": str(self.log_path),
+               "user": self.user, "started_utc": utc_iso(int(self.started * 1e9)),
+               "elapsed_s": round(time.time() - self.started, 3),
+               "duration_s": self.config.protocol.duration,
+               "ticks_planned": self.run.n_ticks, "progress": dict(self.run.progress),
+               "live": live if live.startswith("ws://") else None}
+        if live.startswith("failed: "):
+            out["live_error"] = live[len("failed: "):]
+        return out
 
     def ended(self) -> dict[str, Any]:
         """The ``last_session`` record once it is over."""
         run = self.run
         out = run.outcome()
-        ended = {**self.summary(), "end": session_end(out, self.stop_asked is not None)}
+        ended = {k: v for k, v in self.summary().items() if not k.startswith("live")}
+        ended["end"] = session_end(out, self.stop_asked is not None)  # its live view is gone
         result = out.logger
         if result is not None:
             ended["samples"] = result.samples

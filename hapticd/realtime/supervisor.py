@@ -115,6 +115,7 @@ class RealtimeRun:
         self.log_failure: str | None = None
         self.device_alive = self.logger_alive = False
         self.estop_why = ""  # the reason of an e-stop asked for (see estop())
+        self.live: str | None = None  # the live view's URL, or "failed: why" (see start())
 
     @classmethod
     def from_plan(cls, plan: RunPlan, **kw: Any) -> "RealtimeRun":
@@ -170,6 +171,7 @@ class RealtimeRun:
             self.logger = Child("hapticd.realtime.logger:logger_main", job, "logger")
             self.logger_alive = True
             _, _, logger_setup = self._expect_logger()
+            self.live = logger_setup.get("live")  # the logger serves it, if asked to
             device.send(("session", SessionJob(cfg, self.pc, str(self.ring.path),
                                                self.n_ticks)))
             msg = device.reply(START_TIMEOUT, "armed", "refused", doing="arming")
