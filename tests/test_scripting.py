@@ -84,6 +84,21 @@ def test_an_export_without_its_optional_library_names_the_extra(one_log, tmp_pat
     assert not list(tmp_path.iterdir())
 
 
+def test_pandas_dataframe_of_a_log_is_its_table_of_signals(one_log):
+    import pandas as pd
+
+    log = read_log(one_log)
+    df = pd.DataFrame(log)
+    assert list(df.columns) == log.names and len(df) == len(log)
+    for name in log.names:
+        np.testing.assert_array_equal(df[name].to_numpy(), log[name])
+        assert df[name].dtype == log[name].dtype
+    assert list(log.keys()) == log.names and dict(log.items())["x"] is log["x"]
+    assert len(log) == len(log["x"]) != len(log.names)  # len: ticks, as ever
+    few = read_log(one_log, signals=["t", "x"])
+    assert list(pd.DataFrame(few, columns=["x"]).columns) == ["x"]
+
+
 def test_to_pandas_is_indexed_by_time_with_a_column_per_flag(one_log, monkeypatch):
     log = read_log(one_log)
     df = log.to_pandas()

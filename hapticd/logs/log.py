@@ -37,13 +37,18 @@ class LogDamagedWarning(UserWarning):
 
 
 @dataclass
-class Log:
+class Log(dict):
     """A hapticd log read back: signals as numpy arrays, metadata, events.
 
     ``signals`` are the columns of ``/hapticd/samples`` (name -> array, tick order);
     ``streams`` holds every ``SampleBatch`` channel by topic (a replay file has
     ``/hapticd/replay`` too). ``problems`` lists what could not be read; ``finished`` is
     False when the writer never wrote MCAP's footer (it was killed, or is still writing).
+
+    The Log is also a ``dict`` of its signals (``keys()``, ``items()``, ``log["x"]``), so
+    ``pandas.DataFrame(log)`` is the table of them, one row per tick: pandas builds a
+    frame from a dict, not from other mappings nor from ``__dataframe__``. ``len(log)`` is
+    the number of ticks, as it always was (``len(log.names)`` the number of signals).
     """
 
     path: Path
@@ -58,6 +63,9 @@ class Log:
     file_size: int = 0
     channels: dict[str, str] = field(default_factory=dict)  # topic -> 'schema, encoding'
     library: str = ""  # the MCAP header's library field (the writer)
+
+    def __post_init__(self) -> None:
+        dict.update(self, self.signals)  # the same arrays: nothing is copied
 
     def __getitem__(self, name: str) -> np.ndarray:
         try:
