@@ -23,7 +23,7 @@ def run_logs(tmp_path_factory):
     p = run_cli("run", "--duration", "0.5", "--out", str(out), cwd=out)
     assert p.returncode == 0, p.stderr
     off, on = sorted(out.glob("*.mcap"))
-    return {"off": off, "on": on}
+    return {"off": off, "on": on, "stdout": p.stdout}
 
 
 def sha(path):
@@ -39,12 +39,23 @@ def test_resim_with_the_run_s_config_reproduces_its_figures_and_signals(cli, run
     p = cli("resim", str(src), "--out", str(out))
     assert p.returncode == 0, p.stderr
     assert "changed: nothing" in p.stdout
+    figures = ("first contact", "contact exits", "settling time", "E final", "E min",
+               "E drift", "peak wall force", "v_m alternating", "energy the PC",
+               "oscillation in contact", "envelope growth", "amplitude A1", "amplitude A2")
+    rows = {}
     for line in p.stdout.splitlines():
-        if line.startswith(("first contact", "contact exits", "settling time", "E final",
-                            "E min", "E drift", "peak wall force", "ticks")):
+        if line.startswith(figures + ("ticks",)):
             cells = line.split("  ")
             cells = [c.strip() for c in cells if c.strip()]
             assert cells[1] == cells[2], line
+            rows[cells[0]] = cells[1]
+    # the rows `hapticd run` printed for this log, in its order, with its figures
+    ran = [[c.strip() for c in line.split("  ") if c.strip()]
+           for line in run_logs["stdout"].splitlines() if line.startswith(figures)]
+    assert len(ran) == len(figures) and [r[0] for r in ran] == list(rows)[:len(figures)]
+    assert all(rows[r[0]] == r[2] for r in ran), (ran, rows)  # r[2]: the PC on column
+    assert rows["oscillation in contact"].endswith(" Hz") and \
+        rows["envelope growth"].endswith(" /s") and rows["amplitude A1, first half"]
     a, b = read_log(src), read_log(out)
     for name in ("counts", "x", "v_e", "v_m", "E", "f_e", "current", "flags"):
         assert a[name].tobytes() == b[name].tobytes(), name

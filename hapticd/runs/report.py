@@ -8,7 +8,7 @@ from pathlib import Path
 from hapticd.control.metrics import InteractiveMetrics, WallHitMetrics
 from hapticd.units import si
 
-__all__ = ["RunReport", "summary_table"]
+__all__ = ["RunReport", "summary_table", "wall_hit_rows", "format_table"]
 
 
 @dataclass
@@ -27,6 +27,36 @@ class RunReport:
         return self.metrics.duration / self.wall_time if self.wall_time > 0 else float("inf")
 
 
+def wall_hit_rows(m: WallHitMetrics) -> list[tuple[str, str]]:
+    """A wall hit's figures as every summary prints them (``hapticd run``, ``resim``):
+    (label, text) per row, the oscillation in contact last."""
+    return [
+        ("first contact", si(m.first_contact, "s", "no contact")),
+        ("contact exits (bounces)", str(m.contact_exits)),
+        ("settling time after contact",
+         si(m.settling_time, "s", "not settled" if m.first_contact is not None else "—")),
+        ("E final", si(m.E_final, "J")),
+        ("E min", si(m.E_min, "J")),
+        ("E drift, last quarter", si(m.E_drift, "W")),
+        ("peak wall force", si(m.peak_wall_force, "N")),
+        ("v_m alternating, RMS", si(m.vm_alt_rms, "m/s")),
+        ("energy the PC injected", si(m.pc_injected, "J")),
+        ("oscillation in contact", si(m.oscillation_hz, "Hz", "none")),
+        ("envelope growth", "—" if m.envelope_growth is None else
+         f"{m.envelope_growth:+.4g} /s"),
+        ("amplitude A1, first half", si(m.amplitude_first, "m")),
+        ("amplitude A2, second half", si(m.amplitude_last, "m")),
+    ]
+
+
+def format_table(rows: list[tuple[str, list[str]]]) -> str:
+    """Rows of (label, cells) as aligned columns: the labels, then a column per cell."""
+    width = max(len(label) for label, _ in rows)
+    col = max(len(c) for _, cells in rows for c in cells) + 2
+    return "\n".join(f"{label:<{width}}  " + "".join(f"{c:<{col}}" for c in cells).rstrip()
+                     for label, cells in rows)
+
+
 def summary_table(reports: list[RunReport]) -> str:
     """The per-run summary, one column per run, then where the logs are."""
     rows = [("", [f"PC {'on' if r.pc else 'off'}" for r in reports])]
@@ -36,30 +66,16 @@ def summary_table(reports: list[RunReport]) -> str:
 
     if reports and isinstance(reports[0].metrics, InteractiveMetrics):
         _interactive_rows(row)
-    else:
-        row("first contact", lambda r: si(r.metrics.first_contact, "s", "no contact"))
-        row("contact exits (bounces)", lambda r: str(r.metrics.contact_exits))
-        row("settling time after contact",
-            lambda r: si(r.metrics.settling_time, "s",
-                          "not settled" if r.metrics.first_contact is not None else "—"))
-        row("E final", lambda r: si(r.metrics.E_final, "J"))
-        row("E min", lambda r: si(r.metrics.E_min, "J"))
-        row("E drift, last quarter", lambda r: si(r.metrics.E_drift, "W"))
-        row("peak wall force", lambda r: si(r.metrics.peak_wall_force, "N"))
-        row("v_m alternating, RMS", lambda r: si(r.metrics.vm_alt_rms, "m/s"))
-        row("energy the PC injected", lambda r: si(r.metrics.pc_injected, "J"))
-        row("oscillation in contact", lambda r: si(r.metrics.oscillation_hz, "Hz", "none"))
-        row("envelope growth", lambda r: "—" if r.metrics.envelope_growth is None else
-            f"{r.metrics.envelope_growth:+.4g} /s")
+    elif reports:
+        figures = [wall_hit_rows(r.metrics) for r in reports]
+        rows += [(label, [f[i][1] for f in figures])
+                 for i, (label, _) in enumerate(figures[0])]
     row("ticks simulated", lambda r: f"{r.ticks} ({r.metrics.duration:g} s)")
     row("wall time", lambda r: f"{r.wall_time:.3f} s ({r.speed:.0f}x real time)")
     row("fault", lambda r: r.fault or "none")
     if any(getattr(r, "stopped", None) for r in reports):
         row("stopped", lambda r: getattr(r, "stopped", None) or "no")
-    width = max(len(label) for label, _ in rows)
-    col = max(len(c) for _, cells in rows for c in cells) + 2
-    lines = [f"{label:<{width}}  " + "".join(f"{c:<{col}}" for c in cells).rstrip()
-             for label, cells in rows]
+    lines = [format_table(rows)]
     lines += [f"log ({'PC on' if r.pc else 'PC off'}): {r.log_path}" for r in reports]
     return "\n".join(lines)
 

@@ -17,7 +17,7 @@ from hapticd.logs.recover import check_output
 from hapticd.logs.replay import config_from_log_flat, logged_flat, need, without_driver
 from hapticd.plan import config_settle_position
 from hapticd.runs.offline import run_wall_hit
-from hapticd.units import si
+from hapticd.runs.report import format_table, wall_hit_rows
 
 __all__ = ["ResimResult", "resim", "resim_config", "resim_table"]
 
@@ -78,31 +78,12 @@ def resim(log: Log | str | Path, overrides: Iterable[str] = (), pc: bool | None 
                        recorded_metrics=measured, notes=notes)
 
 
-
 def resim_table(res: ResimResult) -> str:
-    """The original run's figures beside the re-simulation's."""
+    """The original run's figures beside the re-simulation's, as ``hapticd run`` prints
+    them (:func:`hapticd.runs.report.wall_hit_rows`)."""
     a, b = res.recorded_metrics, res.report.metrics
-
-    def fig(m, name, unit):
-        v = getattr(m, name)
-        if name == "settling_time" and v is None:
-            return "not settled" if m.first_contact is not None else "—"
-        if name == "first_contact" and v is None:
-            return "no contact"
-        return str(v) if unit is None else si(v, unit)
-
-    rows = [("", "logged run", "re-simulated")]
-    for label, name, unit in (("first contact", "first_contact", "s"),
-                              ("contact exits (bounces)", "contact_exits", None),
-                              ("settling time after contact", "settling_time", "s"),
-                              ("E final", "E_final", "J"), ("E min", "E_min", "J"),
-                              ("E drift, last quarter", "E_drift", "W"),
-                              ("peak wall force", "peak_wall_force", "N"),
-                              ("v_m alternating, RMS", "vm_alt_rms", "m/s"),
-                              ("energy the PC injected", "pc_injected", "J"),
-                              ("ticks", "ticks", None)):
-        rows.append((label, fig(a, name, unit), fig(b, name, unit)))
-    rows.append(("fault", "", res.report.fault or "none"))
-    w0 = max(len(r[0]) for r in rows)
-    w1 = max(len(r[1]) for r in rows) + 2
-    return "\n".join(f"{r[0]:<{w0}}  {r[1]:<{w1}}{r[2]}".rstrip() for r in rows)
+    rows = [("", ["logged run", "re-simulated"])]
+    rows += [(label, [x, y]) for (label, x), (_, y) in zip(wall_hit_rows(a), wall_hit_rows(b))]
+    rows.append(("ticks", [str(a.ticks), str(b.ticks)]))
+    rows.append(("fault", ["", res.report.fault or "none"]))
+    return format_table(rows)
