@@ -66,6 +66,13 @@ class Served:
     def cli(self, *args: str, **kw) -> subprocess.CompletedProcess:
         return run_cli(*args, "--socket", str(self.sock), **kw)
 
+    def watch(self, stdin=subprocess.PIPE) -> subprocess.Popen:
+        """``hapticd session watch`` on this daemon, its keys read from ``stdin``."""
+        exe = [str(HAPTICD)] if HAPTICD.exists() else ["python", "-m", "hapticd"]
+        return subprocess.Popen([*exe, "session", "watch", "--socket", str(self.sock)],
+                                stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+
     def status(self) -> dict:
         p = self.cli("status", "--json")
         assert p.returncode == 0, p.stderr
@@ -218,10 +225,7 @@ def test_estop_during_a_session_and_while_idle(served):
     d = served()
     path = d.start_session("--duration", "30")
     d.wait_state("running")
-    exe = [str(HAPTICD)] if HAPTICD.exists() else ["python", "-m", "hapticd"]
-    watch = subprocess.Popen([*exe, "session", "watch", "--socket", str(d.sock)],
-                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)
+    watch = d.watch(stdin=subprocess.DEVNULL)
     try:
         time.sleep(0.5)
         p = d.cli("estop", "--reason", "hand slipped off the handle")

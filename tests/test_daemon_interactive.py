@@ -3,12 +3,10 @@ hand model (``driver.hand_*``) stands in for the person, driven only through the
 
 from __future__ import annotations
 
-import subprocess
 import time
 
 import numpy as np
 
-from conftest import HAPTICD
 from hapticd.control.record import CONTACT, FAULT, STOPPING
 from hapticd.logs.reader import read_log
 from hapticd.logs.replay import replay
@@ -101,10 +99,7 @@ def test_the_estop_key_of_the_person_at_the_device(served):
     d = served(*HAND)
     d.start_session("--protocol", "interactive", "--duration", "60")
     d.wait_state("running")
-    exe = [str(HAPTICD)] if HAPTICD.exists() else ["python", "-m", "hapticd"]
-    watch = subprocess.Popen([*exe, "session", "watch", "--socket", str(d.sock)],
-                             stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)
+    watch = d.watch()
     try:
         time.sleep(1.0)
         assert watch.poll() is None  # watching, with nothing pressed
