@@ -19,7 +19,7 @@ __all__ = ["build_section", "section_to_dict", "yaml_scalar", "section_keys", "K
 # YAML keys that are Python keywords.
 KEY_ALIASES = {"lam": "lambda"}
 # Number text YAML 1.1 leaves a string (1e6, 1.0e6, -.5, 1_0e6, 0o17), in Python's syntax.
-_DIGITS = r"\d(?:_?\d)*"
+_DIGITS = r"[0-9](?:_?[0-9])*"  # ASCII digits only (\d takes other scripts' too)
 _DECIMAL_TEXT = re.compile(rf"[+-]?(?:{_DIGITS}\.?(?:{_DIGITS})?|\.{_DIGITS})"
                            rf"(?:[eE][+-]?{_DIGITS})?")
 _BASED_TEXT = re.compile(r"[+-]?0(?:[xX](?:_?[0-9a-fA-F])+|[oO](?:_?[0-7])+|[bB](?:_?[01])+)")

@@ -90,6 +90,7 @@ def test_set_overrides_are_typed_by_the_schema():
     ("estimator.alpha", "expected section.key=value"),
     ("a.b.c=1", "keys are section.key"),
     ("driver.mass=heavy", "--set driver.mass=heavy: driver.mass: must be a number > 0"),
+    ("loop.rate_hz=\u0661\u0660\u0660\u0660", "got '\u0661\u0660\u0660\u0660'"),  # Arabic-Indic 1000
 ])
 def test_bad_overrides_name_the_override(override, message):
     assert message in refusal(None, override)
