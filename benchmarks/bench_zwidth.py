@@ -14,7 +14,9 @@ Prints, all measured in this run:
 * looping the per-run API (run_wall_hit, as `hapticd run` does, MCAP log included) over a
   few points: ticks/s, and the engine's speed-up over it;
 * the 41 × 23 × 2 × 2 grid (3772 points, 37.7 M ticks) through `hapticd zwidth` as a
-  fresh process on all cores, start-up included (bar: <= 5 s of wall time).
+  fresh process on all cores, start-up included (bar: <= 5 s of wall time), twice; then
+  once more with numba's cache empty, as the first map after an install runs (the loop
+  compiled first: no bar, printed so that nobody is surprised by it).
 """
 
 from __future__ import annotations
@@ -110,20 +112,26 @@ def main() -> None:
         exe = str(Path(sys.executable).with_name("hapticd"))  # this venv's
         if not Path(exe).exists():
             exe = shutil.which("hapticd") or "hapticd"
-        for attempt in ("cold output dir", "again, fresh output dir"):
-            sweep_out = out / f"grid-{attempt[:4]}"
+        attempts = ("fresh output dir", "again, fresh output dir",
+                    "first run after an install: numba's cache empty, the loop compiled")
+        for n, attempt in enumerate(attempts):
+            sweep_out = out / f"grid-{n}"
+            env = dict(os.environ)
+            if n == 2:  # a cache of its own, empty: what the first map after install costs
+                env["XDG_CACHE_HOME"] = str(out / "empty-cache")
             t0 = time.perf_counter()
             r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             proc = subprocess.run([exe, "zwidth", "--out", str(sweep_out), "--no-figure"],
-                                  capture_output=True, text=True)
+                                  capture_output=True, text=True, env=env)
             wall = time.perf_counter() - t0
             r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
             cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
             if proc.returncode:
                 sys.exit(f"hapticd zwidth failed:\n{proc.stderr}")
+            bar = "  (bar: <= 5 s)" if n < 2 else " (once per install and code version)"
             print(f"full grid via `hapticd zwidth` ({attempt}): {wall:.2f} s wall, start-up "
                   f"included, {37.7e6 / wall / 1e6:.1f} M point-ticks/s on "
-                  f"{local_workers()} cores  (bar: <= 5 s); CPU time of all its "
+                  f"{local_workers()} cores{bar}; CPU time of all its "
                   f"processes {cpu:.2f} s; load average before "
                   f"{os.getloadavg()[0]:.1f}")
 
