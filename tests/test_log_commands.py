@@ -3,6 +3,7 @@
 import csv
 import hashlib
 import json
+import re
 
 import numpy as np
 import pytest
@@ -114,6 +115,9 @@ def test_info_describes_the_run(cli, run_logs):
                  "events      2 (start, stop)", "lateness    median 0 s",
                  "compute     median ", "finished)", "log format 1"):
         assert text in out, text
+    # the oscillation's figures, as `hapticd run` printed them for this log
+    assert re.search(r"^in contact +oscillation [0-9.]+ Hz, envelope growth [-+][0-9.]+ /s, "
+                     r"A1 [0-9.]+ µm, A2 [0-9.]+ µm$", out, re.M), out
 
 
 def test_info_shows_the_session_id_and_faults_when_present(cli, tmp_path):

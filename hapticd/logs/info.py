@@ -143,6 +143,12 @@ def log_info(log: Log) -> str:
                 ("first contact", "first_contact", "s"), ("bounces", "contact_exits", ""),
                 ("settling", "settling_time", "s"), ("E final", "E_final", "J"),
                 ("peak f_e", "peak_wall_force", "N")) if summ.get(key)))
+        if summ.get("amplitude_first") or summ.get("amplitude_last"):
+            hz, growth = summ.get("oscillation_hz"), summ.get("envelope_growth")
+            row("in contact", f"oscillation {si(float(hz), 'Hz') if hz else 'none'}, envelope "
+                               f"growth {f'{float(growth):+.4g} /s' if growth else '—'}, "
+                               f"A1 {_f(summ.get('amplitude_first'), 'm')}, "
+                               f"A2 {_f(summ.get('amplitude_last'), 'm')}")
         if summ.get("vm_alt_rms"):
             row("PC", f"v_m alternating {si(float(summ['vm_alt_rms']), 'm/s')} RMS, "
                       f"energy the PC injected {_f(summ.get('pc_injected'), 'J')}")
