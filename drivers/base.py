@@ -83,6 +83,11 @@ class Driver(ABC):
     #: the device's sample to ``read``'s return (hapticd.realtime.clock.BoardClock).
     #: May be set per instance.
     paces_loop: bool = False
+    #: For a driver that paces the loop: True when a late ``read`` returns the next
+    #: sample to come, the ones it was late for lost (no backlog, as NI's hardware-timed
+    #: single point), rather than the oldest buffered one (a Quanser task's buffer).
+    #: The loop's clock then counts the lost samples as missed periods.
+    drops_late_samples: bool = False
 
     @dataclasses.dataclass(frozen=True)
     class Params:

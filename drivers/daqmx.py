@@ -110,6 +110,7 @@ class NidaqmxDriver(Driver):
         self._wd: Any = None
         self._running = False
         self.paces_loop = p.pacing == "board"
+        self.drops_late_samples = self.paces_loop  # HWTSP keeps no backlog
         #: samples whose clock the loop missed (DAQmx's lateness errors), and whether the
         #: last ``read`` was one
         self.late_samples = 0

@@ -129,7 +129,7 @@ def test_open_writes_0_V_arms_the_watchdog_and_board_pacing_waits_on_the_clock(d
     dev.ao[0] = 3.0  # left by an earlier session
     drv.open()
     assert dev.ao[0] == 0.0 and dev.writes == [(0.0, 0, 0.0)]
-    assert drv.paces_loop and dev.tasks == []  # nothing runs until enable
+    assert drv.paces_loop and drv.drops_late_samples and dev.tasks == []  # nothing runs until enable
     drv.enable()
     (wd,) = dev.watchdogs
     assert wd.running and wd.ao_states == {0: 0.0} and wd.timeout == 0.01
@@ -177,7 +177,7 @@ def test_host_pacing_is_on_demand_and_does_not_pace_the_loop(daq):
     drv, dev = make(daq, pacing="host")
     drv.open()
     drv.enable()
-    assert not drv.paces_loop
+    assert not drv.paces_loop and not drv.drops_late_samples
     dev.counts[0] = 42.0
     assert drv.read(0) == 42 and dev.time == 0.0  # no waiting
     drv.write(-1.0)

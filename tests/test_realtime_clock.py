@@ -280,6 +280,39 @@ def test_the_board_clock_never_waits_and_measures_lateness_from_the_boards_sampl
     assert clock.max_lateness_ns == lateness[50]
 
 
+class FakeUnbufferedBoard(FakeBoard):
+    """As FakeBoard, but with no backlog (NI's hardware-timed single point): a read
+    returns the next sample to come after its call; the samples it was late for are
+    lost."""
+
+    def read(self, t_ns):
+        self.t += 10_000 + self.stalls.get(t_ns // P, 0)
+        j = max(self.k, -(-(self.t - self.latency - self.s0) // P))  # the next to come
+        self.t = self.s0 + j * P + self.latency
+        self.k = j + 1
+        return 0
+
+
+@pytest.mark.parametrize("drops_late", [True, False])
+def test_a_board_that_drops_late_samples_counts_them_as_missed_periods(drops_late):
+    board = FakeUnbufferedBoard()
+    board.stalls = {50: 350_000}  # tick 50's read comes 3.6 periods late: 3 samples lost
+    clock = BoardClock(1e9 / P, now=board.now, drops_late=drops_late)
+    read = clock.pace(board.read)
+    ticks, lateness = [], []
+    for k in clock.ticks(100):
+        read(k * P)
+        ticks.append(k)
+        lateness.append(clock.lateness_ns)
+    assert lateness[50] == 3 * P  # tick 50 read sample 53, three periods after its own
+    if drops_late:  # the lost samples are missed periods: the ticks jump past them, and
+        # every later tick's lateness is measured from its own sample again
+        assert clock.missed == 3 and ticks[50:52] == [50, 54] and len(ticks) == 97
+        assert lateness[51:] == [0] * 46 and clock.late == 1 and board.k == 100
+    else:  # counted from the tick number, the rest of the run reads as 3 periods late
+        assert clock.missed == 0 and lateness[51:] == [3 * P] * 49
+
+
 def test_the_board_clocks_overrun_policy_ends_the_run_at_the_late_tick():
     config_rate = 1e9 / P
     board = FakeBoard()

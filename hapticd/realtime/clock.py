@@ -243,17 +243,29 @@ class BoardClock(_Policed):
 
     The overrun policy (``overrun_ns``, ``overrun_ticks``), the LATE flag (``late_ns``),
     the control word and the counters are the :class:`RealtimeClock`'s; ``missed`` stays 0.
+
+    ``drops_late`` (``Driver.drops_late_samples``: NI's hardware-timed single point): the
+    board keeps no backlog, and a late read gets the next sample to come, the ones in
+    between lost. Such a read returns about a whole number m of periods after its own
+    sample; the m samples are missed periods, as the :class:`RealtimeClock` skips them:
+    ``missed`` counts them and the next tick's number jumps past them, so every later
+    tick's sample is where the board took it and its lateness is measured from there
+    (without this, each lost sample would read as one more period late for the rest of
+    the run).
     """
 
     wait = "board"
 
     def __init__(self, rate_hz: float, *, late_ns: int | None = None, overrun_ns: int = 0,
                  overrun_ticks: int = 0, control: memoryview | None = None,
-                 now: Callable[[], int] = time.monotonic_ns, start_ns: int | None = None):
+                 now: Callable[[], int] = time.monotonic_ns, start_ns: int | None = None,
+                 drops_late: bool = False):
         # start_ns: when the run began (the supervisor's tick 0); None: when ticks() starts
         super().__init__(rate_hz, late_ns, overrun_ns, overrun_ticks, control, now, start_ns)
+        self.drops_late = bool(drops_late)
         self._tick = 0
         self._run = 0
+        self._skip = 0  # samples the last read skipped (drops_late): the next tick's jump
         self._base: int | None = None  # min over ticks of (read's return − k × period)
 
     def pace(self, read: Callable[[int], int]) -> Callable[[int], int]:
@@ -263,6 +275,7 @@ class BoardClock(_Policed):
         overrun_ns = self.overrun_ns or big
         overrun_ticks = self.overrun_ticks or big
         late_ns = self.late_ns
+        drops, half = self.drops_late, period // 2
 
         def paced_read(t_ns: int) -> int:
             counts = read(t_ns)
@@ -272,6 +285,10 @@ class BoardClock(_Policed):
             if base is None or offset < base:
                 self._base = base = offset
             lateness = offset - base
+            if drops and lateness >= half:  # read m samples after its own: m were lost
+                skipped = (lateness + half) // period
+                self._skip = skipped
+                self.missed += skipped
             self.lateness_ns = lateness
             if lateness > self.max_lateness_ns:
                 self.max_lateness_ns = lateness
@@ -316,6 +333,7 @@ class BoardClock(_Policed):
                 self._tick = k
                 self.ticks_run += 1
                 yield k
-                k += 1
+                k += 1 + self._skip  # past the samples a late read lost (drops_late)
+                self._skip = 0
         finally:
             self.end_tick = min(k, n_ticks)

@@ -131,7 +131,8 @@ def _session(job: SessionJob, driver, safety: Safety, conn, state: dict) -> None
         controller = make_controller(config, job.pc)
         sink = ring_sink(ring, config.loop.rate_hz)
         board = bool(driver.paces_loop)
-        clock = make_clock(config.realtime, config.loop.rate_hz, ring.control, board=board)
+        clock = make_clock(config.realtime, config.loop.rate_hz, ring.control, board=board,
+                           drops_late=driver.drops_late_samples)
         safety.reset(0)
         conn.send(("armed",))
         msg = conn.recv()

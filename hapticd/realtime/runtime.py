@@ -28,16 +28,17 @@ CONSUMER_CHECK_S = 0.01  # how often the ring sink looks whether the logger stil
 
 
 def make_clock(rt: RealtimeSection, rate_hz: float, control=None, start_ns: int | None = None,
-               board: bool = False) -> RealtimeClock | BoardClock:
+               board: bool = False, drops_late: bool = False) -> RealtimeClock | BoardClock:
     """The real-time clock the ``realtime:`` config section describes; with ``board``
     (the driver paces the loop, ``Driver.paces_loop``) a :class:`BoardClock`, which
-    never waits to a host deadline itself."""
+    never waits to a host deadline itself (``drops_late``: the driver's
+    ``drops_late_samples``)."""
     late_ns = round(rt.late_periods * period_ns(rate_hz))
     overrun_ns = round(rt.overrun_lateness_ms * 1e6)
     if board:
         return BoardClock(rate_hz, late_ns=late_ns, overrun_ns=overrun_ns,
                           overrun_ticks=rt.overrun_late_ticks, control=control,
-                          start_ns=start_ns)
+                          start_ns=start_ns, drops_late=drops_late)
     return RealtimeClock(
         rate_hz, wait=rt.wait, guard_ns=round(rt.guard_us * 1e3),
         sleep_until=None if rt.wait == "spin" else make_sleep_until(rt.sleep),
