@@ -22,7 +22,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["ResourceLock", "ResourceBusy", "lock_dir"]
+__all__ = ["ResourceLock", "ResourceBusy", "lock_dir", "lock_file"]
 
 
 class ResourceBusy(Exception):
@@ -52,17 +52,11 @@ class ResourceLock:
     def acquire(self) -> None:
         """Take the lock, or raise :class:`ResourceBusy` (held) or OSError (no lock file)."""
         fd = self._open()
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.pread(fd, 300, 0).decode(errors="replace").strip() or "pid ?"
-            os.close(fd)
+        holder = lock_file(fd, f"pid {os.getpid()}: {' '.join(sys.argv)[:200]}")
+        if holder is not None:
             raise ResourceBusy(
-                f"device {self.resource} is in use by another process ({holder}; lock "
-                f"{self.path}): stop that one first; nothing was enabled") from None
-        os.ftruncate(fd, 0)
-        command = " ".join(sys.argv)[:200]
-        os.pwrite(fd, f"pid {os.getpid()}: {command}\n".encode(), 0)
+                f"device {self.resource} is in use by another process ({holder or 'pid ?'}; "
+                f"lock {self.path}): stop that one first; nothing was enabled")
         self._fd = fd
 
     def _open(self) -> int:
@@ -81,3 +75,17 @@ class ResourceLock:
         if self._fd is not None:
             fd, self._fd = self._fd, None
             os.close(fd)  # closing the file drops the lock
+
+
+def lock_file(fd: int, holder: str) -> str | None:
+    """Lock the open file ``fd`` (``flock``, exclusive, not waiting) and write ``holder``
+    into it: None. If another process has it, close ``fd`` and return what that one wrote."""
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        other = os.pread(fd, 300, 0).decode(errors="replace").strip()
+        os.close(fd)
+        return other
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{holder}\n".encode(), 0)
+    return None

@@ -3,9 +3,10 @@ device itself is locked by its driver's ``open``: hapticd.drivers.device_lock.)"
 
 from __future__ import annotations
 
-import fcntl
 import os
 from pathlib import Path
+
+from hapticd.drivers.device_lock import lock_file
 
 __all__ = ["DeviceLock", "LockError"]
 
@@ -30,17 +31,12 @@ class DeviceLock:
                 f"{self.path}: cannot create the daemon's lock file: {exc.strerror} "
                 f"(run as the hapticd service, see the README, or choose a directory you "
                 f"may write with --socket PATH)") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            other = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
-            os.close(fd)
+        other = lock_file(fd, str(os.getpid()))
+        if other is not None:
             raise LockError(
                 f"device {self.device!r} is already served by hapticd (pid "
-                f"{other}, socket {self.socket_path}); stop it first (`hapticd shutdown "
-                f"--socket {self.socket_path}`)") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+                f"{other or '?'}, socket {self.socket_path}); stop it first (`hapticd "
+                f"shutdown --socket {self.socket_path}`)")
         self._fd = fd
 
     def release(self) -> None:
