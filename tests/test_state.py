@@ -77,7 +77,7 @@ def test_the_bulk_path_writes_what_add_message_would(tmp_path, chunk_size):
     recs = _records(3000)
     t_ns, data = encode_states(recs, 7)
     files = {}
-    for how in ("bulk", "one by one"):
+    for how in ("bulk", "one by one", "mixed"):
         path = files[how] = tmp_path / f"{how}.mcap"
         with open(path, "wb") as f:
             w = Writer(f, chunk_size=chunk_size)
@@ -87,7 +87,7 @@ def test_the_bulk_path_writes_what_add_message_would(tmp_path, chunk_size):
                                                        STATE_SCHEMA_DATA))
             for a in range(0, len(t_ns), 100):
                 b = min(a + 100, len(t_ns))
-                if how == "bulk":
+                if how == "bulk" or (how == "mixed" and a % 200):  # mixed: block, one by one, ...
                     add_fixed_messages(w, cid, t_ns[a:b], data[a * MESSAGE_BYTES:
                                                                b * MESSAGE_BYTES],
                                        MESSAGE_BYTES, a)
@@ -97,8 +97,9 @@ def test_the_bulk_path_writes_what_add_message_would(tmp_path, chunk_size):
                         w.add_message(cid, t, data[k * MESSAGE_BYTES:(k + 1) * MESSAGE_BYTES],
                                       t, k)
             w.finish()
-    if chunk_size > len(data) * 2:  # one chunk: the same bytes
+    if chunk_size > len(data) * 2:  # one chunk: the same bytes (its message index too)
         assert files["bulk"].read_bytes() == files["one by one"].read_bytes()
+        assert files["mixed"].read_bytes() == files["one by one"].read_bytes()
     # several: a block closes its chunk after its last message, add_message after the
     # message that crossed chunk_size; mcap's reader, by the index, reads the same
     seen = {}
@@ -108,7 +109,7 @@ def test_the_bulk_path_writes_what_add_message_would(tmp_path, chunk_size):
             msgs = list(reader.iter_messages(topics=[STATE_TOPIC]))
             assert reader.get_summary().statistics.message_count == len(t_ns)
             seen[how] = [(m.log_time, m.sequence, m.data) for _, _, m in msgs]
-    assert seen["bulk"] == seen["one by one"]
+    assert seen["bulk"] == seen["one by one"] == seen["mixed"]
     assert [m.sequence for _, _, m in msgs] == list(range(len(t_ns)))
     assert decode_state(msgs[3][2].data)["tick"] == recs["tick"][21]
 

@@ -9,12 +9,15 @@ message index, time range and the file's statistics kept exactly as ``add_messag
 keeps them (tests compare the two files through mcap's own reader).
 
 That touches the writer's private state; when a version of ``mcap`` lays it out
-otherwise, :func:`add_fixed_messages` falls back to ``add_message`` one by one.
+otherwise, :func:`add_fixed_messages` falls back to ``add_message`` one by one. The
+chunk's message index of the channel is kept as numpy blocks too (:class:`_BlockIndex`),
+written as the same bytes ``MessageIndex.write`` writes.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import Writer
 
@@ -27,6 +30,28 @@ _HEAD = 2 + 4 + 8 + 8  # channel id, sequence, log time, publish time
 def _record_dtype(size: int) -> np.dtype:
     return np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"),
                      ("log_time", "<u8"), ("publish_time", "<u8"), ("data", "u1", (size,))])
+
+
+class _BlockIndex(MessageIndex):
+    """A chunk's message index of one channel, kept as numpy blocks of (log time, offset)
+    pairs and written in one go: the same record ``MessageIndex.write`` makes from its
+    list of tuples (which costs two Python calls a message). Pairs that ``add_message``
+    put in ``records`` meanwhile are merged in, in offset order."""
+
+    def __init__(self, channel_id: int):
+        super().__init__(channel_id=channel_id, records=[])
+        self.blocks: list[np.ndarray] = []
+
+    def write(self, stream) -> None:
+        pairs = self.blocks + ([np.array(self.records, "<u8")] if self.records else [])
+        table = np.concatenate(pairs) if pairs else np.empty((0, 2), "<u8")
+        if self.records and self.blocks:
+            table = table[np.argsort(table[:, 1], kind="stable")]
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(table) * 16)
+        stream.write(table.astype("<u8", copy=False).tobytes())
+        stream.finish_record()
 
 
 def _internals(writer: Writer):
@@ -61,21 +86,22 @@ def add_fixed_messages(writer: Writer, channel_id: int, log_times: np.ndarray, d
     recs["log_time"] = log_times
     recs["publish_time"] = log_times
     recs["data"] = np.frombuffer(data, np.uint8).reshape(n, size)
-    times = log_times.tolist()
-    t_min, t_max = min(times), max(times)
+    t_min, t_max = int(log_times.min()), int(log_times.max())
     # the chunk: its message index, time range and count, as ChunkBuilder.add_message
     start = builder.record_writer.count
-    offsets = range(start, start + n * recs.itemsize, recs.itemsize)
+    offsets = start + np.arange(n, dtype=np.uint64) * recs.itemsize
     if builder.num_messages == 0:
         builder.message_start_time = t_min
     else:
         builder.message_start_time = min(builder.message_start_time, t_min)
     builder.message_end_time = max(builder.message_end_time, t_max)
     index = builder.message_indices.get(channel_id)
-    if not index:
-        index = builder.message_indices[channel_id] = MessageIndex(channel_id=channel_id,
-                                                                   records=[])
-    index.records.extend(zip(times, offsets))
+    if not isinstance(index, _BlockIndex):
+        block = _BlockIndex(channel_id)
+        if index is not None:
+            block.records = index.records  # add_message's, from earlier in the chunk
+        index = builder.message_indices[channel_id] = block
+    index.blocks.append(np.column_stack([log_times.astype(np.uint64), offsets]))
     builder.num_messages += n
     builder.record_writer.write(recs.tobytes())
     # the file's statistics, as Writer.add_message

@@ -98,11 +98,17 @@ def columns(records: np.ndarray) -> dict[str, np.ndarray]:
     return cols
 
 
+_ITEMSIZE = [(num, name, np.dtype(dt).itemsize) for num, name, dt in _COLUMNS]
+
+
 def encode_parts(cols: dict[str, np.ndarray], i: int, j: int) -> list[bytes]:
+    """The parts of the ``SampleBatch`` of rows ``i:j`` (the columns' lengths encoded once
+    per item size: every column has the same number of rows)."""
+    n = len(cols["tick"][i:j])
+    lengths = {size: _varint(size * n) for size in (4, 8)}
     parts = []
-    for num, name, _ in _COLUMNS:
-        data = cols[name][i:j].tobytes()
-        parts += (_KEYS[num], _varint(len(data)), data)
+    for num, name, size in _ITEMSIZE:
+        parts += (_KEYS[num], lengths[size], cols[name][i:j].tobytes())
     return parts
 
 
