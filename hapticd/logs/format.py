@@ -93,7 +93,9 @@ def encode_batch(records: np.ndarray) -> bytes:
 
 
 def columns(records: np.ndarray) -> dict[str, np.ndarray]:
-    cols = {name: np.ascontiguousarray(records[name]) for name in RECORD_DTYPE.names}
+    """The records' signals as column views (``tobytes`` of a slice copies it packed),
+    plus ``t`` (s)."""
+    cols = {name: records[name] for name in RECORD_DTYPE.names}
     cols["t"] = records["t_ns"] * 1e-9
     return cols
 
