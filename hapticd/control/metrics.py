@@ -274,15 +274,20 @@ def _sum_in_order(start: float, values: np.ndarray) -> float:
 
 
 def _lowest(start: float, values: np.ndarray) -> float:
-    """min(start, values), NaN skipped (as ``if v < low: low = v`` does)."""
-    low = float(np.fmin.reduce(values))
-    return low if low < start else start
+    """min(start, values) as ``if v < low: low = v`` takes it value by value: NaN skipped,
+    the first of equal values kept (0.0 or -0.0)."""
+    low = np.fmin.reduce(values)  # NaN only if every value is
+    if not low < start:
+        return start
+    return float(values[np.argmax(values == low)])
 
 
 def _highest(start: float, values: np.ndarray) -> float:
-    """max(start, values), NaN skipped."""
-    high = float(np.fmax.reduce(values))
-    return high if high > start else start
+    """max(start, values), as :func:`_lowest` takes the min."""
+    high = np.fmax.reduce(values)
+    if not high > start:
+        return start
+    return float(values[np.argmax(values == high)])
 
 
 def wall_hit_metrics(signals: Mapping[str, np.ndarray], period: float,
