@@ -50,8 +50,10 @@ def test_the_lock_holds_across_processes_and_dies_with_its_process(hil, lock_dir
         lock = ResourceLock("quanser-q4-0"); lock.acquire()
         print("locked", flush=True); time.sleep(60)
     """)
+    # (run from elsewhere: in a clone's root, `-c` would import its hapticd/, not the
+    # installed package with its drivers)
     p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
-                         env={**os.environ, "HAPTICD_LOCK_DIR": str(lock_dir)})
+                         env={**os.environ, "HAPTICD_LOCK_DIR": str(lock_dir)}, cwd=lock_dir)
     try:
         assert p.stdout.readline().strip() == "locked"
         driver, _ = make(hil)
