@@ -112,6 +112,26 @@ def test_printed_line_reruns_the_point_with_the_same_figures(tmp_path):
 
 
 @needs_numba
+@pytest.mark.parametrize("inject", ["read_error", "encoder_jump"])
+def test_a_point_stopped_off_the_compiled_path_is_run_on_the_python_objects(inject, tmp_path):
+    """A driver fault (the sim's injected read error) is a path numba does not compile:
+    the point is run again uncompiled, so its fault and figures are still hapticd run's;
+    a safety limit (an injected encoder jump) is explained from the compiled run."""
+    from hapticd.sweep.engine import run_point
+
+    cfg = load_config(None, [f"driver.inject={inject}", "driver.inject_at=0.05",
+                             "protocol.duration=0.1"])
+    got = run_point(cfg, True, compiled=True)
+    report = run_wall_hit(cfg, True, tmp_path)
+    assert report.fault and got.fault == report.fault, (got.fault, report.fault)
+    assert got.ticks == report.ticks and got.metrics == report.metrics
+    if inject == "read_error":
+        assert got.fault_reason == "driver" and got.fault.startswith("DriverFault: ")
+    else:  # the jump trips a safety limit (the velocity check, first)
+        assert got.fault.startswith("SafetyFault: ") and got.fault_reason != "driver"
+
+
+@needs_numba
 def test_a_device_model_effect_runs_uncompiled_and_says_why(tmp_path):
     """With friction on, the sim driver swaps in its model's read/write, which the
     compiled loop would not call: the sweep says which and runs them uncompiled;

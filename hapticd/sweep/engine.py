@@ -25,6 +25,7 @@ import numpy as np
 
 from hapticd.config import Config
 from hapticd.control.controller import WallHitController
+from hapticd.control.fault import Fault
 from hapticd.control.flags import FAULT
 from hapticd.control.metrics import WallHitMetrics
 from hapticd.control.safety import Safety, SafetyFault
@@ -97,36 +98,49 @@ class Engine:
         self._counts = np.zeros(2, np.int64)  # the last two readings (tick & 1)
 
     def run(self, config: Config, pc: bool) -> PointResult:
+        result = self._run(config, pc, self.compiled)
+        if self.compiled and result.fault_reason == _UNEXPLAINED:
+            # the compiled run stopped on a path numba could not follow, and not at a
+            # safety limit: the Python objects take that path for real
+            result = self._run(config, pc, False)
+        return result
+
+    def _run(self, config: Config, pc: bool, compiled: bool) -> PointResult:
         n = tick_count(config)
         p_ns = period_ns(config.loop.rate_hz)
         driver, controller, safety = build(config, pc)
         meter = meter_for(config)
         objs = (driver, controller, safety, meter)
         counts = self._counts
+        error = None
         try:
-            if self.compiled:
+            if compiled:
                 args = [to_record(o)[0] for o in objs]
                 if any(swapped_methods(o) for o in objs):
                     raise ValueError(f"{config.source}: {uncompilable(config)}: the "
                                      f"compiled loop would not run it; use the uncompiled "
                                      f"engine")
+                loop = self._loop
             else:
-                args = list(objs)
-            faulted = False
+                args, loop = list(objs), run_ticks
             try:
-                self._loop(*args, n, p_ns, counts)
-            except Exception:  # the safe state; record the faulted tick as run_loop does
-                faulted = True
+                loop(*args, n, p_ns, counts)
+            except Exception as exc:  # the safe state; record the faulted tick as run_loop does
+                error = exc
         finally:
             driver.safe()
             driver.close()
-        if self.compiled:
+        if compiled:
             from_record(meter, args[3])
         ticks = meter.ticks
         fault = reason = None
-        if faulted:
+        if error is not None:
             _record_fault(meter, args[1], ticks, p_ns)
-            fault, reason = _explain(config, counts, ticks, p_ns)
+            if compiled:  # the record cannot say why: the safety layer's own words
+                fault, reason = _explain(config, counts, ticks, p_ns)
+            else:  # the exception itself, as run_loop reports it
+                cause = Fault.of(error, ticks)
+                fault, reason = str(cause), cause.reason
             ticks += 1
         return PointResult(meter.result(), ticks, fault, reason)
 
@@ -167,7 +181,10 @@ def _explain(config: Config, counts: np.ndarray, tick: int, p_ns: int) -> tuple[
         safety._explain(c, c - prev, p_ns if tick > 0 else 0)
     except SafetyFault as exc:
         return f"SafetyFault: {exc}", exc.fault.reason
-    return "stopped on a path the compiled loop does not take (driver fault?)", "driver"
+    return "stopped on a path the compiled loop does not take", _UNEXPLAINED
+
+
+_UNEXPLAINED = "off the compiled path"  # _explain's reason when the safety layer has none
 
 
 def run_point(config: Config, pc: bool, compiled: bool | None = None) -> PointResult:
