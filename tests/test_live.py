@@ -128,6 +128,7 @@ def test_a_daemon_session_is_live_and_session_start_wait_json_reports_its_end(tm
         s = d.wait_state("running")
         url = s["session"]["live"]
         assert re.fullmatch(r"ws://127\.0\.0\.1:\d+", url) and not url.endswith(":0")
+        assert started["live"] == url  # the start's reply names it already
         assert f"live view on {url}" in d.stderr()
         assert f"  live       {url} (Foxglove: Open connection" in d.cli("status").stdout
         client = FoxgloveClient(url)
@@ -203,7 +204,8 @@ def test_status_says_why_a_daemon_session_has_no_live_view(tmp_path):
         port = taken.getsockname()[1]
         d = Served(tmp_path, f"live.port={port}")
         try:
-            d.start_session("--duration", "20")
+            p = d.cli("session", "start", "--duration", "20")
+            assert f"live view: no live view on 127.0.0.1:{port}" in p.stdout, p.stdout
             s = d.wait_state("running")["session"]
             assert s["live"] is None
             assert s["live_error"].startswith(f"no live view on 127.0.0.1:{port}")

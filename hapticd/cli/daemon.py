@@ -118,6 +118,8 @@ def session_start(protocol: str, pc: str | None, duration: float | None,
                   else "until `hapticd session stop`")
         click.echo(f"session {r['session']} started: PC {r['pc']}, {length}")
         click.echo(f"log: {r['log']}")
+        if r.get("live") or r.get("live_error"):
+            click.echo(f"live view: {r.get('live') or r['live_error']}")
     if not wait:
         if as_json:
             emit_json(r)

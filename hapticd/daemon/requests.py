@@ -92,7 +92,8 @@ class Requests:
                  f"{config.protocol.kind.replace('_', ' ')}, PC {'on' if pc else 'off'}, "
                  f"{length}; log {plan.log_path}")
         return {"session": sid, "log": str(plan.log_path), "pc": "on" if pc else "off",
-                "duration_s": config.protocol.duration, "ticks": plan.n_ticks}
+                "duration_s": config.protocol.duration, "ticks": plan.n_ticks,
+                **session.live()}
 
     def _session_meta(self, sid: str, user: str, started: float) -> dict[str, str]:
         return {"session_id": sid, "start_utc": utc_iso(int(started * 1e9)),

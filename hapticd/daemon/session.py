@@ -52,13 +52,18 @@ class Session:
     def summary(self) -> dict[str, Any]:
         """The running session, as ``status`` shows it: ``live`` is the live view's URL
         (None: not asked for, or it failed, and then ``live_error`` says why)."""
+        return {"id": self.id, "pc": "on" if self.run.pc else "off", "log": str(self.log_path),
+                "user": self.user, "started_utc": utc_iso(int(self.started * 1e9)),
+                "elapsed_s": round(time.time() - self.started, 3),
+                "duration_s": self.config.protocol.duration,
+                "ticks_planned": self.run.n_ticks, "progress": dict(self.run.progress),
+                **self.live()}
+
+    def live(self) -> dict[str, str | None]:
+        """``live``: the live view's URL (None: not asked for, or it failed, and then
+        ``live_error`` says why). Known once the session has started."""
         live = self.run.live or ""
-        out = {"id": self.id, "pc": "on" if self.run.pc else "off", "log": str(self.log_path),
-               "user": self.user, "started_utc": utc_iso(int(self.started * 1e9)),
-               "elapsed_s": round(time.time() - self.started, 3),
-               "duration_s": self.config.protocol.duration,
-               "ticks_planned": self.run.n_ticks, "progress": dict(self.run.progress),
-               "live": live if live.startswith("ws://") else None}
+        out = {"live": live if live.startswith("ws://") else None}
         if live.startswith("failed: "):
             out["live_error"] = live[len("failed: "):]
         return out
