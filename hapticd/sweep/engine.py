@@ -220,7 +220,7 @@ def _compiled_loop() -> Any:
 
         try:
             numba.config.CACHE_DIR = str(_cache_dir())
-            _LOOP = jit_function(run_ticks, cache=True)
+            _LOOP = jit_function(run_ticks, cache=True, entry=True)
         except OSError:  # no writable cache: compile each time
-            _LOOP = jit_function(run_ticks)
+            _LOOP = jit_function(run_ticks, entry=True)
     return _LOOP

@@ -181,9 +181,10 @@ def _register(cls: type, dtype: np.dtype) -> None:
                 _overload(name)
 
 
-def jit_function(fn: Any, cache: bool = False) -> Any:
+def jit_function(fn: Any, cache: bool = False, entry: bool = False) -> Any:
     """``fn`` compiled by numba, with the plain functions it calls compiled too (the same
-    code object, its globals pointing at their compiled forms)."""
+    code object, its globals pointing at their compiled forms). ``entry``: called from
+    Python (the loop); the rest are called from compiled code only."""
     done = _JITTED.get(fn)
     if done is not None:
         return done
@@ -196,8 +197,8 @@ def jit_function(fn: Any, cache: bool = False) -> Any:
             g[name] = jit_function(value)
     clone = pytypes.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__,
                                  fn.__closure__)
-    # Only the loop is called from Python: the rest need no wrappers (~10 % less compile)
-    options = {} if cache else {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+    # only an entry is called from Python: the rest need no wrappers (~10 % less compile)
+    options = {} if entry else {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}
     done = _JITTED[fn] = njit(clone, cache=cache, inline=_INLINE, **options)
     return done
 
