@@ -242,7 +242,8 @@ class BoardClock(_Policed):
     than the task's buffer is the driver's fault (buffer overflow).
 
     The overrun policy (``overrun_ns``, ``overrun_ticks``), the LATE flag (``late_ns``),
-    the control word and the counters are the :class:`RealtimeClock`'s; ``missed`` stays 0.
+    the control word and the counters are the :class:`RealtimeClock`'s; ``missed`` stays 0
+    for such a buffered board.
 
     ``drops_late`` (``Driver.drops_late_samples``: NI's hardware-timed single point): the
     board keeps no backlog, and a late read gets the next sample to come, the ones in
