@@ -90,8 +90,7 @@ class Served:
     def start_session(self, *args: str) -> str:
         p = self.cli("session", "start", *args)
         assert p.returncode == 0, p.stderr
-        line = p.stdout.splitlines()[-1]
-        assert line.startswith("log: ")
+        (line,) = [x for x in p.stdout.splitlines() if x.startswith("log: ")]
         return line[5:]
 
     def stop(self) -> int:
@@ -268,7 +267,10 @@ def test_sigterm_stops_the_session_zeroes_the_current_finishes_the_log_and_exits
 
 def test_a_killed_real_time_process_faults_the_daemon_and_the_log_is_finished(served):
     d = served()
-    path = d.start_session("--duration", "30")
+    # a gentle push (terminal speed 2 cm/s): a VM stall, which the sim plant follows on
+    # the wall clock with the last current held, cannot carry the handle to a limit
+    # before the kill
+    path = d.start_session("--duration", "30", "--set", "protocol.force=0.01")
     s = d.wait_state("running")
     time.sleep(0.5)
     os.kill(s["device_process"], signal.SIGKILL)
