@@ -36,7 +36,7 @@ def test_a_session_until_stopped_ramps_the_wall_in_and_out_and_logs_what_was_fel
               "--set", "protocol.ramp_in=0.2", "--set", "protocol.ramp_out=0.4")
     assert p.returncode == 0, p.stderr
     assert "until `hapticd session stop`" in p.stdout
-    log_path = p.stdout.splitlines()[-1][5:]
+    (log_path,) = [x[5:] for x in p.stdout.splitlines() if x.startswith("log: ")]
     s = d.wait_state("running")
     assert s["session"]["duration_s"] == 0.0
     wait_for_contact(d)
