@@ -20,7 +20,13 @@ the ZOH above, bit for bit (``read``/``write`` are then the ideal ones, untouche
 * ``delay``: the command reaches the amplifier this many whole samples late (DAQ
   read-to-write latency, transport delay).
 * ``noise``, ``noise_seed``: Gaussian noise of this standard deviation (m) on the position
-  read, before quantisation; the same seed gives the same noise every run.
+  read, before quantisation; the same seed gives the same noise every run. (Box-Muller
+  on L'Ecuyer's combined generator, :meth:`SimDriver._uniform`: integer state, so that
+  the sweep's compiled loop draws the very numbers ``hapticd run`` draws.)
+
+Every effect is a method of this class in plain floats and ints (the delay line a list
+of floats), so that numba compiles the device model as it compiles the ideal plant
+(:mod:`hapticd.sweep.jit`): a Z-width map of a model runs compiled.
 
 **A hand** (``hand_*``, off by default) holds the handle, for an interactive session
 (``protocol.kind: interactive``) without a person, and for Z-width with a hand coupled
@@ -45,7 +51,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import random
 import time
 
 from hapticd.drivers.base import Driver, DriverFault, spec
@@ -138,6 +143,7 @@ class SimDriver(Driver):
         p = self.params
         kf = self.device.force_per_amp
         self._late: dict[int, tuple[float, ...]] = {}  # hand: coefficients by step length
+        self._hand = self.hand_on
         self._model = self._model_coefficients(self._period_ns)
         self._fc = p.coulomb
         friction = bool(p.coulomb or p.stiction)
@@ -147,7 +153,8 @@ class SimDriver(Driver):
         self._w_i, self._w_u = (kf, 0.0) if p.amp_bandwidth else (0.0, kf)
         self._line = [0.0] * p.delay  # commands on their way to the amplifier
         self._noise = p.noise
-        self._hand = self.hand_on
+        self._hand_at, self._hand_hold = p.hand_at, p.hand_hold
+        self._hand_target = p.hand_target
         self._k_h, self._b_h = p.hand_stiffness, p.hand_damping
         self._hand_rise = abs(p.hand_target) / p.hand_speed  # s to reach the target
         self._hand_v = math.copysign(p.hand_speed, p.hand_target)
@@ -161,7 +168,16 @@ class SimDriver(Driver):
         for k in range(len(self._line)):
             self._line[k] = 0.0
         self._k = 0
-        self._gauss = random.Random(self.params.noise_seed).gauss
+        # the generator's two states from the seed, mixed (splitmix64's finaliser) so
+        # that neighbouring seeds give unrelated streams
+        h = (self.params.noise_seed + 0x9E3779B97F4A7C15) % 2**64
+        h = (h ^ (h >> 30)) * 0xBF58476D1CE4E5B9 % 2**64
+        h = (h ^ (h >> 27)) * 0x94D049BB133111EB % 2**64
+        h ^= h >> 31
+        self._s1 = h % (_M1 - 1) + 1
+        self._s2 = (h >> 32) % (_M2 - 1) + 1
+        self._spare = 0.0  # Box-Muller's second number, for the next read
+        self._has_spare = False
         self.hand_force = 0.0
 
     def _enable(self) -> None:
@@ -196,7 +212,7 @@ class SimDriver(Driver):
 
     def _model_coefficients(self, dt_ns: int) -> tuple[float, ...]:
         p = self.params
-        if self.hand_on:  # twelve: the hand's spring adds (c_xx, c_vx)
+        if self._hand:  # twelve: the hand's spring adds (c_xx, c_vx)
             late = self._late
             c = late.get(dt_ns)
             if c is None:  # a matrix exponential: computed once per step length
@@ -207,7 +223,7 @@ class SimDriver(Driver):
                     self.device.force_per_amp, p.amp_bandwidth, dt_ns * 1e-9)
             return c
         return amp_coefficients(p.mass, p.damping, self.device.force_per_amp,
-                                p.amp_bandwidth, dt_ns * 1e-9)
+                                p.amp_bandwidth, dt_ns * 1e-9) + (0.0, 0.0)  # no spring
 
     def hand_setpoint(self, t: float) -> tuple[float, float]:
         """The hand's set-point x_d (m) and its velocity (m/s) at ``t`` s of the run."""
@@ -216,16 +232,15 @@ class SimDriver(Driver):
 
     def _hand_to(self, t: float) -> None:
         """Move the hand's set-point (``_xd``, ``_vd``) to ``t`` s: the script."""
-        p = self.params
-        s, rise = t - p.hand_at, self._hand_rise
-        if s <= 0.0 or s >= 2.0 * rise + p.hand_hold:  # not yet, or let go
+        s, rise, hold = t - self._hand_at, self._hand_rise, self._hand_hold
+        if s <= 0.0 or s >= 2.0 * rise + hold:  # not yet, or let go
             self._xd = self._vd = 0.0
         elif s < rise:  # moving to the target
             self._xd, self._vd = self._hand_v * s, self._hand_v
-        elif s < rise + p.hand_hold:  # holding
-            self._xd, self._vd = p.hand_target, 0.0
+        elif s < rise + hold:  # holding
+            self._xd, self._vd = self._hand_target, 0.0
         else:  # going back
-            self._xd = p.hand_target - self._hand_v * (s - rise - p.hand_hold)
+            self._xd = self._hand_target - self._hand_v * (s - rise - hold)
             self._vd = -self._hand_v
 
     def _close(self) -> None:
@@ -278,11 +293,8 @@ class SimDriver(Driver):
             coefficients = self._model if dt_ns == self._period_ns \
                 else self._model_coefficients(dt_ns)  # a late or skipped tick
             hand = self._hand
-            if hand:
-                (a_vv, c_xv, c_xu, c_vu, c_xi, c_vi, a_ii, c_iu, c_xf, c_vf, c_xx,
-                 c_vx) = coefficients
-            else:
-                a_vv, c_xv, c_xu, c_vu, c_xi, c_vi, a_ii, c_iu, c_xf, c_vf = coefficients
+            (a_vv, c_xv, c_xu, c_vu, c_xi, c_vi, a_ii, c_iu, c_xf, c_vf, c_xx,
+             c_vx) = coefficients
             u = self._u
             i = self._i
             v = self.v
@@ -322,14 +334,37 @@ class SimDriver(Driver):
             self._t_ns = t_ns
         x = self.x
         if self._noise:
-            x += self._gauss(0.0, self._noise)
+            x += self._noise * self._normal()
         return math.floor(x * self._cpm + 0.5) + self._offset
+
+    def _uniform(self) -> float:
+        """A uniform number in (0, 1): L'Ecuyer's combined multiplicative generator
+        (CACM 31(6), 1988; period ~2.3e18), in integers below 2^47, so that Python and
+        numba step it alike."""
+        s1 = 40014 * self._s1 % _M1
+        s2 = 40692 * self._s2 % _M2
+        self._s1, self._s2 = s1, s2
+        z = s1 - s2
+        if z < 1:
+            z += _M1 - 1
+        return z / _M1
+
+    def _normal(self) -> float:
+        """A standard normal number: Box-Muller, two per pair of uniforms."""
+        if self._has_spare:
+            self._has_spare = False
+            return self._spare
+        r = math.sqrt(-2.0 * math.log(self._uniform()))
+        phi = 2.0 * math.pi * self._uniform()
+        self._spare = r * math.sin(phi)
+        self._has_spare = True
+        return r * math.cos(phi)
 
     def _write_model(self, current: float) -> None:
         _write_ideal(self, current)  # saturation and the disabled amplifier, as ever
         current = self._current
         line = self._line
-        if line:  # the command leaves now and reaches the amplifier len(line) writes later
+        if len(line):  # the command leaves now and reaches the amplifier len(line) writes later
             k = self._k
             self._u = line[k]
             line[k] = current
@@ -340,3 +375,4 @@ class SimDriver(Driver):
 
 
 _write_ideal = SimDriver.write
+_M1, _M2 = 2147483563, 2147483399  # the moduli of L'Ecuyer's two generators

@@ -131,20 +131,7 @@ def test_a_point_stopped_off_the_compiled_path_is_run_on_the_python_objects(inje
         assert got.fault.startswith("SafetyFault: ") and got.fault_reason != "driver"
 
 
-@needs_numba
-def test_a_device_model_effect_runs_uncompiled_and_says_why(tmp_path):
-    """With friction on, the sim driver swaps in its model's read/write, which the
-    compiled loop would not call: the sweep says which and runs them uncompiled;
-    asked for numba outright, it refuses and writes nothing."""
-    args = ["zwidth", "--no-figure", "--duration", "0.05", "--set",
-            "driver.coulomb=0.05", "--axis=wall.stiffness=5000,20000"]
-    p = run_cli(*args, "--out", str(tmp_path / "map"))
-    assert p.returncode == 0, p.stderr
-    assert "note: SimDriver.read, SimDriver.write replaced" in p.stderr, p.stderr
-    assert len(list(csv.DictReader(open(tmp_path / "map" / "points.csv")))) == 2
-    p = run_cli(*args, "--engine", "numba", "--out", str(tmp_path / "no"))
-    assert p.returncode == 2 and "use --engine python" in p.stderr
-    assert not (tmp_path / "no").exists()
+# A device model's effects run compiled: tests/test_zwidth_model.py.
 
 
 def _exact_boundary(b_e: float, mass: float, damping: float, period: float) -> float:

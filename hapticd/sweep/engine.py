@@ -96,12 +96,14 @@ class Engine:
         self.compiled = numba_available() if compiled is None else bool(compiled)
         self._loop = _compiled_loop() if self.compiled else run_ticks
         self._counts = np.zeros(2, np.int64)  # the last two readings (tick & 1)
+        self.fallbacks = 0  # points run again uncompiled (a path off the compiled one)
 
     def run(self, config: Config, pc: bool) -> PointResult:
         result = self._run(config, pc, self.compiled)
         if self.compiled and result.fault_reason == _UNEXPLAINED:
             # the compiled run stopped on a path numba could not follow, and not at a
             # safety limit: the Python objects take that path for real
+            self.fallbacks += 1
             result = self._run(config, pc, False)
         return result
 

@@ -8,6 +8,13 @@ becomes a numpy record of its numeric attributes (nested records for the objects
 holds), and a method call on a record dispatches, by the record's type, to the compiled
 method of the object's class. So a new estimator kind, or a new protocol, plugs in with
 nothing to write here, as long as its per-sample methods use plain numbers and ``math``.
+A list of floats (a delay line) becomes an array field of its length, written in place.
+
+An object may choose a method for itself when it opens (the sim driver's device model
+puts ``_read_model`` in place of ``read``): when the replacement is one of the object's
+own class's methods, its record stands for a subclass with that method in place, so the
+compiled run calls what the Python object would. Any other replacement cannot be
+followed (:func:`swapped_methods` names it).
 
 A method numba cannot compile (one that formats a fault message, sleeps or raises: the
 paths off the fast path) becomes a stub that raises :class:`OffFastPath`; that ends the
@@ -33,6 +40,7 @@ _CLASSES: dict[Any, type] = {}  # numba Record type -> the Python class it stand
 _JITTED: dict[Any, Any] = {}  # plain function -> its numba dispatcher
 _OVERLOADED: set[str] = set()  # method names with a Record overload registered
 _DTYPES: dict[tuple, np.dtype] = {}  # layout -> record dtype
+_TUPLES: set[tuple[str, int]] = set()  # (name, length) of the float tuples overloaded
 _TUPLE = "__item"  # name__item0, name__item1, ...: the fields holding a tuple attribute
 
 
@@ -52,47 +60,84 @@ def _layout(obj: Any) -> tuple[tuple, tuple]:
     plan = _PLANS.get(key)
     if plan is None:
         plan = _PLANS[key] = _plan(obj)
-    scalars, scalar_shape, tuples, nested, _ = plan
-    values = list(scalars(d)) if scalar_shape else []
+    scalars, scalar_shape, tuples, nested, _, lists, cls = plan
+    values = list(scalars(d)) if scalars is not None else []
+    if cls is not type(obj):  # the subclass's mark (see _plan)
+        values.append(True)
     shape = list(scalar_shape)
-    for name, n in tuples:
-        values.extend(d[name])
+    for name in tuples:  # one field per item, as many as this object's tuple has
+        items = d[name]
+        if (name, len(items)) not in _TUPLES:
+            _overload_tuple(name, len(items))
+        shape += [(f"{name}{_TUPLE}{i}", float) for i in range(len(items))]
+        values.extend(items)
+    for name in lists:
+        shape.append((name, (_LIST, len(d[name]))))
+        values.append(d[name])
     for name in nested:
         sub_shape, sub_values = _layout(d[name])
         shape.append((name, sub_shape))
         values.append(sub_values)
-    return (type(obj), tuple(shape)), tuple(values)
+    return (cls, tuple(shape)), tuple(values)
 
 
 _PLANS: dict[tuple, tuple] = {}
+_LIST = "list"  # shape of a list of floats: (_LIST, length)
+_MARK = "_swapped__"  # a record's field naming the methods its class has in place
 
 
 def _plan(obj: Any) -> tuple:
     """How to read the state of objects shaped like ``obj``: a getter of its numbers, their
-    fields, its float tuples (name, length), its nested boxes, and the methods it has
-    replaced for itself (which the compiled code, calling its class's, would not run)."""
+    fields, its float tuples, its nested boxes, the methods it has replaced
+    for itself that the compiled code cannot follow (not one of its class's), its lists
+    of floats, and the class its record stands for (see the module docstring)."""
     from operator import itemgetter
 
-    names, shape, tuples, nested, swapped = [], [], [], [], []
+    names, shape, tuples, nested, swapped, lists, honoured = [], [], [], [], [], [], []
+    cls = type(obj)
     for name, value in vars(obj).items():
         kind = type(value)
-        if callable(value) and hasattr(type(obj), name):
-            swapped.append(name)
+        if callable(value) and hasattr(cls, name):
+            own = getattr(cls, getattr(value, "__name__", ""), None)
+            if getattr(value, "__self__", None) is obj and own is not None \
+                    and getattr(value, "__func__", None) is own:
+                honoured.append((name, own))
+            else:
+                swapped.append(name)
         elif kind is bool or kind is float or kind is int:
             names.append(name)
             shape.append((name, kind))
         elif kind is tuple and value and all(type(v) is float for v in value):
-            tuples.append((name, len(value)))
-            _overload_tuple(name, len(value))
+            tuples.append(name)
+        elif kind is list and all(type(v) is float for v in value):
+            lists.append(name)
         elif _is_object(value):
             nested.append(name)
-    shape += [(f"{name}{_TUPLE}{i}", float) for name, n in tuples for i in range(n)]
+    if honoured:  # a field of its own, so that the record type is the subclass's alone
+        cls = _subclass(cls, tuple(honoured))
+        shape.append((_MARK + "__".join(name for name, _ in honoured), bool))
     if len(names) == 1:
         one = names[0]
         getter = lambda d: (d[one],)  # noqa: E731
     else:
         getter = itemgetter(*names) if names else None
-    return getter, tuple(shape), tuple(tuples), tuple(nested), tuple(sorted(swapped))
+    return (getter, tuple(shape), tuple(tuples), tuple(nested), tuple(sorted(swapped)),
+            tuple(lists), cls)
+
+
+_SUBCLASSES: dict[tuple, type] = {}
+
+
+def _subclass(cls: type, methods: tuple) -> type:
+    """``cls`` with each (name, function) of ``methods`` in place of its own ``name``."""
+    key = (cls, methods)
+    sub = _SUBCLASSES.get(key)
+    if sub is None:
+        label = "_".join(f"{name}_as{fn.__name__}" for name, fn in methods)
+        sub = _SUBCLASSES[key] = type(f"{cls.__name__}_{label}", (cls,),
+                                      {"__module__": cls.__module__,
+                                       **{name: fn for name, fn in methods}})
+    return sub
 
 
 def swapped_methods(obj: Any) -> list[str]:
@@ -117,7 +162,8 @@ def _dtype(shape: tuple) -> np.dtype:
     dtype = _DTYPES.get(shape)
     if dtype is None:
         cls, fields = shape
-        dtype = np.dtype([(name, _NUMPY[kind] if kind in _NUMPY else _dtype(kind))
+        dtype = np.dtype([(name, np.float64, (kind[1],)) if type(kind) is tuple and kind[0] == _LIST else
+                          (name, _NUMPY[kind] if kind in _NUMPY else _dtype(kind))
                           for name, kind in fields], align=True)
         _DTYPES[shape] = dtype
         _register(cls, dtype)
@@ -140,7 +186,7 @@ def to_record(obj: Any) -> np.ndarray:
 def from_record(obj: Any, rec: np.void) -> None:
     """Put a record's values back into ``obj`` (what a compiled run changed): the inverse
     of :func:`to_record`."""
-    plain, nested, tuples = _unplan(rec.dtype)
+    plain, nested, tuples, lists = _unplan(rec.dtype)
     d = vars(obj)
     values = rec.item()  # Python bool/int/float, as the attributes were
     for i, name in plain:
@@ -149,25 +195,29 @@ def from_record(obj: Any, rec: np.void) -> None:
         from_record(d[name], rec[name])
     for name, fields in tuples:
         d[name] = tuple(values[i] for i in fields)
+    for name in lists:
+        d[name][:] = rec[name].tolist()
 
 
 _UNPLANS: dict[np.dtype, tuple] = {}
 
 
 def _unplan(dtype: np.dtype) -> tuple:
-    """(index, name) of the plain fields, the nested records' names, and (name, indices)
-    of the float tuples of records of ``dtype``."""
+    """(index, name) of the plain fields, the nested records' names, (name, indices) of
+    the float tuples, and the lists of records of ``dtype``."""
     plan = _UNPLANS.get(dtype)
     if plan is None:
-        plain, nested, tuples = [], [], {}
+        plain, nested, tuples, lists = [], [], {}, []
         for i, name in enumerate(dtype.names):
             if dtype[name].names is not None:
                 nested.append(name)
+            elif dtype[name].shape:
+                lists.append(name)
             elif _TUPLE in name:
                 tuples.setdefault(name.split(_TUPLE)[0], []).append(i)
-            else:
+            elif not name.startswith(_MARK):
                 plain.append((i, name))
-        plan = _UNPLANS[dtype] = (plain, nested, list(tuples.items()))
+        plan = _UNPLANS[dtype] = (plain, nested, list(tuples.items()), lists)
     return plan
 
 
@@ -296,6 +346,7 @@ def _overload_tuple(name: str, n: int) -> None:
     """``rec.name`` reads the fields ``name__item0`` … as a tuple of ``n`` floats, so
     that ``a, b = self.name`` compiles as written."""
     key = f"{name}{_TUPLE}{n}"
+    _TUPLES.add((name, n))
     if key in _OVERLOADED:
         return
     _OVERLOADED.add(key)
@@ -307,10 +358,11 @@ def _overload_tuple(name: str, n: int) -> None:
     ns["get"].__name__ = ns["get"].__qualname__ = f"tuple_{name.strip('_')}_{n}"
     ns["get"].__module__ = __name__
     get = njit(ns["get"])
-    first = f"{name}{_TUPLE}0"
+    last, beyond = f"{name}{_TUPLE}{n - 1}", f"{name}{_TUPLE}{n}"
 
-    def typer(rec):
-        if first not in getattr(rec, "fields", {}):
+    def typer(rec):  # this length's only (the 10 or the 12 coefficients of a model)
+        fields = getattr(rec, "fields", {})
+        if last not in fields or beyond in fields:
             return None
 
         def impl(rec):
