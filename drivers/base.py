@@ -210,20 +210,27 @@ class Driver(ABC):
         pass
 
 
-def available_drivers() -> dict[str, tuple[str, str]]:
-    """Every driver name known here: built-ins, then the ``hapticd.drivers`` entry points."""
-    from importlib.metadata import entry_points  # stdlib, but slow to import: only here
+_PLUGINS: dict[str, tuple[str, str]] | None = None  # the entry points, read once
 
-    table = dict(BUILTIN_DRIVERS)
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        module, _, attr = ep.value.partition(":")
-        table.setdefault(ep.name, (module, attr))
-    return table
+
+def available_drivers() -> dict[str, tuple[str, str]]:
+    """Every driver name known here: built-ins, then the ``hapticd.drivers`` entry points
+    (read once per process: the scan of the installed packages takes milliseconds, and
+    a config is validated for each value of a sweep's axis)."""
+    global _PLUGINS
+    if _PLUGINS is None:
+        from importlib.metadata import entry_points  # stdlib, but slow to import: only here
+
+        _PLUGINS = {}
+        for ep in entry_points(group=ENTRY_POINT_GROUP):
+            module, _, attr = ep.value.partition(":")
+            _PLUGINS.setdefault(ep.name, (module, attr))
+    return {**_PLUGINS, **BUILTIN_DRIVERS}
 
 
 def load_driver(kind: str) -> type[Driver]:
     """The driver class registered as ``kind``, imported now."""
-    table = available_drivers()
+    table = BUILTIN_DRIVERS if kind in BUILTIN_DRIVERS else available_drivers()
     if kind not in table:
         raise DriverError(
             f"unknown driver {kind!r}; available: {', '.join(sorted(table))} "

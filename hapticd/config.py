@@ -212,6 +212,12 @@ _SECTIONS: dict[str, Any] = {
     "live": LiveSection,
 }
 
+def section_class(name: str) -> Any:
+    """The dataclass of config section ``name`` (not ``driver``: its keys are the
+    driver's), or None."""
+    return None if name == "driver" else _SECTIONS.get(name)
+
+
 def parse_override(text: str) -> tuple[list[str], Any]:
     """``"section.key=value"`` -> (["section", "key"], value parsed as a YAML scalar)."""
     if len(text) > MAX_OVERRIDE:

@@ -14,7 +14,8 @@ import yaml
 
 from hapticd.yamlsafe import show
 
-__all__ = ["build_section", "section_to_dict", "yaml_scalar", "section_keys", "KEY_ALIASES"]
+__all__ = ["build_section", "section_to_dict", "yaml_scalar", "section_keys", "section_types",
+           "KEY_ALIASES"]
 
 # YAML keys that are Python keywords.
 KEY_ALIASES = {"lam": "lambda"}
@@ -34,6 +35,18 @@ def yaml_scalar(value: Any) -> str:
 
 def section_keys(cls: Any) -> dict[str, dataclasses.Field]:
     return {KEY_ALIASES.get(f.name, f.name): f for f in dataclasses.fields(cls)}
+
+
+_TYPES: dict[Any, dict[str, Any]] = {}
+
+
+def section_types(cls: Any) -> dict[str, Any]:
+    """The fields' types of a section class (resolved once: resolving the annotations
+    compiles each of them, ~0.4 ms a section)."""
+    types = _TYPES.get(cls)
+    if types is None:
+        types = _TYPES[cls] = typing.get_type_hints(cls)
+    return types
 
 
 def section_to_dict(obj: Any) -> dict[str, Any]:
@@ -163,7 +176,7 @@ def build_section(cls: Any, raw: Any, where: str, origins: dict[str, str],
                         f"mapping of keys, got {type(raw).__name__}")
         return None
     keys = section_keys(cls)
-    hints = typing.get_type_hints(cls)
+    hints = section_types(cls)
     values: dict[str, Any] = {}
     for key, value in raw.items():
         path = f"{where}.{key if isinstance(key, str) and len(key) <= 64 else show(key, 40)}"

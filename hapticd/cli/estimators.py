@@ -19,6 +19,18 @@ def _numbers(text: str, what: str, scale: float = 1.0) -> tuple[float, ...]:
     return values
 
 
+def _check(cfg, what: str, text: str, sets: list[str]) -> None:
+    """Refuse, in one line, a value the config would refuse as ``--set``."""
+    from hapticd.config import ConfigError, config_from_dict
+
+    raw = cfg.to_dict()
+    for one in sets:
+        try:
+            config_from_dict(raw, cfg.source, [one])
+        except ConfigError as exc:
+            fail(f"--{what} {text}: {str(exc).splitlines()[0]}")
+
+
 @click.command("estimators")
 @CONFIG_ARG
 @SET_OPT
@@ -42,8 +54,18 @@ def estimators(config: str | None, overrides: tuple[str, ...], rates: str, encod
     cfg = load(config, overrides)
     rate_list = _numbers(rates, "rates")
     res_list = _numbers(encoders, "encoders", 1e-6)
-    from hapticd.runs.estimators import bench_figure, bench_table, run_bench
+    from hapticd.runs.estimators import (MAX_SAMPLES, bench_figure, bench_samples,
+                                         bench_table, run_bench)
 
+    # each rate and resolution as the config takes it (the loop's range, the driver's
+    # rate), and the samples they make together, before anything is simulated
+    _check(cfg, "rates", rates, [f"loop.rate_hz={r!r}" for r in rate_list])
+    _check(cfg, "encoders", encoders, [f"device.counts_per_m={1.0 / r!r}" for r in res_list])
+    n = bench_samples(cfg, rate_list, res_list)
+    if n > MAX_SAMPLES:
+        fail(f"--rates {rates} --encoders {encoders}: {n} samples to simulate "
+             f"(protocol.duration {cfg.protocol.duration:g} s and a 1 s chirp at each rate, "
+             f"per encoder); the bench takes at most {MAX_SAMPLES}")
     rows, traces = run_bench(cfg, rate_list, res_list)
     click.echo(bench_table(rows))
     if not no_figure:

@@ -70,7 +70,7 @@ def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
     base = load(config, sets)
     try:
         parsed = [parse_axis(a) for a in (axes or DEFAULT_AXES)]
-        grid = Grid(base, config, sets, parsed)
+        grid = Grid(base, config, sets, parsed, progress=_validation_progress())
     except ValueError as exc:  # ConfigError is one
         fail((str(exc) if not isinstance(exc, ConfigError) else str(exc)) + "\nnothing was run")
     why = _unsweepable(base)
@@ -137,6 +137,14 @@ def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
                    f"{store.csv_path}; run the same command again to continue", err=True)
         sys.exit(130)
     _report(base, grid, rows, store, elapsed, len(todo), no_figure, as_json)
+
+
+def _validation_progress():
+    """Progress of validating axis values one by one (names, bools: numbers go at once),
+    on stderr, from the first 0.2 s on: a long list never sits silent."""
+    def show(done: int, total: int) -> None:
+        click.echo(f"hapticd: validating axis values: {done}/{total}", err=True)
+    return show
 
 
 def _kinds(base, grid) -> tuple:

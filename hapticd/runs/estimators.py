@@ -31,7 +31,7 @@ from hapticd.control.wall import VirtualWall
 from hapticd.drivers.sim import SimDriver
 
 __all__ = ["Trace", "BenchRow", "ESTIMATOR_SET", "wall_hit_trace", "chirp_trace",
-           "estimate", "estimator_error", "run_bench", "bench_table", "bench_figure"]
+           "estimate", "estimator_error", "run_bench", "bench_samples", "MAX_SAMPLES", "bench_table", "bench_figure"]
 
 # label -> estimator-section overrides, on top of the config's gains
 ESTIMATOR_SET: dict[str, dict] = {
@@ -49,6 +49,10 @@ ESTIMATOR_SET: dict[str, dict] = {
                                   "output": "u"},
 }
 MAX_LAG_S = 0.01  # the lag search spans -MAX_LAG_S / 10 to this
+CHIRP_S = 1.0  # s: the chirp's length
+# samples of all the bench's signals together (rates × encoders × both signals): each
+# costs ~1 µs to simulate and ~100 bytes while its estimators run; 1e7 is ~20 s, ~1 GB
+MAX_SAMPLES = 10_000_000
 
 
 @dataclass(frozen=True)
@@ -119,7 +123,7 @@ def wall_hit_trace(config: Config, rate_hz: float, resolution: float) -> Trace:
 
 
 def chirp_trace(config: Config, rate_hz: float, resolution: float, f0: float = 1.0,
-                f1: float = 100.0, duration: float = 1.0, v0: float = 0.05) -> Trace:
+                f1: float = 100.0, duration: float = CHIRP_S, v0: float = 0.05) -> Trace:
     """The handle swept from ``f0`` to ``f1`` Hz over ``duration`` s at about ``v0`` m/s."""
     cfg = _sim_config(config, rate_hz, resolution)
     mass = _plant(cfg).params.mass
@@ -167,6 +171,13 @@ def estimator_error(v_est: np.ndarray, v_true: np.ndarray, period: float
         if curv > 0:
             lag += 0.5 * (a - c) / curv
     return rms, float(np.abs(err).max()), lag * period, float(np.sqrt(fit[i]))
+
+
+def bench_samples(config: Config, rates: Sequence[float], resolutions: Sequence[float]) -> int:
+    """The samples :func:`run_bench` would simulate (checked against MAX_SAMPLES first)."""
+    per_encoder = sum(max(round(config.protocol.duration * r), 2) + max(round(CHIRP_S * r), 2)
+                      for r in rates)
+    return per_encoder * len(resolutions)
 
 
 def run_bench(config: Config, rates: Sequence[float] = (1000, 2000, 5000, 10000),

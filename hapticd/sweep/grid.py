@@ -2,7 +2,9 @@
 
 An axis is a config key and its values, written on the command line as
 ``KEY=START:STOP:N`` (N evenly spaced values, both ends included) or ``KEY=V1,V2,...``.
-Each value is validated as ``--set KEY=VALUE`` would be, once, before anything runs; a
+Each value is validated as ``--set KEY=VALUE`` would be, once, before anything runs
+(:mod:`hapticd.sweep.validate`: number axes at once, in numpy; at most
+:data:`~hapticd.sweep.validate.MAX_POINTS` points); a
 point's config is then the base config with its sections' fields replaced, and
 :func:`set_line` gives the ``hapticd run`` command that runs that point alone.
 ``passivity.enabled`` is the PC switch: ``hapticd run --pc on|off``.
@@ -16,8 +18,9 @@ import shlex
 from dataclasses import dataclass
 from typing import Any, Iterator
 
-from hapticd.config import Config, ConfigError, config_from_dict, parse_override
+from hapticd.config import Config, ConfigError, parse_override
 from hapticd.schema import KEY_ALIASES, yaml_scalar
+from hapticd.sweep.validate import MAX_POINTS, Progress, check_size, validate_axes
 
 __all__ = ["Axis", "Grid", "parse_axis", "PC_KEY"]
 
@@ -45,6 +48,8 @@ def _range(text: str) -> list[str] | None:
         return None
     if n < 1:
         raise ValueError(f"{text}: N must be at least 1")
+    if n > MAX_POINTS:  # before a value is made: the bound of a whole map
+        raise ValueError(f"N is {n}; a map has at most {MAX_POINTS} points")
     if n == 1:
         return [repr(start)]
     step = (stop - start) / (n - 1)
@@ -78,14 +83,13 @@ class Grid:
     overrides it was loaded with, which every point's ``hapticd run`` line repeats)."""
 
     def __init__(self, base: Config, source: str | None, sets: tuple[str, ...],
-                 axes: list[tuple[str, list[str]]]):
+                 axes: list[tuple[str, list[str]]], progress: Progress | None = None):
         self.base = base
         self.source = source  # the CONFIG argument as given (None: the bundled default)
         self.sets = tuple(sets)
         problems: list[str] = []
-        raw = base.to_dict()
         seen = set()
-        built = []
+        todo = []
         for key, texts in axes:
             if key in seen:
                 problems.append(f"--axis {key}: given twice")
@@ -96,16 +100,11 @@ class Grid:
                                 f"sweep the control keys (device, loop, estimator, wall, "
                                 f"passivity, protocol)")
                 continue
-            values = []
-            for text in texts:
-                try:
-                    cfg = config_from_dict(raw, base.source, [f"{key}={text}"])
-                except ConfigError as exc:
-                    problems.extend(str(exc).splitlines())
-                    continue
-                section, name = _field(key)
-                values.append(getattr(getattr(cfg, section), name))
-            built.append(Axis(key, tuple(values)))
+            todo.append((key, texts))
+        check_size([(key, len(texts)) for key, texts in todo])  # before any validation
+        checked, found = validate_axes(base, todo, progress)
+        problems += found
+        built = [Axis(key, values) for key, values in checked]
         kinds = next((a.values for a in built if a.key == "protocol.kind"),
                      (base.protocol.kind,))
         springs = next((a.values for a in built if a.key == "wall.stiffness"),
