@@ -9,8 +9,14 @@ Prints, all measured in this run:
   over ``--points`` points of the default grid (41 × 23 K_e–B_e, levant/fdm, PC off/on;
   1 s wall hits at 10 kHz), set-up and figures of each point included;
 * the C loop (benchmarks/zwidth_loop.c, compiled here with ``cc -O2``) over the whole
-  grid, one core: ticks/s, and the engine's ratio to it (bar: within 2.5×, and >= 20 M
-  point-ticks/s per core);
+  grid, one core: ticks/s, and the engine's ratio to it, set-up included (bar: within
+  1.5×, and >= 20 M point-ticks/s per core);
+* the compiled tick alone (10 s points, Levant/FDM × PC off/on, the fixed cost taken
+  out) against C's tick, and a point's fixed cost (one-tick points through
+  ``run_chunk``: objects, records, the compiled call, figures, the row; bar: <= 20 µs);
+* validating an axis value (``Grid`` of ``wall.stiffness=0:40000:2001`` ×
+  ``wall.damping=0:22:23``, per value; bar: <= 0.1 ms), and a value validated alone
+  (a hex number: a config of its own, as ``--set``) for scale;
 * looping the per-run API (run_wall_hit, as `hapticd run` does, MCAP log included) over a
   few points: ticks/s, and the engine's speed-up over it;
 * the 41 × 23 × 2 × 2 grid (3772 points, 37.7 M ticks) through `hapticd zwidth` as a
@@ -62,6 +68,41 @@ def c_loop(out: Path) -> tuple[float, int] | None:
     return best, int(ticks)
 
 
+def cpu_best(fn, repeat: int = 3) -> float:
+    """The least CPU time (s) of ``repeat`` calls of ``fn``."""
+    best = None
+    for _ in range(repeat):
+        c0 = time.process_time()
+        fn()
+        cpu = time.process_time() - c0
+        best = cpu if best is None else min(best, cpu)
+    return best
+
+
+def fixed_cost(keys: list[str], points: list) -> float:
+    """s of CPU per point of one tick, everything but the ticks."""
+    one = load_config(None, ["protocol.duration=0.0001"])
+    run_chunk(one, keys, points[:4])
+    return cpu_best(lambda: run_chunk(one, keys, points)) / len(points)
+
+
+def tick_cost(keys: list[str], points: list, fixed: float) -> float:
+    """s of CPU per compiled tick, over long points (their fixed cost taken out)."""
+    long = load_config(None, ["protocol.duration=10"])
+    picked = [p for p in points if p[1][:2] == (20000.0, 5.0)]  # stable: every tick runs
+    ticks = sum(r["ticks"] for r in run_chunk(long, keys, picked))
+    return (cpu_best(lambda: run_chunk(long, keys, picked)) - fixed * len(picked)) / ticks
+
+
+def validation_cost(base) -> tuple[float, float]:
+    """s per axis value: a number axis (2001 × 23 values), and values one by one."""
+    axes = [parse_axis("wall.stiffness=0:40000:2001"), parse_axis("wall.damping=0:22:23")]
+    numbers = cpu_best(lambda: Grid(base, None, (), axes)) / (2001 + 23)
+    hexes = [parse_axis("wall.stiffness=" + ",".join(hex(k) for k in range(1000, 1100)))]
+    alone = cpu_best(lambda: Grid(base, None, (), hexes), 1) / 100
+    return numbers, alone
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=400, help="points for the one-core figure")
@@ -96,8 +137,20 @@ def main() -> None:
         if c is not None:
             c_rate, _ = c
             print(f"C loop, one core: {c_rate / 1e6:.1f} M ticks/s; engine / C = "
-                  f"{cpu_rate / c_rate:.2f} (C is {c_rate / cpu_rate:.2f}x faster; "
-                  f"bar: <= 2.5x)")
+                  f"{cpu_rate / c_rate:.2f} (C is {c_rate / cpu_rate:.2f}x faster, "
+                  f"set-up included; bar: <= 1.5x)")
+        fixed = fixed_cost(grid.keys, sample)
+        tick = tick_cost(grid.keys, points, fixed)
+        c_tick = f"; C's tick {1e9 / c[0]:.1f} ns: compiled / C = {tick * c[0]:.2f}" \
+            if c is not None else ""
+        print(f"compiled tick {tick * 1e9:.1f} ns (10 s points, Levant/FDM × PC off/on)"
+              f"{c_tick}")
+        print(f"fixed cost per point {fixed * 1e6:.1f} µs (one-tick points: objects, "
+              f"records, the compiled call, figures, the row; bar: <= 20 µs)")
+        numbers, alone = validation_cost(base)
+        print(f"axis validation: {numbers * 1e6:.1f} µs per value of a number axis "
+              f"(2001 × 23; bar: <= 100 µs); a value validated alone (a config of its "
+              f"own): {alone * 1e3:.2f} ms")
         api = []
         for _, values in sample[:6]:
             cfg, pc = point_config(base, grid.keys, values)

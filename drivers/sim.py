@@ -298,6 +298,7 @@ class SimDriver(Driver):
             u = self._u
             i = self._i
             v = self.v
+            xt = f_hand = 0.0  # (defined on every path: numba inlines this method)
             if hand:  # the hand's spring, and its damper's pull along the set-point
                 self._hand_to(self._t_ns * 1e-9)  # the set-point, held over the interval
                 xt = self.x - self._xd
@@ -345,8 +346,8 @@ class SimDriver(Driver):
         s2 = 40692 * self._s2 % _M2
         self._s1, self._s2 = s1, s2
         z = s1 - s2
-        if z < 1:
-            z += _M1 - 1
+        if z < 1:  # (one return each way: numba inlines this method)
+            return (z + _M1 - 1) / _M1
         return z / _M1
 
     def _normal(self) -> float:

@@ -47,7 +47,8 @@ def _same(a, b) -> bool:
 
 def _grid(axes, sets=()):
     base = load_config(None, list(sets))
-    return base, Grid(base, None, tuple(sets), [parse_axis(a) for a in axes])
+    return base, Grid(base, None, tuple(sets), [parse_axis(a) for a in axes],
+                      max_points=None)  # sampled, not run whole
 
 
 # No spring: the push drives the handle through the wall into the velocity limit.

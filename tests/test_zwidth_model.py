@@ -49,7 +49,7 @@ def test_a_model_with_an_effect_on_runs_compiled_with_hapticd_runs_figures(effec
     sets = ["protocol.duration=0.3", *EFFECTS[effect]]
     base = load_config(None, sets)
     assert base.driver.params and uncompilable(base) is None
-    grid = Grid(base, None, tuple(sets), [parse_axis(a) for a in AXES])
+    grid = Grid(base, None, tuple(sets), [parse_axis(a) for a in AXES], max_points=None)
     points = random.Random(effect).sample(list(grid.points()), 8)
     engine = runner._ENGINE = Engine(True)  # the engine run_chunk uses, to count fallbacks
     rows = runner.run_chunk(base, grid.keys, points, compiled=True)

@@ -31,7 +31,8 @@ from hapticd.control.wall import VirtualWall
 from hapticd.drivers.sim import SimDriver
 
 __all__ = ["Trace", "BenchRow", "ESTIMATOR_SET", "wall_hit_trace", "chirp_trace",
-           "estimate", "estimator_error", "run_bench", "bench_samples", "MAX_SAMPLES", "bench_table", "bench_figure"]
+           "estimate", "estimator_error", "run_bench", "bench_samples", "MAX_SAMPLES",
+           "bench_table", "bench_figure"]
 
 # label -> estimator-section overrides, on top of the config's gains
 ESTIMATOR_SET: dict[str, dict] = {

@@ -83,7 +83,8 @@ class Grid:
     overrides it was loaded with, which every point's ``hapticd run`` line repeats)."""
 
     def __init__(self, base: Config, source: str | None, sets: tuple[str, ...],
-                 axes: list[tuple[str, list[str]]], progress: Progress | None = None):
+                 axes: list[tuple[str, list[str]]], progress: Progress | None = None,
+                 max_points: int | None = MAX_POINTS):
         self.base = base
         self.source = source  # the CONFIG argument as given (None: the bundled default)
         self.sets = tuple(sets)
@@ -101,7 +102,8 @@ class Grid:
                                 f"passivity, protocol)")
                 continue
             todo.append((key, texts))
-        check_size([(key, len(texts)) for key, texts in todo])  # before any validation
+        if max_points is not None:  # before any validation (None: a grid only sampled)
+            check_size([(key, len(texts)) for key, texts in todo], max_points)
         checked, found = validate_axes(base, todo, progress)
         problems += found
         built = [Axis(key, values) for key, values in checked]

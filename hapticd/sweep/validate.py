@@ -41,13 +41,13 @@ _MAX_CORNERS = 64  # configs validated at the corners of the number axes togethe
 Progress = Callable[[int, int], None]
 
 
-def check_size(counts: list[tuple[str, int]]) -> None:
-    """Refuse a map of more than :data:`MAX_POINTS` points, from (axis, values) counts."""
+def check_size(counts: list[tuple[str, int]], limit: int = MAX_POINTS) -> None:
+    """Refuse a map of more than ``limit`` points, from (axis, values) counts."""
     total = math.prod(n for _, n in counts)
-    if total > MAX_POINTS:
+    if total > limit:
         sizes = " × ".join(f"{n} ({key})" for key, n in counts)
         raise ConfigError([f"--axis: {sizes} = {total} points; a map has at most "
-                           f"{MAX_POINTS} points (sweep fewer values, or split the map)"])
+                           f"{limit} points (sweep fewer values, or split the map)"])
 
 
 def _field(key: str) -> tuple[str, str]:
