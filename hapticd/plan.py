@@ -21,10 +21,11 @@ from hapticd import __version__
 from hapticd.config import MAX_TICKS, Config
 from hapticd.control.metrics import InteractiveMeter, WallHitMeter
 from hapticd.control.protocol import make_protocol, settle_position
+from hapticd.logs.storage import UNTIL_STOPPED_MIN_S, estimate_log_bytes
 from hapticd.units import utc_iso
 
 __all__ = ["RunPlan", "tick_count", "period_ns", "log_name", "config_settle_position",
-           "config_wall_position", "meter_for", "record_start", "UNTIL_STOPPED"]
+           "config_wall_position", "meter_for", "record_start", "plan_log_bytes", "UNTIL_STOPPED"]
 
 #: The ticks of a session without a duration (protocol.duration 0, interactive): the
 #: most a run may have (27.7 h at 10 kHz); a stop ends it long before.
@@ -134,6 +135,12 @@ class RunPlan:
         return self.config.loop.rate_hz
 
     @property
+    def log_bytes(self) -> int:
+        """The room this run's log needs (:func:`hapticd.logs.storage.estimate_log_bytes`);
+        a run until stopped: :data:`~hapticd.logs.storage.UNTIL_STOPPED_MIN_S` of it."""
+        return plan_log_bytes(self.config, self.n_ticks)
+
+    @property
     def settle_position(self) -> float:
         return config_settle_position(self.config)
 
@@ -144,6 +151,15 @@ class RunPlan:
     def started(self, wall_start_ns: int) -> None:
         """Record in the metadata when tick 0 really was (epoch ns)."""
         record_start(self.metadata, wall_start_ns)
+
+
+def plan_log_bytes(config: Config, n_ticks: int) -> int:
+    """The room the log of ``n_ticks`` ticks of ``config`` needs; a session until stopped
+    (:data:`UNTIL_STOPPED`): room for :data:`~hapticd.logs.storage.UNTIL_STOPPED_MIN_S`."""
+    rate = config.loop.rate_hz
+    if n_ticks >= UNTIL_STOPPED:
+        n_ticks = round(UNTIL_STOPPED_MIN_S * rate)
+    return estimate_log_bytes(n_ticks, rate, config.log.compression, config.log.state_rate)
 
 
 def record_start(metadata: dict[str, dict[str, Any]], wall_start_ns: int) -> None:

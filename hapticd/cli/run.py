@@ -42,12 +42,15 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
 
     Without --realtime the loop runs on a virtual clock, as fast as the machine allows;
     with it, at the configured rate on the wall clock, and the summary adds the loop's
-    timing. Exit status: 0 when every run finished, 1 when a run ended in a fault,
-    2 for bad input. SIGTERM or Ctrl-C (SIGINT), offline or in real time, stops the run
+    timing. Exit status: 0 when every run finished, 1 when a run ended in a fault (a
+    storage fault included: the log could no longer be written), 2 for bad input or a
+    run refused before it started (its log directory is missing, read-only, or has no
+    room for its log: each run is checked before it starts). SIGTERM or Ctrl-C (SIGINT), offline or in real time, stops the run
     after its current tick: the log is finished, the summary printed (the runs not begun
     are skipped) and the exit status is 0.
     """
     from hapticd.drivers.base import DriverError
+    from hapticd.logs.storage import StorageError
     from hapticd.plan import tick_count
     from hapticd.runs.offline import run_wall_hit
     from hapticd.runs.report import summary_table
@@ -98,6 +101,8 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
                                             stop=stop))
             except DriverError as exc:
                 fail(str(exc), code=1)
+            except StorageError as exc:
+                _refused(exc, on, reports, as_json)
     if as_json:
         emit_json({"runs": reports})
     else:
@@ -125,6 +130,20 @@ def _stop_on_signals(runs: list | None = None) -> list:
     return stop
 
 
+def _refused(exc: Exception, on: bool, reports: list, as_json: bool) -> None:
+    """The pre-flight check refused a run: the summary of those that ran, one line; exit 2
+    (1 if a run that ran ended in a fault)."""
+    from hapticd.runs.report import summary_table
+
+    if reports:
+        if as_json:
+            emit_json({"runs": reports})
+        else:
+            click.echo(summary_table(reports))
+    fail(f"{exc}; PC {'on' if on else 'off'} not run, nothing enabled",
+         1 if any(r.fault for r in reports) else 2)
+
+
 def _say_stopped(stop: list, reports: list, modes: list[bool]) -> None:
     if stop:
         click.echo(f"hapticd: stopped by {stop[0]}" + (
@@ -134,6 +153,7 @@ def _say_stopped(stop: list, reports: list, modes: list[bool]) -> None:
 
 def _run_realtime(cfg: Config, modes: list[bool], out_dir: Path, as_json: bool) -> None:
     from hapticd.drivers.base import DriverError
+    from hapticd.logs.storage import StorageError
     from hapticd.realtime.supervisor import EngineError
     from hapticd.runs.realtime import run_realtime_wall_hit
     from hapticd.runs.report import summary_table
@@ -156,6 +176,8 @@ def _run_realtime(cfg: Config, modes: list[bool], out_dir: Path, as_json: bool) 
                 on_warning=lambda w: click.echo(f"hapticd: warning: {w}", err=True)))
         except (DriverError, EngineError) as exc:
             fail(str(exc), code=1)
+        except StorageError as exc:
+            _refused(exc, on, reports, as_json)
         running.clear()
     if as_json:
         emit_json({"runs": reports})

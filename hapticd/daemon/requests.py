@@ -18,6 +18,7 @@ from hapticd.daemon.arguments import check_request
 from hapticd.daemon.protocol import Peer
 from hapticd.daemon.wire import ControlError
 from hapticd.daemon.session import Session, session_config
+from hapticd.logs.storage import StorageError, check_log_dir
 from hapticd.plan import RunPlan
 from hapticd.realtime.supervisor import EngineError, RealtimeRun, SessionRefused, describe_wait
 from hapticd.units import utc_iso
@@ -69,6 +70,12 @@ class Requests:
         pc = config.passivity.enabled
         sid = f"{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(2)}"
         plan = RunPlan.build(config, pc, self.log_dir, "daemon", stamp=sid, who=peer.user)
+        try:  # before anything is enabled: the log must be writable, with room for it
+            check_log_dir(self.log_dir, plan.log_bytes,
+                          "a session until stopped" if not config.protocol.duration
+                          else f"the {plan.n_ticks}-tick log")
+        except StorageError as exc:
+            raise ControlError("storage", f"log.dir {exc}") from None
         started = time.time()
         meta = self._session_meta(sid, peer.user, started)
         plan.metadata["hapticd"].update(session_id=sid)

@@ -47,6 +47,8 @@ from hapticd.daemon.wire import ControlError
 from hapticd.daemon.requests import Requests
 from hapticd.daemon.sdnotify import notify, watchdog_interval
 from hapticd.daemon.session import SESSION_SECTIONS, Latched, Session
+from hapticd.logs.storage import StorageError, check_log_dir
+from hapticd.plan import UNTIL_STOPPED, plan_log_bytes
 from hapticd.realtime.child import describe_exit
 from hapticd.realtime.setup import plan_cpus
 from hapticd.realtime.device_link import (START_TIMEOUT, STOP_GRACE, DeviceProcess,
@@ -105,6 +107,11 @@ class Daemon(Requests):
             except OSError as exc:
                 raise DaemonError(f"{self.log_dir}: cannot create the log directory "
                                   f"(log.dir): {exc.strerror}") from None
+            try:  # before the device is opened: no session could log
+                check_log_dir(self.log_dir, plan_log_bytes(self.config, UNTIL_STOPPED),
+                              "a session until stopped")
+            except StorageError as exc:
+                raise DaemonError(f"log.dir {exc}") from None
             self._start_device()
             d = self.config.daemon
             self._server = ControlServer(self.socket_path, self._handle, d.allowed_users,
@@ -209,22 +216,25 @@ class Daemon(Requests):
 
     def _healthy(self) -> bool:
         s = self.session
-        return s is None or time.monotonic() - s.seq_time < self.config.daemon.watchdog
+        return s is None or time.monotonic() - s.beat_time < self.config.daemon.watchdog
 
     def _watch_session(self) -> None:
-        """Loop-stall watchdog: a session whose ring stops filling has a stuck loop."""
+        """Loop-stall watchdog: a session whose loop's heartbeat (``Ring.beat``, records
+        committed whether the ring took them or not) stops has a stuck loop. A logger
+        that falls behind does not stop it: that costs dropped samples and a gap event."""
         s = self.session
         if s is None or s.run.report is not None or self.device is None:
             return
-        seq = s.run.ring.write_seq
+        beat = s.run.ring.beat
         now = time.monotonic()
-        if seq != s.seq_seen or not s.seq_seen and now - s.seq_time < START_TIMEOUT:
-            if seq != s.seq_seen:
-                s.seq_seen, s.seq_time = seq, now
+        if beat != s.beat_seen or not s.beat_seen and now - s.beat_time < START_TIMEOUT:
+            if beat != s.beat_seen:
+                s.beat_seen, s.beat_time = beat, now
             return
-        if now - s.seq_time > self.config.daemon.watchdog:
-            why = (f"loop stalled: no samples for {now - s.seq_time:.3f} s (daemon.watchdog "
-                   f"{self.config.daemon.watchdog:g} s); the real-time process was killed")
+        if now - s.beat_time > self.config.daemon.watchdog:
+            why = (f"loop stalled: no tick for {now - s.beat_time:.3f} s (daemon.watchdog "
+                   f"{self.config.daemon.watchdog:g} s); the daemon killed the real-time "
+                   f"process (SIGKILL: a stuck loop cannot be trusted to stop)")
             self.say(f"fault: {why}")
             self._latch(Fault("stall", why))
             s.run.kill_device()  # it is stuck: nothing it does next can be trusted

@@ -33,8 +33,8 @@ class Session:
     run: RealtimeRun
     started: float = field(default_factory=time.time)
     stop_asked: float | None = None
-    seq_seen: int = 0  # ring slots published when the watchdog last looked
-    seq_time: float = field(default_factory=time.monotonic)
+    beat_seen: int = 0  # the loop's heartbeat (Ring.beat) when the watchdog last saw it move
+    beat_time: float = field(default_factory=time.monotonic)
     estop: Fault | None = None  # latched when an e-stop was asked for, until the loop's own
 
     @property

@@ -19,7 +19,7 @@ from hapticd.control.record import LATE
 from hapticd.plan import period_ns as _period_ns
 
 __all__ = ["Clock", "VirtualClock", "RealtimeClock", "BoardClock", "TickFault", "Overrun",
-           "RUN", "STOP", "CONSUMER_GONE", "ESTOP", "STOP_REASONS"]
+           "RUN", "STOP", "CONSUMER_GONE", "ESTOP", "LOG_FAILED", "STOP_REASONS"]
 
 
 class Clock(Protocol):
@@ -44,8 +44,10 @@ class TickFault(Exception):
 
     @property
     def reason(self) -> str:
-        """The Fault's reason: estop, logger (its death), or stopped."""
-        return {ESTOP: "estop", CONSUMER_GONE: "logger"}.get(self.code, "stopped")
+        """The Fault's reason: estop, logger (its death), storage (the log cannot be
+        written), or stopped."""
+        return {ESTOP: "estop", CONSUMER_GONE: "logger",
+                LOG_FAILED: "storage"}.get(self.code, "stopped")
 
 
 class Overrun(TickFault):
@@ -71,9 +73,11 @@ class VirtualClock:
 # STOP ends the run cleanly after the current tick (or after the ticks the clock's
 # ``stop_after`` asks for: an interactive session's ramp-out), any other code ends it with
 # a fault at once, a ramp-out included.
-RUN, STOP, CONSUMER_GONE, ESTOP = 0, 1, 2, 3
+# LOG_FAILED: the logger could not write the log (its StorageError reaches the supervisor,
+# which adds it to the fault's message).
+RUN, STOP, CONSUMER_GONE, ESTOP, LOG_FAILED = 0, 1, 2, 3, 4
 STOP_REASONS = {CONSUMER_GONE: "the logger process died: samples can no longer be logged",
-                ESTOP: "e-stop"}
+                ESTOP: "e-stop", LOG_FAILED: "the log cannot be written"}
 
 
 class _Policed:

@@ -9,6 +9,9 @@ Conversation with the supervisor over the pipe::
 
     logger -> ("attached", pid, set-up)      ring mapped, this process registered as consumer
     sup.   -> ("start", metadata, start_ns, events, set-up)   open the log; or ("abort",)
+    logger -> ("storage", text)              the log cannot be written (a StorageError:
+                                             errno and path); the loop was told to stop
+                                             (the ring's control word: LOG_FAILED)
     logger -> ("progress", dict)             every ``progress_interval`` s while it drains:
                                              ticks logged, late, lateness p50/p99/max, and
                                              the latest tick's tick, x and E
@@ -17,6 +20,12 @@ Conversation with the supervisor over the pipe::
                                              Fault); metadata records to add at the end
            or ("died", why)                  the real-time process died without a word
     logger -> ("finished", LoggerResult)     the file is complete
+
+A storage fault (a write fails, or the file is gone from its directory: see
+:class:`~hapticd.logs.writer.LogWriter`) puts LOG_FAILED in the ring's control word, so
+the loop goes to the safe state at its next tick; the logger then writes nothing more
+(what reached the disk stays a cut, readable log) but goes on draining the ring to the
+loop's end, so its figures (ticks, timing, the wall-hit metrics) cover what ran.
 
 Whatever happens to the device process, the logger writes every sample that reached the
 ring and finishes the file: it also watches the producer's pid itself, so it finishes even
@@ -35,9 +44,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hapticd.logs.state import state_every
+from hapticd.logs.storage import StorageError
 from hapticd.logs.writer import LogWriter
 from hapticd.plan import period_ns as plan_period_ns
-from hapticd.realtime.clock import RUN, STOP
+from hapticd.realtime.clock import LOG_FAILED, RUN, STOP
 from hapticd.realtime.live import LiveLog, start_live
 from hapticd.realtime.ring import DONE, Ring, RingReader
 from hapticd.realtime.setup import RealtimeSetup, pin_to
@@ -77,6 +87,7 @@ class LoggerResult:
     timing: TimingSummary
     metrics: Any  # the meter's result, if there was a meter
     end: str  # "finished", "fault: ...", "died: ..."
+    storage: str | None = None  # the StorageError that stopped the writing, if one did
 
 
 def logger_main(job: LoggerJob, conn) -> None:
@@ -107,8 +118,23 @@ def logger_main(job: LoggerJob, conn) -> None:
     _, metadata, start_ns, events, setup = msg
     args = (job.log_path, job.compression, job.batch, job.flush_interval)
     every = state_every(job.rate_hz, job.state_rate)
-    writer = LiveLog(live, *args, state_every=every) if live is not None else \
-        LogWriter(*args, state_every=every)
+
+    def on_error(error: Exception) -> None:  # the loop goes safe at its next tick
+        if ring.control[0] in (RUN, STOP):
+            ring.control[0] = LOG_FAILED
+        try:
+            conn.send(("storage", str(error)))
+        except OSError:
+            pass
+
+    try:
+        writer = LiveLog(live, *args, state_every=every, on_error=on_error) \
+            if live is not None else LogWriter(*args, state_every=every, on_error=on_error)
+    except StorageError as exc:  # the file cannot even be made: nothing was logged
+        on_error(exc)
+        writer = _NoLog(job.log_path, exc)
+        if live is not None:
+            live.stop()
     try:
         writer.start(metadata, start_ns)
         for level, kind, text in events:
@@ -126,6 +152,16 @@ def logger_main(job: LoggerJob, conn) -> None:
         pass
     reader.close()
     ring.close()
+
+
+class _NoLog:
+    """Stands in for a log writer whose file could not be opened: writes nothing."""
+
+    def __init__(self, path: str, failed: StorageError):
+        self.path, self.failed = path, failed
+
+    def __getattr__(self, name: str) -> Any:
+        return lambda *args, **kw: None
 
 
 def trim_heap() -> None:
@@ -281,4 +317,6 @@ def _drain(job: LoggerJob, ring: Ring, reader: RingReader, writer: LogWriter, co
         for name, data in end[2].items():
             writer.add_metadata(name, data)
     writer.finish()
-    return LoggerResult(job.log_path, stats.ticks, summary, metrics, status)
+    failed = writer.failed
+    return LoggerResult(job.log_path, stats.ticks, summary, metrics, status,
+                        None if failed is None else str(failed))

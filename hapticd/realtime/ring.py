@@ -6,6 +6,9 @@ The real-time process writes; the logger process reads. The producer side,
 publishes the slot. The producer never waits: when the ring is full the loop's records go
 to a scratch buffer instead, are counted as dropped, and the next slot that is published
 carries the count and the first dropped tick, so the consumer logs the gap exactly.
+Every commit also stores the heartbeat word (records committed, taken or dropped): a
+supervisor watching the loop's liveness watches that, not ``write_seq``, which stops
+while the ring drops.
 
 The shared file's layout and the :class:`Ring` that maps it are in
 :mod:`hapticd.realtime.ring_file` (re-exported here).
@@ -27,11 +30,11 @@ from typing import Callable
 import numpy as np
 
 from hapticd.control.record import RECORD, RECORD_DTYPE
-from hapticd.realtime.ring_file import (_CONSUMER_PID, _DROPPED, _HIGH_WATER, _PRODUCER_PID,
+from hapticd.realtime.ring_file import (_BEAT, _CONSUMER_PID, _DROPPED, _HIGH_WATER, _PRODUCER_PID,
                                         _READ, _STATE, _TAIL_FIRST, _WRITE, DONE, IDLE,
                                         RUNNING, SLOT_HEADER, Ring, RingError, ring_geometry)
 
-__all__ = ["Ring", "RingSink", "RingReader", "Chunk", "RingError", "ring_geometry",
+__all__ = ["Ring", "RingSink", "RingReader", "Chunk", "RingError", "ring_geometry", "held_records",
            "IDLE", "RUNNING", "DONE"]
 
 
@@ -95,6 +98,7 @@ class RingSink:
         self._first_dropped = -1
         self._dropped = ring.dropped
         self._high = 0
+        self._beat = ring.beat
         self._on_gone = on_consumer_gone
         self._watch = _ProcessWatch(ring.consumer_pid) if on_consumer_gone else None
         self._check_every = max(int(check_every), 1)
@@ -117,6 +121,8 @@ class RingSink:
         return self._scratch, 0
 
     def commit(self, n: int) -> tuple[memoryview | bytearray, int]:
+        self._beat += n
+        self._words[_BEAT] = self._beat  # the heartbeat: the loop is alive, logged or not
         if self._dropping and self._seq - self._words[_READ] < self._slots:
             # the consumer made room meanwhile: the batch goes in after all
             start = self._records + (self._seq % self._slots) * self._slot_bytes
@@ -166,6 +172,23 @@ class Chunk:
 
     records: np.ndarray
     gaps: list[tuple[int, int, int]] = field(default_factory=list)
+
+
+def held_records(ring: Ring) -> np.ndarray:
+    """The records of the published slots the ring still holds (the last ``slots`` of
+    them, read or not), in tick order: what the loop last did, for a supervisor whose
+    logger died. Call it once the producer is done (nothing overwrites them then)."""
+    end = ring.write_seq
+    records = np.frombuffer(ring.buf, RECORD_DTYPE, ring.capacity, ring.records_offset)
+    parts = []
+    for seq in range(max(end - ring.slots, 0), end):
+        i = seq % ring.slots
+        got, n, _, _ = SLOT_HEADER.unpack_from(ring.buf, ring.table_offset + i * SLOT_HEADER.size)
+        if got == seq and 0 <= n <= ring.batch:
+            parts.append(records[i * ring.batch:i * ring.batch + n])
+    out = np.concatenate(parts) if parts else np.empty(0, RECORD_DTYPE)  # a copy
+    del records
+    return out
 
 
 class RingReader:

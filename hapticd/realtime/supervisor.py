@@ -24,13 +24,17 @@ logger dying makes the device process's ring sink post CONSUMER_GONE to the cont
 word; the loop goes to the safe state at the next tick and ends with that fault (the
 supervisor posts it too, in case). The fault, whoever found it, is the loop's one
 :class:`~hapticd.control.fault.Fault`: ``RealtimeOutcome.cause``.
+
+Storage: a logger that cannot write the log posts LOG_FAILED (the loop goes safe at its
+next tick) and tells the supervisor why, which joins the loop's ``storage`` fault as an
+e-stop's reason does. A dead logger leaves the ring's last records in ``outcome.held``.
 """
 
 from __future__ import annotations
 
 import signal
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from multiprocessing.connection import wait as wait_for
 from pathlib import Path
 from typing import Any, Callable
@@ -46,7 +50,7 @@ from hapticd.realtime.device_link import (START_LEAD_NS, START_TIMEOUT, STOP_GRA
                                           DeviceProcess, DeviceStartError, EngineError,
                                           SessionRefused, describe_wait, ring_description)
 from hapticd.realtime.logger import LoggerJob, LoggerResult
-from hapticd.realtime.ring import Ring, ring_geometry
+from hapticd.realtime.ring import Ring, held_records, ring_geometry
 from hapticd.realtime.setup import plan_cpus
 from hapticd.realtime.timing import TimingSummary
 
@@ -63,6 +67,7 @@ class RealtimeOutcome:
     failure: str | None  # a process died or misbehaved
     warnings: list[str] = field(default_factory=list)
     killed_by: str | None = None  # the signal that killed a child (e.g. "SIGKILL")
+    held: Any = None  # the logger died: the records the ring still held (held_records)
 
     @property
     def fault(self) -> str | None:
@@ -115,6 +120,7 @@ class RealtimeRun:
         self.log_failure: str | None = None
         self.device_alive = self.logger_alive = False
         self.estop_why = ""  # the reason of an e-stop asked for (see estop())
+        self.storage_why = ""  # the logger's StorageError, if it could not write the log
         self.live: str | None = None  # the live view's URL, or "failed: why" (see start())
 
     @classmethod
@@ -123,8 +129,7 @@ class RealtimeRun:
                    plan.events, plan.meter(), **kw)
 
     @property
-    def rt(self) -> Child | None:
-        """The device process's :class:`Child` (tests signal it)."""
+    def rt(self) -> Child | None:  # the device process's Child (tests signal it)
         return self.device.child if self.device is not None else None
 
     def _warn(self, text: str) -> None:
@@ -275,10 +280,8 @@ class RealtimeRun:
     def _on_device(self, msg: tuple) -> None:
         if msg[0] == "done" and self.report is None:
             self.report = msg[1]
-            for key in ("fault", "latched") if self.estop_why else ():
-                f = self.report.get(key)
-                if isinstance(f, Fault) and f.reason == "estop":
-                    self.report[key] = f.because(self.estop_why)
+            self._explain("estop", self.estop_why)
+            self._explain("storage", self.storage_why)
             extra = self.end_metadata(self.report) if self.end_metadata else None
             self._tell_logger(("finish", self.report) + ((extra,) if extra else ()))
             if self._own_device:  # its one session is over
@@ -288,6 +291,13 @@ class RealtimeRun:
                     pass
         elif msg[0] == "error":
             self.rt_failure = f"the real-time process failed: {msg[1]}: {msg[2]}"
+
+    def _explain(self, reason: str, why: str) -> None:
+        """Add ``why`` (known to the supervisor alone) to the report's fault of ``reason``."""
+        for key in ("fault", "latched") if why and self.report else ():
+            f = self.report.get(key)
+            if isinstance(f, Fault) and f.reason == reason and not f.values.get("why"):
+                self.report[key] = replace(f.because(why), values={**f.values, "why": why})
 
     def _device_gone(self) -> None:
         self.device_alive = False
@@ -321,6 +331,9 @@ class RealtimeRun:
             return
         if msg[0] == "progress":
             self.progress = msg[1]
+        elif msg[0] == "storage":
+            self.storage_why = self.storage_why or msg[1]
+            self._explain("storage", self.storage_why)
         elif msg[0] == "finished":
             self.result = msg[1]
             self.logger_alive = False
@@ -348,12 +361,15 @@ class RealtimeRun:
             if self.device_alive:
                 self.device.child.join(STOP_GRACE)
             self.device.child.close()
+        held = held_records(self.ring) if self.result is None else None
         self.ring.close()
-        return self.outcome()
+        return replace(self.outcome(), held=held)
 
     def outcome(self) -> RealtimeOutcome:
         cause = self.report.get("fault") if self.report else None
-        failure = "; ".join(f for f in (self.rt_failure, self.log_failure) if f) or None
+        storage = f"the log cannot be written: {self.storage_why}" if self.storage_why and \
+            (cause is None or cause.reason != "storage") else None  # after the loop's end
+        failure = "; ".join(f for f in (self.rt_failure, self.log_failure, storage) if f) or None
         return RealtimeOutcome(self.log_path, self.report, self.result, cause, failure,
                                self.warnings, self.killed_by)
 

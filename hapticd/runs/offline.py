@@ -1,6 +1,12 @@
 """One run, offline: driver + controller + safety + loop + MCAP log + metrics (the wall
 hit, a chirp, or an interactive session with the sim driver's hand model).
 
+Before the driver is opened the log directory must take the planned log
+(:func:`hapticd.logs.storage.check_log_dir`, a :class:`StorageError` otherwise: nothing
+is enabled). A write that fails during the run (a full disk, a read-only remount, the
+directory removed) ends the loop in the safe state at that batch with a ``storage``
+fault; the report covers what ran and the log holds what reached the disk.
+
 A run can be stopped from outside (a signal handler appending to ``stop``): the loop
 ends after the tick in progress, and the log, the metrics and the report cover the ticks
 run, as for a run that ended there.
@@ -16,6 +22,7 @@ from hapticd.control.controller import make_controller
 from hapticd.control.safety import Safety
 from hapticd.drivers.base import load_driver
 from hapticd.logs.state import state_every
+from hapticd.logs.storage import check_log_dir
 from hapticd.logs.writer import LogWriter
 from hapticd.realtime.loop import BatchSink, VirtualClock, run_loop
 from hapticd.plan import RunPlan
@@ -63,6 +70,7 @@ def run_wall_hit(config: Config, pc: bool, out_dir: str | Path,
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     plan = RunPlan.build(config, pc, out_dir, "offline", stamp)
+    check_log_dir(out_dir, plan.log_bytes, f"the {plan.n_ticks}-tick log")
     n_ticks, period_ns = plan.n_ticks, plan.period_ns
     driver_cls = load_driver(config.driver.kind)
     driver = driver_cls(config.device, config.driver.params, config.loop.rate_hz)
@@ -75,7 +83,7 @@ def run_wall_hit(config: Config, pc: bool, out_dir: str | Path,
                        state_every=state_every(config.loop.rate_hz, config.log.state_rate))
     try:
         writer.start(plan.metadata, plan.metadata["hapticd"]["start_ns"])
-        consumers = [writer.add_batch, meter.update]
+        consumers = [meter.update, writer.add_batch]  # the meter sees what ran, logged or not
         if progress is not None:
             consumers.append(lambda records: progress(len(records)))
         sink = BatchSink(SINK_BATCH, consumers)

@@ -3,11 +3,17 @@ a :class:`hapticd.realtime.supervisor.RealtimeRun` (the supervisor the daemon us
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from hapticd.config import Config
+from hapticd.control.record import RECORD_DTYPE
+from hapticd.logs.reader import LogError, read_log
+from hapticd.logs.storage import check_log_dir
 from hapticd.plan import RunPlan
 from hapticd.realtime.supervisor import RealtimeRun, ring_description
 from hapticd.realtime.timing import TimingSummary
@@ -26,6 +32,23 @@ class RealtimeRunReport(RunReport):
     samples: int = 0
 
 
+def figures_of_what_ran(log_path: Path, held: np.ndarray | None, meter):
+    """The figures of a run whose logger died (its meter with it): the ticks of the log's
+    complete chunks, then those the ring still held (``held``) after them."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # it is cut: the reader says so, we know
+            logged = read_log(log_path).records()
+    except (LogError, OSError):
+        logged = np.empty(0, RECORD_DTYPE)
+    if held is not None and len(held):
+        last = logged["tick"][-1] if len(logged) else -1
+        logged = np.concatenate([logged, held[held["tick"] > last]])
+    if len(logged):
+        meter.update(logged)
+    return meter.result()
+
+
 def run_realtime_wall_hit(config: Config, pc: bool, out_dir: str | Path,
                           stamp: str | None = None,
                           on_warning: Callable[[str], None] | None = None,
@@ -39,6 +62,7 @@ def run_realtime_wall_hit(config: Config, pc: bool, out_dir: str | Path,
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     plan = RunPlan.build(config, pc, out_dir, "realtime", stamp)
+    check_log_dir(out_dir, plan.log_bytes, f"the {plan.n_ticks}-tick log")  # before any child
     realtime_meta = {"ring": ring_description(config),
                      **{f"config.{k}": v for k, v in config.flat().items()
                         if k.startswith("realtime.")}}
@@ -48,7 +72,8 @@ def run_realtime_wall_hit(config: Config, pc: bool, out_dir: str | Path,
         on_start(run)
     out = run.wait()
     rt = out.rt_report
-    metrics = out.logger.metrics if out.logger and out.logger.metrics else run.meter.result()
+    metrics = out.logger.metrics if out.logger and out.logger.metrics else \
+        figures_of_what_ran(plan.log_path, out.held, plan.meter())
     return RealtimeRunReport(
         pc=pc, log_path=plan.log_path, metrics=metrics,
         ticks=rt["ticks"] if rt else (out.logger.timing.ticks_covered if out.logger else 0),
