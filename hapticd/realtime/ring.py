@@ -6,9 +6,9 @@ The real-time process writes; the logger process reads. The producer side,
 publishes the slot. The producer never waits: when the ring is full the loop's records go
 to a scratch buffer instead, are counted as dropped, and the next slot that is published
 carries the count and the first dropped tick, so the consumer logs the gap exactly.
-Every commit also stores the heartbeat word (records committed, taken or dropped): a
-supervisor watching the loop's liveness watches that, not ``write_seq``, which stops
-while the ring drops.
+Every commit stores ``write_seq`` or, while the ring is full, the drop count: a
+supervisor watching the loop's liveness watches their sum (``Ring.beat``), not
+``write_seq`` alone, which stops while the ring drops.
 
 The shared file's layout and the :class:`Ring` that maps it are in
 :mod:`hapticd.realtime.ring_file` (re-exported here).
@@ -30,12 +30,12 @@ from typing import Callable
 import numpy as np
 
 from hapticd.control.record import RECORD, RECORD_DTYPE
-from hapticd.realtime.ring_file import (_BEAT, _CONSUMER_PID, _DROPPED, _HIGH_WATER, _PRODUCER_PID,
+from hapticd.realtime.ring_file import (_CONSUMER_PID, _DROPPED, _HIGH_WATER, _PRODUCER_PID,
                                         _READ, _STATE, _TAIL_FIRST, _WRITE, DONE, IDLE,
                                         RUNNING, SLOT_HEADER, Ring, RingError, ring_geometry)
 
-__all__ = ["Ring", "RingSink", "RingReader", "Chunk", "RingError", "ring_geometry", "held_records",
-           "IDLE", "RUNNING", "DONE"]
+__all__ = ["Ring", "RingSink", "RingReader", "Chunk", "RingError", "ring_geometry",
+           "held_records", "IDLE", "RUNNING", "DONE"]
 
 
 class _ProcessWatch:
@@ -98,7 +98,6 @@ class RingSink:
         self._first_dropped = -1
         self._dropped = ring.dropped
         self._high = 0
-        self._beat = ring.beat
         self._on_gone = on_consumer_gone
         self._watch = _ProcessWatch(ring.consumer_pid) if on_consumer_gone else None
         self._check_every = max(int(check_every), 1)
@@ -121,8 +120,6 @@ class RingSink:
         return self._scratch, 0
 
     def commit(self, n: int) -> tuple[memoryview | bytearray, int]:
-        self._beat += n
-        self._words[_BEAT] = self._beat  # the heartbeat: the loop is alive, logged or not
         if self._dropping and self._seq - self._words[_READ] < self._slots:
             # the consumer made room meanwhile: the batch goes in after all
             start = self._records + (self._seq % self._slots) * self._slot_bytes

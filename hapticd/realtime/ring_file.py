@@ -5,8 +5,7 @@ the consumer's reader, are in :mod:`hapticd.realtime.ring`.
 Layout of the shared file (little-endian, 8-byte words)::
 
     header (4096 B)   magic, version, geometry, pids, write/read sequence numbers,
-                      drop count, high-water mark, heartbeat, producer state, control
-                      words
+                      drop count, high-water mark, producer state, control words
     slot table        per slot: seq, records in it, records dropped before it, first
                       dropped tick (-1: none)
     records           slots × batch × RECORD.size
@@ -41,7 +40,6 @@ _MAGIC, _VERSION, _RECORD_SIZE, _BATCH, _SLOTS, _PRODUCER_PID, _CONSUMER_PID, _S
 _WRITE = 8  # byte 64: slots published (producer)
 _READ = 16  # byte 128: slots consumed (consumer)
 _DROPPED, _HIGH_WATER, _TAIL_FIRST = 24, 25, 26  # byte 192: producer statistics (records)
-_BEAT = 27  # the loop's heartbeat: records committed, published or dropped (producer)
 _CONTROL = 32  # byte 256: control words, written by anyone, polled by the loop
 CONTROL_WORDS = 8
 
@@ -181,9 +179,11 @@ class Ring:
 
     @property
     def beat(self) -> int:
-        """The loop's heartbeat: records it committed, whether the ring took them or
-        dropped them (it advances while the loop runs, however far behind the logger)."""
-        return self.words[_BEAT]
+        """The loop's heartbeat: slots published plus records dropped. Every commit of
+        the producer advances one or the other (the ring takes the batch, or it is full
+        and the batch is dropped), so it advances while the loop runs however far behind
+        the logger is, at no cost to the tick: both words are stored anyway."""
+        return self.words[_WRITE] + self.words[_DROPPED]
 
     @property
     def state(self) -> int:
