@@ -23,6 +23,7 @@ from conftest import HAPTICD, run_cli
 from hapticd.config import load_config
 from hapticd.logs.reader import read_log
 from hapticd.runs.offline import run_wall_hit
+from hapticd.runs.realtime import run_realtime_wall_hit
 from test_daemon import Served, last_session  # noqa: F401
 
 root_only = pytest.mark.skipif(os.geteuid() != 0, reason="mounting a tmpfs needs root")
@@ -150,6 +151,30 @@ def test_a_disk_filling_up_during_an_offline_run_is_a_fault_and_the_log_reads(tm
     rec = run_cli("recover", str(log_path), "-o", str(tmp_path / "r.mcap"))
     assert rec.returncode == 0, rec.stderr
     assert len(read_log(tmp_path / "r.mcap")) == len(log)
+
+
+@root_only
+def test_a_disk_filling_up_during_a_realtime_run_is_a_fault_with_the_figures_of_what_ran(
+        tmpfs):
+    disk = tmpfs("12m")  # room for the 10 s log asked for (7.6 MB), then filled
+    config = load_config(None, ["protocol.duration=10", "realtime.overrun_lateness_ms=0",
+                                "realtime.overrun_late_ticks=0"])
+
+    def fill_soon(run):
+        give_up = time.monotonic() + 60
+        while run.ring.write_seq * run.ring.batch < 5000:  # 0.5 s: past first contact
+            assert time.monotonic() < give_up
+            time.sleep(0.01)
+        fill(disk)
+
+    t0 = time.monotonic()
+    r = run_realtime_wall_hit(config, True, disk, on_start=fill_soon)
+    assert time.monotonic() - t0 < 8  # stopped at the fault, not after 10 s
+    assert f"the log cannot be written: {r.log_path}: ENOSPC" in r.fault
+    assert r.failure is None  # no process died: the loop stopped itself, safe
+    assert 5000 <= r.ticks < 100_000
+    assert r.metrics.first_contact is not None  # the logger's figures of what ran
+    assert abs(r.metrics.duration - r.ticks * 1e-4) < 0.05
 
 
 def daemon(tmp: Path, logs: Path, *overrides: str, start: bool = True) -> Served:

@@ -88,13 +88,16 @@ class Session:
 def session_end(out: RealtimeOutcome, stop_asked: bool) -> str:
     """How a session ended, for ``status``: ``completed``, ``stopped``, ``killed (SIG…):
     …`` when a process of the session was killed by a signal, ``failed: …`` when one died
-    otherwise, or the line of the fault that ended the loop."""
+    otherwise, or the line of the fault that ended the loop. A log that is gone from its
+    directory by the end is never ``completed``."""
     if out.killed_by is not None:
         return f"killed ({out.killed_by}): {out.failure}"
     if out.cause is not None:
         return str(out.cause)
     if out.failure:
         return f"failed: {out.failure}"
+    if out.logger is not None and not out.log_path.exists():  # removed after its last flush
+        return f"failed: the log cannot be written: {out.log_path}: ENOENT (the log file is gone)"
     return "stopped" if stop_asked else "completed"
 
 
