@@ -79,13 +79,14 @@ realtime:
   overrun_late_ticks: 100    # this many ticks in a row late or after missed periods -> fault; 0: off
   ring_seconds: 2.0          # s of samples the shared-memory ring holds for the logger
   ring_batch: 10             # samples the loop hands to the ring at a time
+  logger_stall: 10.0         # s: the logger takes nothing from the full ring this long -> fault
 
 daemon:                      # `hapticd serve` only
   socket: /run/hapticd/{device}.sock   # control socket, mode 0660
   allowed_users: []          # besides root and the daemon's own user
   allowed_groups: []         # e.g. [hapticd]
   socket_group: ""           # group owning the socket file ("" = the daemon's group)
-  watchdog: 0.5              # s: the loop must report this often or it counts as stalled
+  watchdog: 0.5              # s: the loop's heartbeat must move this often or it counts as stalled
 
 live:                        # the live view in Foxglove (WebSocket), served by the logger process
   enabled: true              # in `hapticd serve` sessions; `hapticd run --realtime` only with --live

@@ -114,6 +114,10 @@ class RealtimeSection:
                                doc="samples the shared-memory ring holds for the logger")
     ring_batch: int = spec(10, unit="samples", ge=1, le=10000,
                            doc="samples the loop hands to the ring at a time")
+    logger_stall: float = spec(10.0, unit="s", gt=0.0, le=3600.0,
+                               doc="safe state and fault when the logger takes nothing from "
+                                   "the full ring this long (a shorter stall costs dropped "
+                                   "samples and a gap event)")
 
 
 @dataclasses.dataclass(frozen=True)

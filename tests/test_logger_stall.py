@@ -74,3 +74,25 @@ def test_after_a_logger_death_the_summary_shows_what_ran(tmp_path):
     assert m.E_final != 0.0 and m.peak_wall_force > 5.0
     assert abs(m.duration - report.ticks * 1e-4) < 0.2  # the figures cover what ran
     assert report.ticks >= 5000
+
+
+def test_a_logger_stopped_past_realtime_logger_stall_stops_the_loop_safely(served):  # noqa: F811
+    d = served("realtime.ring_seconds=0.5", "realtime.logger_stall=1")
+    path = d.start_session("--duration", "30", "--set", "protocol.force=0.01")
+    s = d.wait_state("running")
+    (logger,) = [c for c in children(d.proc.pid) if c != s["device_process"]]
+    time.sleep(0.5)
+    os.kill(logger, signal.SIGSTOP)
+    time.sleep(3.0)  # 0.5 s to fill the ring, 1 s of drops: the loop stops itself
+    os.kill(logger, signal.SIGCONT)
+    s = last_session(d)
+    f = s["fault"]
+    assert f["reason"] == "logger" and "took nothing from the full ring" in f["message"]
+    print(s["last_session"], f)
+    log = read_log(path)
+    print(log.events)  # the logger, woken, finished the file
+    assert not log.problems and any(e["kind"] == "gap" for e in log.events)
+    (fault,) = [e for e in log.events if e["kind"] == "fault"]
+    # the fault's tick: the ring full (0.5 s) then 1 s of drops, counted from the stop
+    assert 10_000 <= fault["tick"] - int(log["tick"][0]) and "logger_stall" in fault["message"]
+    assert np.all(log["current"][log["tick"] >= fault["tick"]] == 0.0)

@@ -19,7 +19,8 @@ from hapticd.control.record import LATE
 from hapticd.plan import period_ns as _period_ns
 
 __all__ = ["Clock", "VirtualClock", "RealtimeClock", "BoardClock", "TickFault", "Overrun",
-           "RUN", "STOP", "CONSUMER_GONE", "ESTOP", "LOG_FAILED", "STOP_REASONS"]
+           "RUN", "STOP", "CONSUMER_GONE", "ESTOP", "LOG_FAILED", "LOGGER_STALLED",
+           "STOP_REASONS"]
 
 
 class Clock(Protocol):
@@ -46,7 +47,7 @@ class TickFault(Exception):
     def reason(self) -> str:
         """The Fault's reason: estop, logger (its death), storage (the log cannot be
         written), or stopped."""
-        return {ESTOP: "estop", CONSUMER_GONE: "logger",
+        return {ESTOP: "estop", CONSUMER_GONE: "logger", LOGGER_STALLED: "logger",
                 LOG_FAILED: "storage"}.get(self.code, "stopped")
 
 
@@ -74,10 +75,13 @@ class VirtualClock:
 # ``stop_after`` asks for: an interactive session's ramp-out), any other code ends it with
 # a fault at once, a ramp-out included.
 # LOG_FAILED: the logger could not write the log (its StorageError reaches the supervisor,
-# which adds it to the fault's message).
-RUN, STOP, CONSUMER_GONE, ESTOP, LOG_FAILED = 0, 1, 2, 3, 4
+# which adds it to the fault's message); LOGGER_STALLED: the ring sink dropped every record
+# for realtime.logger_stall (the logger took nothing from the full ring).
+RUN, STOP, CONSUMER_GONE, ESTOP, LOG_FAILED, LOGGER_STALLED = 0, 1, 2, 3, 4, 5
 STOP_REASONS = {CONSUMER_GONE: "the logger process died: samples can no longer be logged",
-                ESTOP: "e-stop", LOG_FAILED: "the log cannot be written"}
+                ESTOP: "e-stop", LOG_FAILED: "the log cannot be written",
+                LOGGER_STALLED: "the logger took nothing from the full ring for "
+                                "realtime.logger_stall: samples can no longer be logged"}
 
 
 class _Policed:

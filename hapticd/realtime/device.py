@@ -129,7 +129,7 @@ def _session(job: SessionJob, driver, safety: Safety, conn, state: dict) -> None
     state["control"] = ring.control
     try:
         controller = make_controller(config, job.pc)
-        sink = ring_sink(ring, config.loop.rate_hz)
+        sink = ring_sink(ring, config.loop.rate_hz, config.realtime.logger_stall)
         board = bool(driver.paces_loop)
         clock = make_clock(config.realtime, config.loop.rate_hz, ring.control, board=board,
                            drops_late=driver.drops_late_samples)

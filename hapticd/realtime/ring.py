@@ -79,10 +79,13 @@ class RingSink:
 
     ``on_consumer_gone`` is called (once) when the consumer process, whose pid the reader
     put in the ring, has ended; it is checked on every ``check_every``-th commit.
+    ``on_stalled`` is called (once) when ``stall_records`` records in a row were dropped
+    (the consumer took nothing from the full ring that long); checked only while dropping.
     """
 
     def __init__(self, ring: Ring, on_consumer_gone: Callable[[], None] | None = None,
-                 check_every: int = 1):
+                 check_every: int = 1, on_stalled: Callable[[], None] | None = None,
+                 stall_records: int = 0):
         self.ring = ring
         self.batch = ring.batch
         self._buf = ring.buf
@@ -99,6 +102,8 @@ class RingSink:
         self._dropped = ring.dropped
         self._high = 0
         self._on_gone = on_consumer_gone
+        self._on_stalled = on_stalled
+        self._stall_records = max(int(stall_records), 1)
         self._watch = _ProcessWatch(ring.consumer_pid) if on_consumer_gone else None
         self._check_every = max(int(check_every), 1)
         self._countdown = self._check_every
@@ -132,6 +137,9 @@ class RingSink:
             self._pending += n
             self._dropped += n
             self._words[_DROPPED] = self._dropped
+            if self._pending >= self._stall_records and self._on_stalled is not None:
+                self._on_stalled()
+                self._on_stalled = None
         else:
             seq = self._seq
             SLOT_HEADER.pack_into(self._buf, self._table + (seq % self._slots) * SLOT_HEADER.size,

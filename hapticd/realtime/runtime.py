@@ -8,7 +8,7 @@ from __future__ import annotations
 import time
 from array import array
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 from hapticd.config import Config, RealtimeSection
 from hapticd.control.controller import make_controller
@@ -16,7 +16,8 @@ from hapticd.control.safety import Safety
 from hapticd.drivers.base import load_driver
 from hapticd.drivers.sim import SimDriver
 from hapticd.plan import period_ns
-from hapticd.realtime.clock import RUN, CONSUMER_GONE, BoardClock, RealtimeClock, VirtualClock
+from hapticd.realtime.clock import (CONSUMER_GONE, LOGGER_STALLED, RUN, BoardClock,
+                                   RealtimeClock, VirtualClock)
 from hapticd.realtime.loop import BatchSink, LoopResult, run_loop
 from hapticd.realtime.ring import Ring, RingSink
 from hapticd.realtime.setup import make_sleep_until, setup_realtime
@@ -95,17 +96,22 @@ def open_device(config: Config, cpu: int | None, conn) -> tuple[Any, Any]:
     return setup, driver
 
 
-def ring_sink(ring: Ring, rate_hz: float) -> RingSink:
+def ring_sink(ring: Ring, rate_hz: float, logger_stall: float = 10.0) -> RingSink:
     """The loop's sink into ``ring``; the logger's death posts CONSUMER_GONE to the
-    ring's control word, so the loop goes safe at its next tick."""
+    ring's control word, and ``logger_stall`` s of records all dropped (the logger took
+    nothing from the full ring) LOGGER_STALLED, so the loop goes safe at its next tick."""
     control = ring.control
 
-    def consumer_gone() -> None:
-        if control[0] == RUN:
-            control[0] = CONSUMER_GONE
+    def post(code: int) -> Callable[[], None]:
+        def posted() -> None:
+            if control[0] == RUN:  # a stop under way (a ramp-out) ends by itself
+                control[0] = code
+        return posted
 
-    return RingSink(ring, on_consumer_gone=consumer_gone,
-                    check_every=max(round(rate_hz * CONSUMER_CHECK_S / ring.batch), 1))
+    return RingSink(ring, on_consumer_gone=post(CONSUMER_GONE),
+                    check_every=max(round(rate_hz * CONSUMER_CHECK_S / ring.batch), 1),
+                    on_stalled=post(LOGGER_STALLED),
+                    stall_records=round(rate_hz * logger_stall))
 
 
 @dataclass
