@@ -1,7 +1,8 @@
 """A logger that stalls or dies never gets a running loop killed, and what ran is still
 reported: the daemon's watchdog watches the loop's heartbeat (``Ring.beat``), not the
-ring's write sequence, and a ``run --realtime`` whose logger died reports the figures of
-what ran from the log it left and the ring (issue 22, class 3)."""
+ring's write sequence; a stall costs drops and a gap, past ``realtime.logger_stall`` a
+clean stop in the safe state; a ``run --realtime`` whose logger died reports the figures
+of what ran from the log it left and the ring (issue 22, class 3)."""
 
 from __future__ import annotations
 
@@ -26,7 +27,8 @@ def children(pid: int) -> list[int]:
 
 def test_a_stopped_logger_costs_drops_and_a_gap_not_a_killed_loop(served):  # noqa: F811
     d = served("daemon.watchdog=0.5", "realtime.ring_seconds=0.5")
-    path = d.start_session("--duration", "5", "--set", "protocol.force=0.01")
+    # 10 s: the stall must come well before the end even when the CLI is slow to start
+    path = d.start_session("--duration", "10", "--set", "protocol.force=0.01")
     s = d.wait_state("running")
     (logger,) = [c for c in children(d.proc.pid) if c != s["device_process"]]
     time.sleep(0.5)
@@ -43,7 +45,7 @@ def test_a_stopped_logger_costs_drops_and_a_gap_not_a_killed_loop(served):  # no
     gaps = [e for e in log.events if e["kind"] == "gap"]
     assert gaps and sum(int(e["message"].split(": ")[1].split()[0]) for e in gaps) == \
         ended["timing"]["dropped"]
-    assert len(log) + ended["timing"]["dropped"] + ended["timing"]["missed"] == 50_000
+    assert len(log) + ended["timing"]["dropped"] + ended["timing"]["missed"] == 100_000
     assert s["device_process"] is not None  # the same device process, never killed
 
 
