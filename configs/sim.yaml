@@ -86,7 +86,7 @@ daemon:                      # `hapticd serve` only
   allowed_users: []          # besides root and the daemon's own user
   allowed_groups: []         # e.g. [hapticd]
   socket_group: ""           # group owning the socket file ("" = the daemon's group)
-  watchdog: 0.5              # s: the loop's heartbeat must move this often or it counts as stalled
+  watchdog: 0.5              # s: the loop's heartbeat must move this often, or: stalled
 
 live:                        # the live view in Foxglove (WebSocket), served by the logger process
   enabled: true              # in `hapticd serve` sessions; `hapticd run --realtime` only with --live

@@ -218,10 +218,18 @@ def test_serve_refuses_to_start_on_a_read_only_or_small_log_directory(tmpfs, tmp
 def test_a_disk_full_mid_session_faults_it_and_the_next_session_is_refused(tmpfs, daemons):
     disk = tmpfs("32m")  # at 1 kHz: room for a session until stopped (2 min, ~20 MB)
     d = daemons(disk)
-    path = Path(d.start_session("--duration", "60", "--set", "protocol.force=0.01"))
+    exe = [str(HAPTICD)] if HAPTICD.exists() else ["python", "-m", "hapticd"]
+    client = subprocess.Popen([*exe, "session", "start", "--wait", "--duration", "60",
+                               "--set", "protocol.force=0.01", "--socket", str(d.sock)],
+                              stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
     d.wait_state("running")
+    path = Path(d.status()["session"]["log"])
     time.sleep(1.0)
     fill(disk)
+    out, _ = client.communicate(timeout=60)
+    assert client.returncode == 1  # the client's reply: how it ended, in a fault
+    assert f"ended: TickFault: the log cannot be written: {path}: ENOSPC" in out, out
     s = last_session(d)
     assert s["state"] == "faulted"
     f = s["fault"]
