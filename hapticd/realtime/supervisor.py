@@ -296,8 +296,8 @@ class RealtimeRun:
         """Add ``why`` (known to the supervisor alone) to the report's fault of ``reason``."""
         for key in ("fault", "latched") if why and self.report else ():
             f = self.report.get(key)
-            if isinstance(f, Fault) and f.reason == reason and not f.values.get("why"):
-                self.report[key] = replace(f.because(why), values={**f.values, "why": why})
+            if isinstance(f, Fault) and f.reason == reason and not f.message.endswith(why):
+                self.report[key] = f.because(why)
 
     def _device_gone(self) -> None:
         self.device_alive = False
