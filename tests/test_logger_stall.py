@@ -57,6 +57,8 @@ def test_the_daemon_s_kill_of_a_stuck_loop_says_it_killed_it_and_why(served):  #
     msg = s["fault"]["message"]
     assert s["fault"]["reason"] == "stall" and "loop stalled: no tick for" in msg
     assert "the daemon killed the real-time process (SIGKILL" in msg
+    end = s["last_session"]["end"]  # the session's end says who killed it and why
+    assert end.startswith("killed (SIGKILL): ") and "(by the supervisor: loop stalled" in end
 
 
 def test_after_a_logger_death_the_summary_shows_what_ran(tmp_path):

@@ -237,7 +237,7 @@ class Daemon(Requests):
                    f"process (SIGKILL: a stuck loop cannot be trusted to stop)")
             self.say(f"fault: {why}")
             self._latch(Fault("stall", why))
-            s.run.kill_device()  # it is stuck: nothing it does next can be trusted
+            s.run.kill_device(why)  # it is stuck: nothing it does next can be trusted
 
     def _end_session(self) -> None:
         s = self.session
@@ -264,7 +264,8 @@ class Daemon(Requests):
             self._serve_children(wait_for(s.run.watched(), 0.1))
             if self.session is not None and s.stop_asked and self.device is not None and \
                     time.monotonic() - s.stop_asked > STOP_GRACE:
-                s.run.kill_device()
+                s.run.kill_device(f"the loop did not stop within {STOP_GRACE:g} s at "
+                                  f"shutdown")
         if self.session is not None:
             self._end_session()  # closing it kills a logger still there
             self.last_session["end"] = "the session did not end in time at shutdown"

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import signal
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from multiprocessing.connection import wait as wait_for
 from pathlib import Path
 from typing import Any, Callable
@@ -50,34 +50,13 @@ from hapticd.realtime.device_link import (START_LEAD_NS, START_TIMEOUT, STOP_GRA
                                           DeviceProcess, DeviceStartError, EngineError,
                                           SessionRefused, describe_wait, ring_description)
 from hapticd.realtime.logger import LoggerJob, LoggerResult
+from hapticd.realtime.outcome import RealtimeOutcome
 from hapticd.realtime.ring import Ring, held_records, ring_geometry
 from hapticd.realtime.setup import plan_cpus
-from hapticd.realtime.timing import TimingSummary
 
 __all__ = ["RealtimeRun", "RealtimeOutcome",  # and, from device_link, for its users:
            "DeviceProcess", "EngineError", "DeviceStartError", "SessionRefused",
            "describe_wait", "ring_description", "START_TIMEOUT", "START_LEAD_NS", "STOP_GRACE"]
-
-@dataclass
-class RealtimeOutcome:
-    log_path: Path
-    rt_report: dict[str, Any] | None  # the device process's own words (runtime.loop_report)
-    logger: LoggerResult | None  # None: the logger died before finishing the file
-    cause: Fault | None  # why the loop stopped early (overrun, driver fault, logger gone)
-    failure: str | None  # a process died or misbehaved
-    warnings: list[str] = field(default_factory=list)
-    killed_by: str | None = None  # the signal that killed a child (e.g. "SIGKILL")
-    held: Any = None  # the logger died: the records the ring still held (held_records)
-
-    @property
-    def fault(self) -> str | None:
-        """The fault as the log and the run summary put it."""
-        return None if self.cause is None else str(self.cause)
-
-    @property
-    def timing(self) -> TimingSummary | None:
-        return self.logger.timing if self.logger else None
-
 
 class RealtimeRun:
     """Supervise one session of ``n_ticks`` with the config's driver and the PC ``pc``,
@@ -121,6 +100,7 @@ class RealtimeRun:
         self.device_alive = self.logger_alive = False
         self.estop_why = ""  # the reason of an e-stop asked for (see estop())
         self.storage_why = ""  # the logger's StorageError, if it could not write the log
+        self.kill_why = ""  # why the supervisor killed the device process, if it did
         self.live: str | None = None  # the live view's URL, or "failed: why" (see start())
 
     @classmethod
@@ -305,7 +285,8 @@ class RealtimeRun:
         if self.report is None:
             self._note_signal(self.device.child.exitcode)
             self.rt_failure = self.rt_failure or \
-                f"the real-time process {describe_exit(self.device.child.exitcode)}"
+                f"the real-time process {describe_exit(self.device.child.exitcode)}" + \
+                (f" (by the supervisor: {self.kill_why})" if self.kill_why else "")
             self._tell_logger(("died", self.rt_failure))
 
     def _note_signal(self, exitcode: int | None) -> None:
@@ -346,16 +327,19 @@ class RealtimeRun:
             except OSError:
                 pass
 
-    def kill_device(self) -> None:
-        """The loop is stuck or will not stop: kill the device process."""
+    def kill_device(self, why: str = "the loop is stuck or will not stop") -> None:
+        """Kill the device process (SIGKILL); ``why`` joins the session's failure."""
+        self.kill_why = self.kill_why or why
         self.device.child.kill()
 
     def close(self) -> RealtimeOutcome:
         """Release the session (after :attr:`ended`, or to give up on it)."""
-        if self.logger_alive:
+        if self.logger_alive:  # given up on: it has not finished the file
             self.logger.kill()
             self.logger.join()
             self.logger_alive = False
+            self.log_failure = self.log_failure or ("the supervisor killed the logger "
+                                                    "process (SIGKILL): the session was given up on")
         self.logger.close()
         if self._own_device:
             if self.device_alive:
@@ -395,5 +379,6 @@ class RealtimeRun:
                     stopped_at = now
                     self.stop()
                 elif now - stopped_at > STOP_GRACE:
-                    self.kill_device()
+                    self.kill_device(f"the loop did not stop within {STOP_GRACE:g} s of the "
+                                     f"stop asked at the run's time limit")
         return self.close()
