@@ -62,7 +62,7 @@ def test_the_daemon_s_kill_of_a_stuck_loop_says_it_killed_it_and_why(served):  #
 
 
 def test_after_a_logger_death_the_summary_shows_what_ran(tmp_path):
-    config = load_config(None, ["protocol.duration=60", *NO_OVERRUN])
+    config = load_config(None, ["protocol.duration=60", "live.enabled=false", *NO_OVERRUN])
 
     def kill_logger(run):
         give_up = time.monotonic() + 60

@@ -157,7 +157,9 @@ def test_a_disk_filling_up_during_an_offline_run_is_a_fault_and_the_log_reads(tm
 def test_a_disk_filling_up_during_a_realtime_run_is_a_fault_with_the_figures_of_what_ran(
         tmpfs):
     disk = tmpfs("12m")  # room for the 10 s log asked for (7.6 MB), then filled
-    config = load_config(None, ["protocol.duration=10", "realtime.overrun_lateness_ms=0",
+    # a ring of 0.2 s: what a logger behind by the load of the host adds to the bound
+    config = load_config(None, ["protocol.duration=10", "live.enabled=false",
+                                "realtime.ring_seconds=0.2", "realtime.overrun_lateness_ms=0",
                                 "realtime.overrun_late_ticks=0"])
 
     def fill_soon(run):
@@ -167,14 +169,21 @@ def test_a_disk_filling_up_during_a_realtime_run_is_a_fault_with_the_figures_of_
             time.sleep(0.01)
         fill(disk)
 
-    t0 = time.monotonic()
     r = run_realtime_wall_hit(config, True, disk, on_start=fill_soon)
-    assert time.monotonic() - t0 < 8  # stopped at the fault, not after 10 s
     assert f"the log cannot be written: {r.log_path}: ENOSPC" in r.fault
     assert r.failure is None  # no process died: the loop stopped itself, safe
-    assert 5000 <= r.ticks < 100_000
+    assert 5000 <= r.ticks < 100_000  # stopped at the fault, not at the end
     assert r.metrics.first_contact is not None  # the logger's figures of what ran
     assert abs(r.metrics.duration - r.ticks * 1e-4) < 0.05
+    for x in disk.glob("filler*"):
+        x.unlink()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        log = read_log(r.log_path)
+    # the bound at 10 kHz: 2 × 0.1 s + one message (0.01 s) + the ring's look (0.01 s),
+    # and the ring's 0.2 s the logger may have been behind
+    lag = r.ticks - 1 - log["tick"][-1]
+    assert lag <= 2200 + 2000, f"the log ends {lag} ticks before the fault"
 
 
 def daemon(tmp: Path, logs: Path, *overrides: str, start: bool = True) -> Served:
@@ -217,7 +226,7 @@ def test_serve_refuses_to_start_on_a_read_only_or_small_log_directory(tmpfs, tmp
 @root_only
 def test_a_disk_full_mid_session_faults_it_and_the_next_session_is_refused(tmpfs, daemons):
     disk = tmpfs("32m")  # at 1 kHz: room for a session until stopped (2 min, ~20 MB)
-    d = daemons(disk)
+    d = daemons(disk, "realtime.ring_seconds=0.2")
     exe = [str(HAPTICD)] if HAPTICD.exists() else ["python", "-m", "hapticd"]
     client = subprocess.Popen([*exe, "session", "start", "--wait", "--duration", "60",
                                "--set", "protocol.force=0.01", "--socket", str(d.sock)],
@@ -247,8 +256,10 @@ def test_a_disk_full_mid_session_faults_it_and_the_next_session_is_refused(tmpfs
         warnings.simplefilter("ignore")
         log = read_log(path)  # what reached the disk
     # the bound in real time: 2 × log.flush_interval + one message (0.1 s of log time
-    # each), and the logger's look at the ring (0.01 s): at 1 kHz, 310 ticks
-    assert log["tick"][-1] >= f["tick"] - 310
+    # each), and the logger's look at the ring (0.01 s): at 1 kHz, 310 ticks; and the
+    # ring's 0.2 s the logger may have been behind
+    lag = f["tick"] - log["tick"][-1]
+    assert lag <= 310 + 200, f"the log ends {lag} ticks before the fault"
     assert d.start_session("--duration", "0.2")  # room again: sessions run
     assert last_session(d)["last_session"]["end"] == "completed"
 
