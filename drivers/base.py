@@ -55,6 +55,7 @@ BUILTIN_DRIVERS: dict[str, tuple[str, str]] = {
     "can": ("hapticd.drivers.can402", "Can402Driver"),
     "can_sim": ("hapticd.drivers.can_sim", "CanSimDriver"),
     "nidaqmx": ("hapticd.drivers.daqmx", "NidaqmxDriver"),
+    "serial": ("hapticd.drivers.serial", "SerialDriver"),
 }
 
 
