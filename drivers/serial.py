@@ -14,13 +14,18 @@ reference firmware (``firmware/``): the board is I/O, the loop stays here.
   a stall figure: supply voltage over winding resistance) × the board's PWM maximum, with
   ``output_sign``; position = the board's counts × ``sensor_sign`` (``device.counts_per_m``
   turns them into metres).
-* **Pacing**: host-paced at the config's rate, by this driver (``paces_loop``): ``read``
-  waits on the host's monotonic clock for the tick's deadline, takes what the board sent,
-  and returns the newest position; ``write`` sends the tick's CMD, which the board
-  answers with the STATE the next ``read`` takes (so the position is up to one period
-  old, as over CAN). A read already late does not wait (``drops_late_samples``: the
-  real-time loop skips the periods it missed). Offline runs are paced the same way: a
-  board moves in real time.
+* **Pacing** (``pacing``), by this driver either way (``paces_loop``; offline runs too:
+  a board moves in real time). ``host`` (the default): ``read`` waits on the host's
+  monotonic clock for the tick's deadline, takes what the board sent, and returns the
+  newest position; ``write`` sends the tick's CMD, which the board answers with the
+  STATE the next ``read`` takes (so the position is up to one period old, as over CAN).
+  A read already late does not wait (``drops_late_samples``: the real-time loop skips
+  the periods it missed). ``board``: the board samples every period on its own clock
+  (a whole number of its 250 µs ticks) and sends each STATE unasked; ``read`` takes the
+  next one, waiting for it (up to ``max_missed`` periods, at least 0.1 s), and ``write``
+  sends the CMD the board applies as it comes. The sample instants are then the
+  board's crystal's, whatever the USB latency; a late host reads the STATEs buffered,
+  one a tick, as from a DAQ task's buffer.
 * **Faults** (:class:`~hapticd.drivers.base.DriverFault`, the board left at PWM 0 by its
   own safety): no STATE for ``max_missed`` ticks in a row; a BOOT frame (the board
   reset); a STATE without a session, or with the board's watchdog or framing-storm trip
@@ -101,6 +106,10 @@ class SerialDriver(Driver):
                                    doc="the board must report these counts per revolution "
                                        "(0: any)")
         board: str = spec("", doc="the board must call itself this (\"\": any)")
+        pacing: str = spec("host", choices=("host", "board"),
+                           doc="host: each tick's deadline on the host clock, the board "
+                               "answers each command; board: the board samples every "
+                               "period on its own clock")
 
     @classmethod
     def check_rate(cls, params: Any, rate_hz: float) -> str | None:
@@ -110,6 +119,14 @@ class SerialDriver(Driver):
                     f"frame is {limit['state_bytes']} bytes, so at most "
                     f"{limit['full_duplex_hz']:.0f} frames/s (raise driver.baud, and the "
                     f"firmware's BAUD)")
+        if params.pacing == "board":
+            ticks = 1e6 / rate_hz / wire.TICK_US
+            if abs(ticks - round(ticks)) > 1e-6 or not 1 <= round(ticks) <= \
+                    wire.PERIOD_MAX // wire.TICK_US:
+                return (f"driver.pacing: board needs a period that is a whole number of the "
+                        f"board's {wire.TICK_US} µs ticks, at most {wire.PERIOD_MAX} µs "
+                        f"(e.g. 4000, 2000, 1000, 500, 200, 100 Hz); {rate_hz:g} Hz is "
+                        f"{1e6 / rate_hz:g} µs")
         if params.watchdog < 2.0 / rate_hz:
             return (f"the board watchdog (driver.watchdog = {params.watchdog:g} s) must "
                     f"last at least two loop periods ({2.0 / rate_hz:g} s at {rate_hz:g} Hz)")
@@ -126,6 +143,9 @@ class SerialDriver(Driver):
         self._dec = wire.Decoder()
         self._rx = bytearray(4096)
         self._rx_bufs = [memoryview(self._rx)]
+        self._rx_pos = self._rx_len = 0  # bytes of _rx read but not yet decoded
+        self._board = p.pacing == "board"
+        self.drops_late_samples = not self._board
         self._avail = array.array("i", [0])
         self._period_ns = round(1e9 / self.rate_hz)
         self._t0: int | None = None
@@ -133,7 +153,7 @@ class SerialDriver(Driver):
         self._origin = 0
         self._seen = 0
         self._missed = 0
-        self._sent = 0
+        self._primed = False
         self.stats = dict.fromkeys(("late_states", "missed", "max_lag"), 0)
 
     def resource(self) -> str:
@@ -157,6 +177,14 @@ class SerialDriver(Driver):
                                     f"board plugged in? `ls /dev/ttyACM* /dev/ttyUSB*`; "
                                     f"are you in the dialout group?)") from exc
         self._fd = self.port.fileno()
+        if self._board:  # reads block, up to the timeout: VMIN 0, VTIME in 0.1 s
+            fcntl.fcntl(self._fd, fcntl.F_SETFL,
+                        fcntl.fcntl(self._fd, fcntl.F_GETFL) & ~os.O_NONBLOCK)
+            attrs = termios.tcgetattr(self._fd)
+            self._timeout = max(0.1, p.max_missed / self.rate_hz)
+            attrs[6][termios.VMIN] = 0
+            attrs[6][termios.VTIME] = min(255, math.ceil(self._timeout * 10))
+            termios.tcsetattr(self._fd, termios.TCSANOW, attrs)
         try:
             self._handshake(p.open_timeout)
             self._exchange(0, 0, 0.2)
@@ -168,6 +196,7 @@ class SerialDriver(Driver):
         """HELLO until the board answers IDENT; check what it says of itself."""
         p = self.params
         wd = max(wire.WATCHDOG_MIN, min(wire.WATCHDOG_MAX, round(p.watchdog * 1e4)))
+        period_us = round(1e6 / self.rate_hz) if self._board else 0
         dec = self._dec
         dec.reset_counts()
         end = time.monotonic() + timeout
@@ -177,7 +206,7 @@ class SerialDriver(Driver):
                     f"{self._who}: no answer to HELLO within {timeout:g} s at {p.baud} "
                     f"bit/s: is the board flashed with hapticd's firmware (firmware/, "
                     f"`make upload`) built for this baud, and is this its port?")
-            self._send(self._enc.hello(wd))
+            self._send(self._enc.hello(wd, period_us))
             self._wait_for(lambda: dec.ident is not None, 0.2)
         ident = self.ident = dec.ident
         if not ident.accepted or ident.version != wire.PROTOCOL_VERSION:
@@ -190,6 +219,9 @@ class SerialDriver(Driver):
                 f"{self._who}: the board reports {ident.counts_per_rev} counts per "
                 f"revolution ({ident.sensor_name}), driver.counts_per_rev is "
                 f"{p.counts_per_rev}: a different sensor or build (check device.counts_per_m)")
+        if abs(ident.period_s - period_us * 1e-6) > 1e-9:
+            raise DriverError(f"{self._who}: the board samples every {ident.period_s:g} s, "
+                              f"not the {period_us * 1e-6:g} s asked for")
         if p.board and ident.board != p.board:
             raise DriverError(f"{self._who}: the board calls itself {ident.board!r}, "
                               f"driver.board is {p.board!r}")
@@ -201,14 +233,19 @@ class SerialDriver(Driver):
         return ident
 
     def _enable(self) -> None:
+        termios.tcflush(self._fd, termios.TCIFLUSH)  # what came while nobody read
+        self._rx_pos = self._rx_len = 0
         self._handshake(0.5)
-        self._exchange(wire.CMD_ENABLE, 0, 0.2)
+        # host pacing: the motor enabled, at 0; board pacing: not yet, so that the
+        # board's sample clock starts with the first tick's command, not before it
+        self._exchange(0 if self._board else wire.CMD_ENABLE, 0, 0.2)
         self._check(self._dec)
         self._origin = self._dec.position
         self._flags = wire.CMD_ENABLE
         self._t0 = None
         self._seen = self._dec.states
         self._missed = -1  # the first tick reads the primed sample
+        self._primed = True
         self.stats = dict.fromkeys(self.stats, 0)
 
     def _safe(self) -> None:
@@ -272,6 +309,9 @@ class SerialDriver(Driver):
     # -- the per-tick path -------------------------------------------------------------
     def _drain(self) -> None:
         fd, avail, dec = self._fd, self._avail, self._dec
+        if self._rx_pos < self._rx_len:
+            dec.feed(self._rx, self._rx_len, self._rx_pos)
+            self._rx_pos = self._rx_len = 0
         try:
             while True:
                 fcntl.ioctl(fd, termios.FIONREAD, avail)
@@ -304,7 +344,39 @@ class SerialDriver(Driver):
         if status & wire.ST_SENSOR:
             raise DriverFault(f"{self._who}: the board's sensor reports an error")
 
+    def _next_state(self) -> None:
+        """Board pacing: decode up to the next STATE, waiting for it if need be."""
+        dec = self._dec
+        before = dec.states
+        while dec.states == before:
+            if self._rx_pos < self._rx_len:
+                self._rx_pos = dec.feed(self._rx, self._rx_len, self._rx_pos, True)
+                if dec.boots:
+                    self._check(dec)
+                continue
+            try:
+                got = os.readv(self._fd, self._rx_bufs)  # blocks up to the timeout
+            except OSError as exc:
+                raise DriverFault(f"{self._who}: the port is gone ({exc.strerror}): "
+                                  f"unplugged?") from exc
+            if got == 0:
+                raise DriverFault(f"{self._who}: no STATE from the board for "
+                                  f"{self._timeout:g} s")
+            self._rx_pos, self._rx_len = 0, got
+
     def read(self, t_ns: int) -> int:
+        if self._board:
+            if self._primed:  # tick 0: the sample enable() took; the clock starts now
+                self._primed = False
+                return 0
+            self._next_state()
+            dec = self._dec
+            if self._rx_pos < self._rx_len:  # more already here: this read is late
+                self.stats["late_states"] += 1
+            if dec.boots or dec.status & (wire.ST_WATCHDOG | wire.ST_STORM | wire.ST_SENSOR) \
+                    or not dec.status & wire.ST_SESSION:
+                self._check(dec)
+            return (dec.position - self._origin) * self.params.sensor_sign
         t0 = self._t0
         if t0 is None:
             t0 = self._t0 = time.monotonic_ns() - t_ns

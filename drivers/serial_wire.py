@@ -9,11 +9,15 @@ firmware builds from; every constant here mirrors one there (a test compares the
   body | crc u16``, CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF; :func:`binascii.crc_hqx`)
   over type, seq and body. Every multi-byte field is little-endian. ``seq`` counts the
   sender's own frames mod 256, in each direction.
-* **Host → board**: HELLO (version u8, watchdog u16 in 100 µs) → IDENT; CMD (flags u8,
-  duty i16) → STATE.
+* **Host → board**: HELLO (version u8, watchdog u16 in 100 µs, period u16 in µs) →
+  IDENT; CMD (flags u8, duty i16).
+* **Pacing**, chosen by the HELLO's period: 0, host-paced, each CMD is answered by one
+  STATE; else board-paced, the board sends a STATE every period on its own clock (its
+  crystal sets the sample instants, whatever the USB latency), each acking the last CMD.
 * **Board → host**: BOOT (version, reset cause) once at start-up; IDENT (version,
   accepted, firmware version, board name, sensor kind, counts per revolution, PWM
-  resolution, watchdog as applied, baud); STATE (ack: the CMD's seq, status bits,
+  resolution, watchdog as applied, baud, period as applied); STATE (ack: the last
+  CMD's seq, status bits,
   framing errors seen mod 256, position i32 in counts, duty i16 as applied).
 * **Sizes on the wire**: a CMD is 9 bytes, a STATE 15 (COBS adds one byte to a payload
   shorter than 254, the delimiter one more): :func:`frame_bytes`.
@@ -34,7 +38,7 @@ WIRE_MAX = MAX_PAYLOAD + 2
 
 HELLO, CMD = 0x01, 0x02
 BOOT, IDENT, STATE = 0x80, 0x81, 0x82
-HELLO_LEN, CMD_LEN, BOOT_LEN, IDENT_LEN, STATE_LEN = 3, 3, 2, 29, 9
+HELLO_LEN, CMD_LEN, BOOT_LEN, IDENT_LEN, STATE_LEN = 5, 3, 2, 31, 9
 BOARD_NAME_LEN = 12
 
 CMD_ENABLE = 0x01
@@ -47,13 +51,14 @@ SENSOR_NAMES = {SENSOR_MR_FLIP: "MR sensor, flip counting", SENSOR_SPI14: "14-bi
 STORM_LIMIT, STORM_LEAK_MS = 8, 10
 WATCHDOG_MIN, WATCHDOG_MAX = 5, 10000  # 100 µs units
 TICK_US = 250
+PERIOD_MAX = 60000  # µs
 
-_HELLO = struct.Struct("<BBBH")  # type, seq, version, watchdog
+_HELLO = struct.Struct("<BBBHH")  # type, seq, version, watchdog, period
 _CMD = struct.Struct("<BBBh")  # type, seq, flags, duty
 _CRC = struct.Struct("<H")
 _STATE = struct.Struct("<BBBBBih")  # type, seq, ack, status, bad, position, duty
 _BOOT = struct.Struct("<BBBB")  # type, seq, version, cause
-_IDENT = struct.Struct(f"<BBBBBB{BOARD_NAME_LEN}sBIHHI")
+_IDENT = struct.Struct(f"<BBBBBB{BOARD_NAME_LEN}sBIHHIH")
 
 
 def crc16(data: bytes | bytearray | memoryview) -> int:
@@ -110,6 +115,7 @@ class Ident:
     pwm_max: int
     watchdog_s: float
     baud: int
+    period_s: float  # board-paced: the board's sample period; 0: host-paced
 
     @property
     def sensor_name(self) -> str:
@@ -135,13 +141,14 @@ class Encoder:
         cobs_encode(p, 4 + CMD_LEN, self._out)
         return self._cmd_wire
 
-    def hello(self, watchdog_100us: int, version: int = PROTOCOL_VERSION) -> bytes:
+    def hello(self, watchdog_100us: int, period_us: int = 0,
+              version: int = PROTOCOL_VERSION) -> bytes:
         seq = self.seq = (self.seq + 1) & 0xFF
         p = self._payload
-        _HELLO.pack_into(p, 0, HELLO, seq, version, watchdog_100us)
+        _HELLO.pack_into(p, 0, HELLO, seq, version, watchdog_100us, period_us)
         _CRC.pack_into(p, 2 + HELLO_LEN, crc16(memoryview(p)[:2 + HELLO_LEN]))
         n = cobs_encode(p, 4 + HELLO_LEN, self._out)
-        return bytes(self._out[:n])
+        return b"\0" + bytes(self._out[:n])  # a 0x00 first: ends any partial frame
 
 
 class Decoder:
@@ -169,10 +176,14 @@ class Decoder:
         self.states = self.boots = self.errors = self.seq_gaps = 0
         self.ident = None
 
-    def feed(self, data: bytearray | memoryview, n: int) -> None:
+    def feed(self, data: bytearray | memoryview, n: int, start: int = 0,
+             one_state: bool = False) -> int:
+        """Take ``data[start:n]``; with ``one_state``, stop right after a STATE (a
+        board-paced read takes one sample a tick). Returns where it stopped."""
         raw = self._raw
         cap = len(raw)
-        for i in range(n):
+        states = self.states
+        for i in range(start, n):
             b = data[i]
             if b:
                 if self._n < cap:
@@ -187,6 +198,9 @@ class Decoder:
                 self._frame()
             self._n = 0
             self._overflow = False
+            if one_state and self.states != states:
+                return i + 1
+        return n
 
     def _frame(self) -> None:
         raw, out, n = self._raw, self._payload, self._n
@@ -227,10 +241,10 @@ class Decoder:
             self._last_seq = seq
         elif kind == IDENT and body == 2 + IDENT_LEN:
             (_, seq, version, accepted, major, minor, name, sensor, cpr, pwm_max, wd,
-             baud) = _IDENT.unpack_from(out, 0)
+             baud, period) = _IDENT.unpack_from(out, 0)
             self.ident = Ident(version, bool(accepted), f"{major}.{minor}",
                                name.rstrip(b"\0").decode("ascii", "replace"), sensor, cpr,
-                               pwm_max, wd * 1e-4, baud)
+                               pwm_max, wd * 1e-4, baud, period * 1e-6)
             self._count_gap(seq)
         else:
             self.errors += 1

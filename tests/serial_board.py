@@ -19,10 +19,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 FIRMWARE = ROOT / "firmware"
 
-#: How fast the simulated board runs against the wall clock (AVR seconds per second):
-#: this shared host cannot keep simavr at real time, so the board and its paddle run
-#: time-scaled (firmware/sim/paddle_sim.c) and the host loop at SPEED x the board's rate.
-SPEED = float(os.environ.get("HAPTICD_SIM_SPEED", "0.2"))
+#: At most how fast the simulated board runs against the wall clock (AVR seconds per
+#: second; it runs slower where simavr cannot keep up): room for a loaded host.
+SPEED = float(os.environ.get("HAPTICD_SIM_SPEED", "0.5"))
 
 
 def toolchain_missing() -> str | None:

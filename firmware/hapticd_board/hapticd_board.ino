@@ -53,6 +53,8 @@ static hb_decoder decoder;
 static uint8_t rx[HB_WIRE_MAX], tx[HB_WIRE_MAX], out[HB_WIRE_MAX];
 static uint8_t seq, status, bad_frames, storm_bucket, reset_cause;
 static uint16_t watchdog_ticks = 20, last_cmd, last_leak;
+static uint16_t period_ticks, last_sample; /* board-paced: a STATE every period */
+static uint8_t last_ack;
 static int16_t duty;
 
 static void motor(int16_t d) {
@@ -63,9 +65,12 @@ static void motor(int16_t d) {
   analogWrite(PWM_PIN, d >= 0 ? d : -d); /* 0: the pin held LOW, no PWM */
 }
 
+static void send_state(uint8_t ack);
+
 static void trip(uint8_t why) {
   motor(0);
   status = (status & ~HB_ST_ENABLED) | why;
+  if (period_ticks) send_state(last_ack); /* board-paced: said at once, then silence */
 }
 
 static void send(uint8_t type, const uint8_t *body, uint8_t n) {
@@ -92,6 +97,7 @@ static void send_ident(uint8_t accepted) {
   put16(b + 21, PWM_MAX);
   put16(b + 23, (uint16_t)((uint32_t)watchdog_ticks * HB_TICK_US / 100));
   put32(b + 25, BAUD);
+  put16(b + 29, period_ticks * HB_TICK_US);
   send(HB_IDENT, b, HB_IDENT_LEN);
 }
 
@@ -116,31 +122,40 @@ static void bad_frame(void) {
 static void on_frame(uint8_t len) {
   uint8_t type = rx[0], host_seq = rx[1];
   const uint8_t *body = rx + 2;
-  if (type == HB_HELLO && len == 2 + HB_HELLO_LEN) {
+  if (type == HB_HELLO && len >= 3 && body[0] != HB_PROTOCOL_VERSION) {
+    motor(0); /* another version's HELLO: refused, whatever its length */
+    status &= ~(HB_ST_SESSION | HB_ST_ENABLED);
+    period_ticks = 0;
+    send_ident(0);
+  } else if (type == HB_HELLO && len == 2 + HB_HELLO_LEN) {
     motor(0);
-    if (body[0] != HB_PROTOCOL_VERSION) {
-      status &= ~(HB_ST_SESSION | HB_ST_ENABLED);
-      send_ident(0);
-      return;
-    }
     uint16_t wd = body[1] | (uint16_t)body[2] << 8;
     if (wd < HB_WATCHDOG_MIN) wd = HB_WATCHDOG_MIN;
     if (wd > HB_WATCHDOG_MAX) wd = HB_WATCHDOG_MAX;
     watchdog_ticks = (uint16_t)(((uint32_t)wd * 100 + HB_TICK_US - 1) / HB_TICK_US);
+    uint16_t period = body[3] | (uint16_t)body[4] << 8;
+    if (period > HB_PERIOD_MAX) period = HB_PERIOD_MAX;
+    period_ticks = (uint16_t)((period + HB_TICK_US / 2) / HB_TICK_US);
+    if (period && !period_ticks) period_ticks = 1;
+    last_sample = now_ticks();
     status = HB_ST_SESSION; /* latched trips cleared */
     storm_bucket = 0;
     send_ident(1);
   } else if (type == HB_CMD && len == 2 + HB_CMD_LEN) {
     last_cmd = now_ticks();
+    last_ack = host_seq;
     bool latched = status & (HB_ST_WATCHDOG | HB_ST_STORM);
     if ((status & HB_ST_SESSION) && !latched && (body[0] & HB_CMD_ENABLE)) {
+      if (!(status & HB_ST_ENABLED)) last_sample = now_ticks(); /* samples from now */
       status |= HB_ST_ENABLED;
       motor((int16_t)(body[1] | (uint16_t)body[2] << 8));
     } else {
       status &= ~HB_ST_ENABLED;
       motor(0);
     }
-    send_state(host_seq);
+    /* host-paced: every CMD is answered; board-paced: the samples stream while the
+     * motor is enabled, and a CMD that disables it is answered at once */
+    if (!period_ticks || !(status & HB_ST_ENABLED)) send_state(host_seq);
   } else {
     bad_frame(); /* a valid CRC but a type or length this version does not know */
   }
@@ -165,6 +180,7 @@ void setup() {
   TIMSK2 = _BV(OCIE2A);
   sensor_begin();
   Serial.begin(BAUD);
+  Serial.write((uint8_t)0); /* ends whatever a reset cut short at the host: BOOT whole */
   uint8_t b[HB_BOOT_LEN] = {HB_PROTOCOL_VERSION, reset_cause};
   send(HB_BOOT, b, HB_BOOT_LEN);
   wdt_enable(WDTO_120MS);
@@ -180,6 +196,10 @@ void loop() {
     else if (r == HB_BAD) bad_frame();
   }
   uint16_t t = now_ticks();
+  if (period_ticks && (status & HB_ST_ENABLED) && (uint16_t)(t - last_sample) >= period_ticks) {
+    last_sample += period_ticks; /* on the board's clock, never drifting */
+    send_state(last_ack);
+  }
   if ((status & HB_ST_ENABLED) && (uint16_t)(t - last_cmd) > watchdog_ticks)
     trip(HB_ST_WATCHDOG);
   if ((uint16_t)(t - last_leak) >= HB_STORM_LEAK_MS * 1000U / HB_TICK_US) {

@@ -17,11 +17,13 @@
  * Pacing: AVR time is held at or behind wall time * speed (speed=1: real time; 0: as
  * fast as simavr goes); a simavr slower than that falls behind and says so (the
  * "speed" lines). At speed s < 1 the whole board runs s times slower than the host's
- * clock (its UART, its watchdog, its PWM), and the paddle is time-scaled with it: the
- * mass and damping given here are what the host sees in wall time (M s^2 and B s in
- * AVR time), so a host loop at R Hz on the wall clock meets the paddle it expects.
+ * clock (its UART, its watchdog, its PWM). The paddle's mass and damping are in the
+ * board's time: right for a board-paced host (driver.pacing: board), whose ticks are
+ * the board's periods. For a host-paced loop, timescale=host gives them in wall time
+ * instead (M s^2 and B s in AVR time), so a loop at R Hz on the wall clock meets the
+ * paddle it expects.
  * Keys: pty (a symlink made to the pty), mass, damping, torque, rh, rs, rp, x0, speed,
- * garbage, mr_low, mr_span, sensor (mr | spi).
+ * baud (the line's, as the firmware's BAUD), timescale (board | host), garbage, mr_low, mr_span, sensor (mr | spi).
  *
  * Signals: SIGUSR1 garbage both ways (garbage= bytes each way, a 0x00 every 6th),
  * SIGUSR2 a board reset, SIGHUP the cable pulled (the pty closed; the board runs on),
@@ -65,10 +67,10 @@
 #define IO_US 50 /* the pty polled, the paddle stepped (5 steps), the pace kept */
 
 static struct {
-  double mass, damping, torque, rh, rs, rp, x0, speed, mr_low, mr_span;
-  int garbage, spi;
+  double mass, damping, torque, rh, rs, rp, x0, speed, mr_low, mr_span, baud;
+  int garbage, spi, host_time;
   const char *pty;
-} cfg = {0.05, 0.01, 0.03, 0.090, 0.073152, 0.004191, 0.0, 1.0, 30, 964, 64, 0, NULL};
+} cfg = {0.05, 0.01, 0.03, 0.090, 0.073152, 0.004191, 0.0, 1.0, 30, 964, 1e6, 64, 0, 0, NULL};
 
 static avr_t *avr;
 static avr_irq_t *uart_in, *adc_in, *spi_in;
@@ -83,6 +85,7 @@ static size_t in_r, in_w, out_n;
 static struct timespec wall0;
 static int spi_index;
 static unsigned long n_read, n_raised, n_sent;
+static avr_cycle_count_t line_free; /* when the line can carry the next byte in */
 
 static double avr_s(void) { return (double)avr->cycle / avr->frequency; }
 
@@ -219,10 +222,15 @@ static void pump_io(void) {
     for (ssize_t i = 0; i < r; i++) in_buf[in_w++ % sizeof in_buf] = buf[i];
     n_read += (unsigned long)r;
   }
-  while (xon && in_r != in_w) {
+  /* bytes reach the AVR at the line's rate (11 bit times each, as simavr's UART
+   * counts them), never faster: the host's excess waits here, as on a real wire */
+  avr_cycle_count_t byte_cycles = (avr_cycle_count_t)(avr->frequency * 11.0 / cfg.baud);
+  if (line_free < avr->cycle - 4 * byte_cycles) line_free = avr->cycle - 4 * byte_cycles;
+  while (xon && in_r != in_w && line_free <= avr->cycle) {
     last_rx = avr->cycle;
     avr_raise_irq(uart_in, in_buf[in_r++ % sizeof in_buf]);
     n_raised++;
+    line_free += byte_cycles;
   }
   if (out_n) {
     ssize_t w = write(master, out_buf, out_n);
@@ -299,9 +307,12 @@ static void parse(int argc, char **argv) {
     else if (!strcmp(k, "rp") && d > 0) cfg.rp = d;
     else if (!strcmp(k, "x0")) cfg.x0 = d;
     else if (!strcmp(k, "speed") && d >= 0) cfg.speed = d;
+    else if (!strcmp(k, "baud") && d >= 1200) cfg.baud = d;
     else if (!strcmp(k, "garbage") && d >= 0) cfg.garbage = (int)d;
     else if (!strcmp(k, "mr_low") && d >= 0) cfg.mr_low = d;
     else if (!strcmp(k, "mr_span") && d > 0) cfg.mr_span = d;
+    else if (!strcmp(k, "timescale") && (!strcmp(val, "board") || !strcmp(val, "host")))
+      cfg.host_time = !strcmp(val, "host");
     else if (!strcmp(k, "sensor") && (!strcmp(val, "mr") || !strcmp(val, "spi")))
       cfg.spi = !strcmp(val, "spi");
     else {
@@ -317,7 +328,7 @@ int main(int argc, char **argv) {
     return 2;
   }
   parse(argc, argv);
-  if (cfg.speed > 0) { /* the paddle as the host sees it in wall time */
+  if (cfg.host_time && cfg.speed > 0) { /* the paddle as the host sees it in wall time */
     cfg.mass *= cfg.speed * cfg.speed;
     cfg.damping *= cfg.speed;
   }
