@@ -49,30 +49,11 @@ from typing import Any
 
 from hapticd.drivers import serial_wire as wire
 from hapticd.drivers.base import Driver, DriverError, DriverFault, DriverUnavailable, spec
+from hapticd.drivers.serial_port import open_port, port_gone, reset_cause
 
-__all__ = ["SerialDriver", "INSTALL_HINT"]
+__all__ = ["SerialDriver"]
 
 log = logging.getLogger("hapticd.drivers.serial")
-
-INSTALL_HINT = ("the serial driver needs pyserial: pip install 'hapticd[serial]' "
-                "(or pip install pyserial)")
-
-_RESET_CAUSES = ((0x08, "watchdog"), (0x04, "brown-out"), (0x02, "external reset"),
-                 (0x01, "power-on"))
-
-
-def _reset_cause(mcusr: int) -> str:
-    causes = [name for bit, name in _RESET_CAUSES if mcusr & bit]
-    return ", ".join(causes) if causes else f"MCUSR 0x{mcusr:02X}"
-
-
-def _pyserial() -> Any:
-    try:
-        import serial
-    except ImportError as exc:
-        raise DriverUnavailable(f"serial driver: {INSTALL_HINT} ({exc})") from exc
-    return serial
-
 
 class SerialDriver(Driver):
     """A board running hapticd's firmware on a serial port (see the module)."""
@@ -162,29 +143,16 @@ class SerialDriver(Driver):
 
     # -- lifecycle hooks ---------------------------------------------------------------
     def _open(self) -> None:
-        serial = _pyserial()
         p = self.params
         if self.device.current_limit > p.full_duty_current:
             raise DriverError(
                 f"{self._who}: device.current_limit {self.device.current_limit:g} A is above "
                 f"driver.full_duty_current {p.full_duty_current:g} A (100 % duty): commands "
                 f"would be clipped")
-        try:
-            self.port = serial.Serial(p.port, p.baud, timeout=0, write_timeout=0.5,
-                                      exclusive=True)
-        except (serial.SerialException, OSError, ValueError) as exc:
-            raise DriverUnavailable(f"{self._who}: cannot open the port: {exc} (is the "
-                                    f"board plugged in? `ls /dev/ttyACM* /dev/ttyUSB*`; "
-                                    f"are you in the dialout group?)") from exc
+        self._timeout = max(0.1, p.max_missed / self.rate_hz)
+        self.port = open_port(self._who, p.port, p.baud,
+                              self._timeout if self._board else None)
         self._fd = self.port.fileno()
-        if self._board:  # reads block, up to the timeout: VMIN 0, VTIME in 0.1 s
-            fcntl.fcntl(self._fd, fcntl.F_SETFL,
-                        fcntl.fcntl(self._fd, fcntl.F_GETFL) & ~os.O_NONBLOCK)
-            attrs = termios.tcgetattr(self._fd)
-            self._timeout = max(0.1, p.max_missed / self.rate_hz)
-            attrs[6][termios.VMIN] = 0
-            attrs[6][termios.VTIME] = min(255, math.ceil(self._timeout * 10))
-            termios.tcsetattr(self._fd, termios.TCSANOW, attrs)
         try:
             self._handshake(p.open_timeout)
             self._exchange(0, 0, 0.2)
@@ -280,8 +248,7 @@ class SerialDriver(Driver):
         try:
             n = os.write(self._fd, frame)
         except OSError as exc:
-            raise DriverFault(f"{self._who}: the port is gone ({exc.strerror}): "
-                              f"unplugged?") from exc
+            raise port_gone(self._who, exc) from exc
         if n != len(frame):
             raise DriverFault(f"{self._who}: wrote {n} of {len(frame)} bytes: the port's "
                               f"buffer is full (is the board reading?)")
@@ -323,12 +290,11 @@ class SerialDriver(Driver):
                     raise OSError(5, "end of file")
                 dec.feed(self._rx, got)
         except OSError as exc:
-            raise DriverFault(f"{self._who}: the port is gone ({exc.strerror}): "
-                              f"unplugged?") from exc
+            raise port_gone(self._who, exc) from exc
 
     def _check(self, dec: wire.Decoder) -> None:
         if dec.boots:
-            raise DriverFault(f"{self._who}: the board reset ({_reset_cause(dec.boot_cause)})"
+            raise DriverFault(f"{self._who}: the board reset ({reset_cause(dec.boot_cause)})"
                               f" during the session; it starts at PWM 0")
         status = dec.status
         if status & wire.ST_WATCHDOG:
@@ -357,8 +323,7 @@ class SerialDriver(Driver):
             try:
                 got = os.readv(self._fd, self._rx_bufs)  # blocks up to the timeout
             except OSError as exc:
-                raise DriverFault(f"{self._who}: the port is gone ({exc.strerror}): "
-                                  f"unplugged?") from exc
+                raise port_gone(self._who, exc) from exc
             if got == 0:
                 raise DriverFault(f"{self._who}: no STATE from the board for "
                                   f"{self._timeout:g} s")
@@ -416,7 +381,6 @@ class SerialDriver(Driver):
         try:
             n = os.write(self._fd, frame)
         except OSError as exc:
-            raise DriverFault(f"{self._who}: the port is gone ({exc.strerror}): "
-                              f"unplugged?") from exc
+            raise port_gone(self._who, exc) from exc
         if n != 9:
             raise DriverFault(f"{self._who}: wrote {n} of 9 bytes of a command")

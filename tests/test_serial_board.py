@@ -145,9 +145,11 @@ def test_the_board_watchdog_stops_the_motor_when_the_host_goes_quiet(board):
         t_off, rest = board.wait_for("pwm", 2, timeout=30)[1]
         assert rest.startswith("off")
         rx_ago = float(rest.split("rx_ago=")[1])
-        # PWM 0 within the watchdog time and two ticks of its 250 µs clock (protocol.h),
-        # seen within one 50 µs paddle step
-        assert WATCHDOG <= rx_ago <= WATCHDOG + 2 * 250e-6 + 50e-6
+        # PWM 0 within the watchdog time and two ticks of its 250 µs clock after the
+        # board took the last command (protocol.h); from that command's last byte on
+        # the line, add the firmware's loop (up to a STATE frame sent, 0.2 ms) and one
+        # 50 µs paddle step
+        assert WATCHDOG <= rx_ago <= WATCHDOG + 2 * 250e-6 + 200e-6 + 50e-6
         # the samples it sent meanwhile, then the one that says why it stopped
         with pytest.raises(DriverFault, match="the board's watchdog tripped"):
             for _ in range(round(WATCHDOG * RATE) + 100):
