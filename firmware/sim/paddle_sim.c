@@ -130,7 +130,8 @@ static uint16_t spi_angle_word(void) {
 
 static void spi_byte(avr_irq_t *irq, uint32_t value, void *param) {
   (void)irq; (void)value; (void)param;
-  uint16_t w = spi_angle_word();
+  static uint16_t w; /* the sensor latches its angle at a frame's first byte */
+  if (spi_index % 2 == 0) w = spi_angle_word();
   avr_raise_irq(spi_in, spi_index++ % 2 == 0 ? w >> 8 : w & 0xFF);
 }
 
