@@ -38,6 +38,7 @@ nav:
       - NI-DAQmx: hardware/nidaqmx.md
       - CAN amplifier: hardware/can.md
       - CAN drive simulator: hardware/can-sim.md
+      - Serial boards (Hapkit): hardware/serial.md
       - Running as a service: hardware/service.md
       - Real time: hardware/realtime.md
       - Safety: hardware/safety.md
