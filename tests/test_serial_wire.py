@@ -110,3 +110,14 @@ def test_the_bundled_serial_configs_load():
     assert hapkit.device.counts_per_m == pytest.approx(1928 * 0.073152 /
                                                        (2 * 3.141592653589793 * 0.004191 * 0.09),
                                                        rel=1e-4)
+
+
+def test_board_pacing_needs_a_whole_number_of_the_boards_ticks():
+    ok = load_config(bundled_config("hapkit"), ["driver.pacing=board", "loop.rate_hz=2000",
+                                                "driver.watchdog=0.005"])
+    assert ok.driver.params.pacing == "board"
+    with pytest.raises(ConfigError) as e:
+        load_config(bundled_config("hapkit"), ["driver.pacing=board", "loop.rate_hz=3000"])
+    assert "whole number of the board's 250 µs ticks" in str(e.value)
+    # host pacing has no such rule
+    load_config(bundled_config("hapkit"), ["loop.rate_hz=3000"])
