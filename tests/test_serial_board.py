@@ -252,3 +252,33 @@ def test_an_unplugged_port_is_a_fault_and_the_board_stops_the_motor(board, tmp_p
         assert t_off - t_unplug <= WATCHDOG + 2 * 250e-6 + 200e-6 + 50e-6
     time.sleep(0.2)
     assert pwm_events(board)[-1][1] == "off"  # and it never drove again
+
+
+def test_the_spi_build_reads_a_14_bit_angle_sensor(built, tmp_path):
+    """`make SENSOR=spi`: the same protocol, a 14-bit SPI angle sensor (turns counted
+    on the board); a push moves the handle forward in its counts too."""
+    elf, harness = build(tmp_path / "spi", "spi")
+    b = Board(harness, elf, tmp_path / "ttySPI", sensor="spi", mass=0.1, damping=0.5)
+    try:
+        d = driver(b, "driver.counts_per_rev=16384", "driver.board=hapkit3-spi",
+                   "device.counts_per_m=505731")  # 16384 / 1928 x the MR build's
+        d.open()
+        d.enable()
+        try:
+            assert (d.ident.sensor_name, d.ident.counts_per_rev) == ("14-bit SPI angle", 16384)
+            period = round(1e9 / RATE)
+            xs = []
+            for k in range(100):
+                xs.append(d.read(k * period))
+                d.write(0.3)
+            assert xs[0] == 0 and all(b >= a for a, b in zip(xs[10:], xs[11:]))
+            # 0.3 A x 3.549 N/A on 0.1 kg (B = 0.5 N·s/m) for 0.1 s: ~50 mm, counted in
+            # 16384 counts a turn of the pulley
+            t = np.arange(100) * 1e-3
+            a, tau = 0.3 * 3.549 / 0.1, 0.1 / 0.5
+            x = a * tau * (t - tau * (1 - np.exp(-t / tau)))  # from rest, a step of force
+            assert xs[-1] / 505731 == pytest.approx(x[-1], rel=0.1)
+        finally:
+            d.close()
+    finally:
+        b.stop()

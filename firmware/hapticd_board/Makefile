@@ -10,6 +10,8 @@ ARDUINO_PORT ?= /dev/ttyACM0
 MONITOR_BAUDRATE = 1000000
 # avr-libc 2.0's float.h lacks DECIMAL_DIG, which the core's WString.cpp uses
 CPPFLAGS += -DDECIMAL_DIG=17
+# room for a burst of 28 commands after a USB hiccup (the core's default is 64 bytes)
+CPPFLAGS += -DSERIAL_RX_BUFFER_SIZE=256 -DSERIAL_TX_BUFFER_SIZE=128
 ifeq ($(SENSOR),spi)
 CPPFLAGS += -DSENSOR_SPI
 ARDUINO_LIBS = SPI

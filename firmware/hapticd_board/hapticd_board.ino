@@ -55,6 +55,7 @@ static uint8_t seq, status, bad_frames, storm_bucket, reset_cause;
 static uint16_t watchdog_ticks = 20, last_cmd, last_leak;
 static uint16_t period_ticks, last_sample; /* board-paced: a STATE every period */
 static uint8_t last_ack;
+static bool reply_due; /* host-paced: a STATE owed for the last CMD (the newest only) */
 static int16_t duty;
 
 static void motor(int16_t d) {
@@ -74,6 +75,9 @@ static void trip(uint8_t why) {
 }
 
 static void send(uint8_t type, const uint8_t *body, uint8_t n) {
+  /* never wait for the UART: a frame that does not fit whole is not sent (the host
+   * counts a missed STATE), so the loop goes on draining what comes in */
+  if (Serial.availableForWrite() < (int)(n + 6)) return;
   tx[0] = type;
   tx[1] = seq++;
   for (uint8_t i = 0; i < n; i++) tx[2 + i] = body[i];
@@ -153,9 +157,11 @@ static void on_frame(uint8_t len) {
       status &= ~HB_ST_ENABLED;
       motor(0);
     }
-    /* host-paced: every CMD is answered; board-paced: the samples stream while the
-     * motor is enabled, and a CMD that disables it is answered at once */
-    if (!period_ticks || !(status & HB_ST_ENABLED)) send_state(host_seq);
+    /* host-paced: the newest CMD is answered once the input is drained (after a
+     * burst, the stale ones are not); board-paced: the samples stream while the motor
+     * is enabled, and a CMD that disables it is answered at once */
+    if (!period_ticks) reply_due = true;
+    else if (!(status & HB_ST_ENABLED)) send_state(host_seq);
   } else {
     bad_frame(); /* a valid CRC but a type or length this version does not know */
   }
@@ -194,6 +200,10 @@ void loop() {
     int8_t r = hb_feed(&decoder, (uint8_t)Serial.read(), rx, &len);
     if (r == HB_FRAME) on_frame(len);
     else if (r == HB_BAD) bad_frame();
+  }
+  if (reply_due) {
+    reply_due = false;
+    send_state(last_ack);
   }
   uint16_t t = now_ticks();
   if (period_ticks && (status & HB_ST_ENABLED) && (uint16_t)(t - last_sample) >= period_ticks) {

@@ -250,7 +250,8 @@ static void pace_to(avr_cycle_count_t cycle) {
   static double last_report;
   double w = wall_s();
   if (w - last_report >= 1.0) {
-    say("speed avr=%.3f wall=%.3f rx=%lu tx=%lu", avr_s(), w, n_raised, n_sent);
+    say("speed avr=%.3f wall=%.3f rx=%lu tx=%lu pending=%lu xon=%d", avr_s(), w, n_raised,
+        n_sent, (unsigned long)(in_w - in_r), xon);
     last_report = w;
   }
   if (cfg.speed <= 0) return;
