@@ -213,7 +213,7 @@ class SerialDriver(Driver):
         self._t0 = None
         self._seen = self._dec.states
         self._missed = -1  # the first tick reads the primed sample
-        self._primed = True
+        self._primed = self._board  # board pacing: tick 0 reads enable()'s sample
         self.stats = dict.fromkeys(self.stats, 0)
 
     def _safe(self) -> None:
