@@ -9,12 +9,40 @@ theme:
     - navigation.sections
     - navigation.indexes
     - content.code.copy
+# Files of docs/ that are not pages: the build's hooks.
+exclude_docs: |
+  hooks/
+# The configuration reference is rendered from the schema at build time.
+hooks:
+  - docs/hooks/config_reference.py
+plugins:
+  - search
+  # The Python API from the docstrings (griffe reads the sources; nothing is imported).
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: sphinx
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: false
+            heading_level: 3
+            members_order: source
+            filters: ["!^_"]
 markdown_extensions:
   - tables
   - admonition
+  - attr_list
   - toc:
       permalink: true
   - pymdownx.superfences
+  # The CLI reference from the click commands.
+  - mkdocs-click
+  # A bundled config shown as the file itself (--8<-- "configs/NAME.yaml").
+  - pymdownx.snippets:
+      base_path: ["."]
+      check_paths: true
 validation:
   omitted_files: warn
   absolute_links: warn
@@ -42,10 +70,16 @@ nav:
       - Real time: hardware/realtime.md
       - Safety: hardware/safety.md
   - Reference:
+      - Command line: reference/cli.md
+      - Configuration keys: reference/configuration.md
+      - Python API: reference/api.md
       - Logs: reference/logs.md
+      - Examples in these pages: reference/examples.md
   - Method and results:
       - What the method does here: method/results.md
       - Estimators and PC variants: method/estimators.md
       - Device model and identification: method/device-model.md
       - Architecture: method/architecture.md
       - Benchmarks: method/benchmarks.md
+  - Troubleshooting:
+      - troubleshooting/index.md

@@ -265,9 +265,10 @@ def replay(log: Log | str | Path, overrides: Iterable[str] = (),
            progress: Callable[[int], None] | None = None) -> Replay:
     """Replay a log (or a path to one) open loop, with the run's settings changed by
     ``overrides`` (``section.key=value``), ``estimator`` (``levant``/``fdm``) and ``pc``.
+    For example:
 
-    >>> r = replay("hapticd-logs/sim-...-pc-off.mcap", ["estimator.alpha=20"])
-    >>> r.signals["E"][-1], r.recorded["E"][-1]
+        >>> r = replay("hapticd-logs/sim-...-pc-off.mcap", ["estimator.alpha=20"])
+        >>> r.signals["E"][-1], r.recorded["E"][-1]
     """
     if not isinstance(log, Log):
         log = read_log(log)

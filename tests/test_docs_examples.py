@@ -1,0 +1,124 @@
+"""Every example of the documentation runs as shown (tests/docs_examples.py has the
+convention): each page's ``sh`` and ``python`` blocks in order, from a temporary directory
+of its own, their shown output checked where the page marks it."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import traceback
+from pathlib import Path
+
+import pytest
+
+from docs_examples import ROOT, PageError, matches, pages, parse, shell_script
+
+BLOCK_TIMEOUT = 120  # s; an example is meant to take a few
+COPIED = ("configs", "benchmarks", "docs", "systemd")
+
+
+def _page_id(page: Path) -> str:
+    return str(page.relative_to(ROOT))
+
+
+def _workdir(tmp_path: Path) -> Path:
+    """A directory that looks like a clone to the examples, and writes nothing into it."""
+    work = tmp_path / "clone"
+    work.mkdir()
+    for name in COPIED:
+        shutil.copytree(ROOT / name, work / name, ignore=shutil.ignore_patterns("__pycache__"))
+    return work
+
+
+def _run_sh(block, work: Path, env: dict) -> tuple[int, str]:
+    script = "set -eo pipefail\n" + shell_script(block.code)
+    proc = subprocess.Popen(["bash", "-c", script], cwd=work, env=env, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+    try:
+        out, _ = proc.communicate(timeout=BLOCK_TIMEOUT)
+    except subprocess.TimeoutExpired:
+        out = f"(timed out after {BLOCK_TIMEOUT} s)"
+        proc.returncode = -1
+    finally:  # whatever the block left in the background
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    return proc.returncode, out
+
+
+def _run_python(block, namespace: dict) -> tuple[int, str]:
+    out = io.StringIO()
+    status = 0
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
+        try:
+            exec(compile(block.code, block.where, "exec"), namespace)
+        except Exception:
+            traceback.print_exc(file=out)
+            status = 1
+    return status, out.getvalue()
+
+
+@pytest.mark.parametrize("page", pages(), ids=_page_id)
+def test_page_examples_run(page, tmp_path, monkeypatch):
+    blocks = [b for b in parse(page) if b.runnable]
+    if not blocks:
+        pytest.skip("no runnable example")
+    work = _workdir(tmp_path)
+    bindir = str(Path(sys.executable).parent)
+    env = dict(os.environ, PATH=bindir + os.pathsep + os.environ.get("PATH", ""),
+               MPLBACKEND="Agg", COLUMNS="100")
+    env.pop("HAPTICD_SOCKET", None)
+    monkeypatch.chdir(work)
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    namespace: dict = {"__name__": "__main__"}
+    for block in blocks:
+        if block.lang == "sh":
+            status, out = _run_sh(block, work, env)
+        else:
+            status, out = _run_python(block, namespace)
+        assert status == block.exit, (
+            f"{block.where}: exit status {status}, the page expects {block.exit}:\n"
+            f"{block.code}\n--- output ---\n{out}")
+        if block.output is not None:
+            assert matches(block.output, out), (
+                f"{block.where}: output differs from the one shown at line "
+                f"{block.output_line}:\n--- shown ---\n{block.output}\n--- actual ---\n{out}")
+
+
+def test_pages_follow_the_convention():
+    """Markers mark blocks, a norun says why, and each page's examples are counted."""
+    run = norun = 0
+    for page in pages():
+        try:
+            blocks = parse(page)
+        except PageError as exc:
+            pytest.fail(str(exc))
+        run += sum(b.runnable for b in blocks)
+        norun += sum(b.lang in ("sh", "python") and b.norun is not None for b in blocks)
+    print(f"documentation examples: {run} run, {norun} not run (norun)")
+    assert run > 0
+
+
+def test_readme_commands_are_what_ci_runs():
+    """The README's two commands are the ones `.ci/run` runs in a fresh clone."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
+    assert "pip install . && hapticd run" in readme
+    assert "pip install '.[test]' && pytest" in readme
+    for line in ("pip install .", "hapticd run", "pip install '.[test]'", "pytest"):
+        assert any(l.strip().startswith(line) or f"&& {line})" in l
+                   for l in ci.splitlines()), line
+
+
+def test_the_runner_checks_output():
+    """`...` stands for any text, and a different figure is a mismatch."""
+    assert matches("wall time ...\nfault none", "wall time 0.02 s (44x)\nfault none  \n")
+    assert not matches("E final -239 mJ", "E final -238 mJ")
+    assert shell_script("python3 -m venv .venv && . .venv/bin/activate && pip install . "
+                        "&& hapticd run\npip install '.[fast]'\n") == "hapticd run\n\n"
