@@ -12,8 +12,8 @@ The convention (docs/reference/examples.md says it for writers):
   terminal, minutes long); the reason is said;
 * ``<!-- exit: N -->`` before an sh block: it must end with exit status N (a refusal);
 * ``<!-- output -->`` before a ```` ```text ```` block: the output (stdout and stderr) of
-  the nearest runnable block above it, where ``...`` stands for any text; trailing blanks
-  of each line do not count;
+  the nearest runnable block above it, where ``...`` stands for any text and a run of
+  blanks for one blank (blanks at line ends do not count);
 * the set-up steps of a clone (``python3 -m venv``, ``. .venv/bin/activate``, ``pip install
   .`` or ``'.[extra]'``) are skipped: the test environment is that already.
 """
@@ -121,9 +121,11 @@ def shell_script(code: str) -> str:
 
 
 def matches(shown: str, actual: str) -> bool:
-    """Does ``actual`` output match the shown one (``...``: any text, blanks at line ends
-    ignored, leading and trailing blank lines ignored)?"""
+    """Does ``actual`` output match the shown one? ``...`` is any text; a run of blanks is
+    one blank (a table's columns widen with its widest cell); blanks at line ends and
+    blank lines around the output do not count."""
     def norm(text: str) -> str:
-        return "\n".join(line.rstrip() for line in text.strip("\n").splitlines()).strip("\n")
+        lines = (re.sub(r"[ \t]+", " ", line).rstrip() for line in text.strip("\n").splitlines())
+        return "\n".join(lines).strip("\n")
     pattern = ".*?".join(re.escape(part) for part in norm(shown).split("..."))
     return re.fullmatch(pattern, norm(actual), re.DOTALL) is not None
