@@ -451,7 +451,7 @@ def test_systemd_units_verify(tmp_path):
     unit = (Path(__file__).parents[1] / "systemd" / "hapticd@.service").read_text()
     exe = str(HAPTICD) if HAPTICD.exists() else shutil.which("hapticd") or "/bin/true"
     test_unit = tmp_path / "hapticd@sim.service"
-    test_unit.write_text(unit.replace("/usr/local/bin/hapticd", exe))
+    test_unit.write_text(unit.replace("/opt/hapticd/bin/hapticd", exe))
     p = subprocess.run(["systemd-analyze", "verify", str(test_unit)], capture_output=True,
                        text=True, timeout=60, cwd=tmp_path)
     complaints = [line for line in (p.stdout + p.stderr).splitlines() if "hapticd" in line]
