@@ -6,7 +6,7 @@
 # simulation (sim.yaml), which at 1 kHz and one cycle of CAN delay is far more active
 # than at 10 kHz: retune the wall for your device.
 # Try it without hardware: `hapticd sim-drive can-amp --set driver.interface=...` in one
-# shell, this config with the same bus in another (README, "Drivers").
+# shell, this config with the same bus in another (docs/hardware/can-sim.md).
 
 device:
   name: can-amp

@@ -1,7 +1,7 @@
 # The paper's handle on an NI X-series board (PCIe/PXIe: USB and C Series devices have no
 # hardware-timed single point) through NI-DAQmx on Linux: the encoder on counter 0 (X4),
 # the amplifier's current command on analog output 0, the board's sample clock pacing the
-# loop. Needs NI's nidaqmx package and the NI-DAQmx driver (see the README, "Drivers").
+# loop. Needs NI's nidaqmx package and the NI-DAQmx driver (docs/hardware/nidaqmx.md).
 # Values marked ASSUMED are not in the paper: measure or look them up for your device.
 
 device:

@@ -6,7 +6,7 @@
 # PAPER: the value is in the paper. ASSUMED: it is not; where ours comes from is given.
 # The motor figures (kM, friction torque, rotor inertia) are 3557K024C-class values
 # recalled, not copied from the datasheet here: check them against yours.
-# Figures and what this model does and does not reproduce: README, "Device model".
+# Figures and what this model does and does not reproduce: docs/method/device-model.md.
 
 device:
   name: paper-hw-sim
@@ -20,7 +20,7 @@ driver:
   mass: 0.3                  # kg: ASSUMED: handle, carriage and slider (~0.28 kg) plus the
                              #   rotor's reflected inertia (~22 g·cm² / (10 mm)² ≈ 0.02 kg)
   damping: 56.5              # N·s/m: ASSUMED: the PAPER's 30 Hz device bandwidth read as the
-                             #   mechanical corner B/M = 2π·30 Hz (see the README for the
+                             #   mechanical corner B/M = 2π·30 Hz (docs/method/device-model.md has the
                              #   other reading, a 30 Hz lag in the force path)
   max_current: 1.0           # A: ASSUMED, the amplifier's limit set at the 4 N continuous force
   coulomb: 0.2               # N: ASSUMED: the 3557K's friction torque (~1.5 mNm, datasheet

@@ -3,7 +3,8 @@
 # amplifier in current mode, commanded by a Quanser Q4 board's analog output; a Renishaw
 # RGH24X encoder on the board's encoder input; 10 kHz; 4 N continuous, 0.15 m workspace.
 # Values marked ASSUMED are not in the paper: measure or look them up for your device.
-# Needs Quanser's HIL API (the Quanser SDK / QUARC; see the README, "Drivers").
+# Needs Quanser's HIL API (the Quanser SDK / QUARC; docs/hardware/quanser.md), and no
+# OS + SDK combination runs the real-time loop with a Q4 today (same page).
 
 device:
   name: quanser-q4

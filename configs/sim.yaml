@@ -2,7 +2,8 @@
 # hitting a virtual wall under a constant push, at 10 kHz.
 # Every key is optional; leaving one out gives the value shown here, except where a
 # comment says "default: X" (the built-in default, for a real device, is X).
-# Numbers have finite ranges (`hapticd config` refuses others; see the README).
+# Numbers have finite ranges (`hapticd config` refuses others; docs/reference/configuration.md
+# lists every key with its range).
 # `hapticd run` with no arguments runs this file, with the PC off and then on.
 
 device:
@@ -29,7 +30,7 @@ loop:
   rate_hz: 10000             # Hz (paper)
 
 estimator:
-  kind: levant               # levant | fdm | implicit | fdm_lowpass | hgo (README: Estimators)
+  kind: levant               # levant | fdm | implicit | fdm_lowpass | hgo (docs/method/estimators.md)
   alpha: 12.0                # m/s², α (paper); levant and implicit
   lambda: 5.0                # λ (paper); levant and implicit
   output: u1                 # v_e = u1 (eq. 5's state) or u (eq. 4); levant and implicit

@@ -48,7 +48,7 @@ def load(config: str | None, overrides: tuple[str, ...]) -> Config:
     raise AssertionError  # unreachable
 
 
-# -- shell completion (see the README): config names, --set keys ----------------------
+# -- shell completion (docs/tutorials/wall-hit.md): config names, --set keys ----------------------
 def complete_config(ctx: click.Context, param: click.Parameter, incomplete: str) -> list:
     """The bundled config names, and files (the shell completes those itself)."""
     from click.shell_completion import CompletionItem

@@ -52,7 +52,7 @@ def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
     """Map the Z-width: which (K_e, B_e) walls the configured loop renders stably.
 
     Each point is the configured run (same plant, encoder, protocol and duration) at the
-    axes' values, classified stable or not (see README, Z-width maps). Writes
+    axes' values, classified stable or not (docs/tutorials/zwidth.md). Writes
     OUT/points.csv as results come (Ctrl-C keeps them; a rerun continues), OUT/sweep.json
     and OUT/zwidth.png, and prints the Z-width area of each combination. Exit status: 0
     when every point ran, 130 when interrupted, 2 for bad input.

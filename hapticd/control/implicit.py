@@ -21,8 +21,9 @@ Two outputs (``output``):
 * ``"u1"`` (default): the state ``u1(k)``, taken as Seeber's (2024) *proper* implicit
   discretisation for this order: he computes the outputs as designed linear combinations
   of the states; for the first order there is no higher state to combine, and ``u1`` is
-  already quasi-exact (README: how this reading was reached). In the sliding set it is
-  ``(f(k) - f(k-1)) / T`` exactly: error ``<= C T / 2`` for ``|f̈| <= C < α``.
+  already quasi-exact (docs/method/estimators.md: how this reading was reached). In the
+  sliding set it is ``(f(k) - f(k-1)) / T`` exactly: error ``<= C T / 2`` for
+  ``|f̈| <= C < α``.
 * ``"u"``: the increment of the observer position, ``(z(k) - z(k-1)) / T =
   u1(k) - λ⌈σ⌋^½``: the output of the plain implicit Euler differentiator of Mojallizadeh,
   Brogliato & Acary (2021, "I-STD"). It equals ``u1`` in the sliding set and carries the

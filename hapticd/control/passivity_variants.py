@@ -13,7 +13,7 @@ energy error of the *estimate* v_e over the last sample, eq. 8 with v_e in place
     v_c(k)  = clip(ΔE_e(k) / (T f_e(k-1)), ±δv) = clip(Δx(k)/T - v_e(k-1), ±δv)
     v_m(k)  = v_e(k) + v_c(k)
 
-The derivation and what it guarantees are in the README (section *PC variants*): the
+The derivation and what it guarantees are in docs/method/estimators.md (*PC variants*): the
 PC has no state of its own (v_m is a finite combination of v_e and x: pole at z = 0,
 no period-two mode), and the energy the block leaks per sample is T f_e times the
 *change* of the estimator's one-sample error, so a steady estimator error leaks nothing
