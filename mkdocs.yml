@@ -23,6 +23,9 @@ plugins:
         python:
           paths: [.]
           options:
+            # reST roles (:class:`Log`) in the docstrings as code spans.
+            extensions:
+              - docs/hooks/rst_roles.py
             docstring_style: sphinx
             show_source: false
             show_root_heading: true
