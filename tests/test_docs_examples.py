@@ -122,3 +122,34 @@ def test_the_runner_checks_output():
     assert not matches("E final -239 mJ", "E final -238 mJ")
     assert shell_script("python3 -m venv .venv && . .venv/bin/activate && pip install . "
                         "&& hapticd run\npip install '.[fast]'\n") == "hapticd run\n\n"
+
+
+def test_markers_that_mark_nothing_are_refused(tmp_path):
+    """A norun without a reason, or a marker not right before a block, is an error of
+    the page, not a silently skipped (or silently run) example."""
+    cases = {
+        "<!-- norun: -->\n```sh\nhapticd run\n```\n": "needs a reason",
+        "<!-- norun: hardware -->\nsome text\n```sh\nhapticd run\n```\n": "not right before",
+        "```sh\nhapticd run\n```\n<!-- output -->\n```sh\nls\n```\n": "goes before a text block",
+        "<!-- exit: 2 -->\n```python\nprint(1)\n```\n": "goes before an sh block",
+        "text\n<!-- norun: at the end -->\n": "marks no block",
+    }
+    for text, why in cases.items():
+        page = tmp_path / "page.md"
+        page.write_text(text, encoding="utf-8")
+        with pytest.raises(PageError, match=why):
+            parse(page)
+
+
+def test_blocks_carry_their_markers(tmp_path):
+    page = tmp_path / "page.md"
+    page.write_text("<!-- norun: a second terminal -->\n```sh\nhapticd serve\n```\n\n"
+                    "<!-- exit: 2 -->\n```sh\nhapticd run --set x=1\n```\n\n"
+                    "<!-- output -->\n```text\nhapticd: error: ...\n```\n\n"
+                    "* in a list:\n\n    ```python\n    print(2)\n    ```\n",
+                    encoding="utf-8")
+    serve, bad, shown, listed = parse(page)
+    assert serve.norun == "a second terminal" and not serve.runnable
+    assert bad.exit == 2 and bad.output == "hapticd: error: ...\n" and bad.runnable
+    assert shown.lang == "text" and not shown.runnable
+    assert listed.code == "print(2)\n" and listed.runnable
