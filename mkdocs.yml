@@ -1,3 +1,6 @@
+# MkDocs + Material: Markdown pages (the files GitHub renders and the example runner reads),
+# the CLI from click (mkdocs-click), the API from docstrings (mkdocstrings), the config keys
+# from the schema (docs/hooks/config_reference.py). docs/reference/examples.md says more.
 site_name: hapticd
 site_description: Real-time controller daemon for a 1-DOF impedance haptic device (Levant's differentiator + ΔP passivity control)
 docs_dir: docs
@@ -77,7 +80,7 @@ nav:
       - Configuration keys: reference/configuration.md
       - Python API: reference/api.md
       - Logs: reference/logs.md
-      - Examples in these pages: reference/examples.md
+      - How these pages are made: reference/examples.md
   - Method and results:
       - What the method does here: method/results.md
       - Estimators and PC variants: method/estimators.md
