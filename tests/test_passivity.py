@@ -94,7 +94,7 @@ def test_with_the_true_velocity_and_the_pc_on_E_stays_near_zero():
 def test_the_pc_takes_out_part_of_a_lagging_estimate_s_leak():
     # Eq. 8 measures v_m, which already holds the last correction, so eq. 10-12 give
     # err(k+1) = d(k+1) - err(k) for an estimator error d: a steady leak is halved,
-    # not removed. Measured, not assumed: see the README.
+    # not removed. Measured, not assumed: see docs/method/results.md.
     off, _ = open_loop(lagged_velocity, pc_on=False)
     on, _ = open_loop(lagged_velocity, pc_on=True)
     tight, _ = open_loop(lagged_velocity, pc_on=True, dv=1e-4)
@@ -134,7 +134,7 @@ def test_closed_loop_the_correction_has_a_period_two_mode_bounded_by_dv(sim_conf
     # In contact and at rest, eq. 10 gives v_c(k) = Δx/T - v_m(k), so eq. 12 makes
     # v_m(k+1) + v_m(k) ≈ 2 v: an alternating v_m is not corrected, and through B_e and
     # the plant it grows (≈ 1 + 1.5 B_e T/M per tick) until eq. 13 clips it at δv.
-    # This is the "chatter" the paper reports on hardware. See the README.
+    # This is the "chatter" the paper reports on hardware. See docs/method/results.md.
     r = closed_loop(sim_config, TrueVelocity, pc=True)
     off = closed_loop(sim_config, TrueVelocity, pc=False)
     assert np.abs(off["E"]).max() < 1e-3  # the true velocity alone is nearly lossless
