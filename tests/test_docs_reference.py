@@ -77,3 +77,12 @@ def test_the_service_page_matches_the_unit():
     venv = exec_start.removesuffix("/bin/hapticd")
     assert f"ExecStart={exec_start} serve /etc/hapticd/%i.yaml" in page
     assert f"python3 -m venv {venv}" in page and f"{venv}/bin/pip install ." in page
+
+
+def test_the_readme_links_to_files_that_exist():
+    """The README is not part of the site, so `mkdocs build --strict` does not check it."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    targets = re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", readme)
+    local = [t for t in targets if "://" not in t]
+    assert local and all((ROOT / t).exists() for t in local), \
+        [t for t in local if not (ROOT / t).exists()]
