@@ -156,6 +156,9 @@ class DriverSection:
 
 @dataclasses.dataclass(frozen=True)
 class Config:
+    """A validated config: one frozen section per YAML section (the keys of each are in
+    the configuration reference), and ``source``, where it came from."""
+
     device: Device
     driver: DriverSection
     safety: SafetySection
@@ -176,6 +179,7 @@ class Config:
         return 1.0 / self.loop.rate_hz
 
     def replace(self, **sections: Any) -> "Config":
+        """A copy with whole sections replaced (``config.replace(wall=...)``)."""
         return dataclasses.replace(self, **sections)
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
@@ -189,6 +193,7 @@ class Config:
         return out
 
     def to_yaml(self) -> str:
+        """The resolved config as a YAML document that ``load_config`` reads back."""
         return yaml.safe_dump(self.to_dict(), sort_keys=False)
 
     def flat(self) -> dict[str, str]:

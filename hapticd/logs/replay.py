@@ -240,6 +240,8 @@ class Replay:
         return self.log.signals
 
     def differences(self) -> list[SignalDifference]:
+        """Signal by signal, how the replay differs from the recording: ticks that
+        differ, the largest difference, the first tick that differs."""
         return signal_differences(self.log.signals, self.signals)
 
     def records(self) -> np.ndarray:
