@@ -26,6 +26,18 @@ def _page_id(page: Path) -> str:
     return str(page.relative_to(ROOT))
 
 
+def _pages_with_examples() -> list[Path]:
+    """The pages with a runnable block (and any the parser refuses, to say why)."""
+    out = []
+    for page in pages():
+        try:
+            if any(b.runnable for b in parse(page)):
+                out.append(page)
+        except PageError:
+            out.append(page)
+    return out
+
+
 def _workdir(tmp_path: Path) -> Path:
     """A directory that looks like a clone to the examples, and writes nothing into it."""
     work = tmp_path / "clone"
@@ -64,11 +76,9 @@ def _run_python(block, namespace: dict) -> tuple[int, str]:
     return status, out.getvalue()
 
 
-@pytest.mark.parametrize("page", pages(), ids=_page_id)
+@pytest.mark.parametrize("page", _pages_with_examples(), ids=_page_id)
 def test_page_examples_run(page, tmp_path, monkeypatch):
     blocks = [b for b in parse(page) if b.runnable]
-    if not blocks:
-        pytest.skip("no runnable example")
     work = _workdir(tmp_path)
     bindir = str(Path(sys.executable).parent)
     env = dict(os.environ, PATH=bindir + os.pathsep + os.environ.get("PATH", ""),
