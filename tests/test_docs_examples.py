@@ -99,6 +99,8 @@ def test_page_examples_run(page, tmp_path, monkeypatch):
             assert matches(block.output, out), (
                 f"{block.where}: output differs from the one shown at line "
                 f"{block.output_line}:\n--- shown ---\n{block.output}\n--- actual ---\n{out}")
+    if "matplotlib.pyplot" in sys.modules:  # the page's figures, in this process
+        sys.modules["matplotlib.pyplot"].close("all")
 
 
 def test_pages_follow_the_convention():
