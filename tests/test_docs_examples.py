@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -165,3 +166,68 @@ def test_blocks_carry_their_markers(tmp_path):
     assert bad.exit == 2 and bad.output == "hapticd: error: ...\n" and bad.runnable
     assert shown.lang == "text" and not shown.runnable
     assert listed.code == "print(2)\n" and listed.runnable
+
+
+_SHELL_OPERATORS = {"&&", "||", "|", ";", "&", ">", ">>", "<", "2>&1"}
+
+
+def _hapticd_lines(code: str):
+    """Each `hapticd ...` command of an sh block, as its arguments (continuation lines
+    joined, shell operators and what follows them cut off)."""
+    import shlex
+
+    text = code.replace("\\\n", " ")
+    for line in text.splitlines():
+        line = line.split(" #")[0].strip()
+        if not line or "$(" in line or "<" in line.replace("<SDK>", "").replace("<version>", ""):
+            continue
+        try:
+            words = shlex.split(line)
+        except ValueError:
+            continue
+        segment: list[str] = []
+        for word in [*words, ";"]:
+            if word not in _SHELL_OPERATORS:
+                segment.append(word)
+                continue
+            while segment and re.fullmatch(r"\w+=\S*", segment[0]):  # VAR=value cmd
+                segment = segment[1:]
+            if len(segment) > 1 and segment[0] == "hapticd":
+                yield segment[1:]
+            segment = []
+
+
+def _cli_problem(args: list[str]) -> str | None:
+    """Why click would refuse ``hapticd ARGS`` before running anything, or None."""
+    import click
+
+    from hapticd.cli.main import main
+
+    cmd, rest, name = main, list(args), "hapticd"
+    while isinstance(cmd, click.Group) and rest and not rest[0].startswith("-"):
+        sub = cmd.get_command(click.Context(cmd), rest[0])
+        if sub is None:
+            return f"{name} has no command {rest[0]!r}"
+        cmd, name, rest = sub, f"{name} {rest[0]}", rest[1:]
+    try:
+        cmd.make_context(name, rest)
+    except click.exceptions.Exit:
+        pass  # --help, --version
+    except click.UsageError as exc:
+        return f"{name} {' '.join(rest)}: {exc}"
+    return None
+
+
+def test_every_hapticd_command_shown_parses():
+    """Run or not, every `hapticd ...` line of an sh block names a real command with
+    options it takes (click parses it without running it), so a norun example cannot
+    drift from the CLI either."""
+    assert _cli_problem(["run", "--no-such-option"]) and _cli_problem(["sesion", "start"])
+    assert _cli_problem(["session", "start", "--pc", "on", "--wait"]) is None
+    bad = []
+    for page in pages():
+        for block in parse(page):
+            if block.lang == "sh":
+                bad += [f"{block.where}: {why}" for args in _hapticd_lines(block.code)
+                        if (why := _cli_problem(args))]
+    assert not bad, "\n".join(bad)
