@@ -41,6 +41,7 @@ from hapticd.drivers import cia402 as co
 from hapticd.drivers.base import DriverError
 from hapticd.drivers.can_pdo import map_cycle
 from hapticd.drivers.can_sdo import ABSENT, READ_ONLY, SdoAborted, SdoClient
+from hapticd.extras import install_hint
 
 __all__ = ["DriveSetup", "MODE_NAMES", "TPDO", "load_eds"]
 
@@ -62,7 +63,7 @@ def load_eds(path: str, node_id: int, who: str) -> Any:
         import canopen
     except ImportError as exc:
         raise DriverError(f"{who}: driver.eds needs the canopen package to read "
-                          f"{path}: python -m pip install 'hapticd[can]'") from exc
+                          f"{path}: {install_hint('can')}") from exc
     try:
         return canopen.import_od(path, node_id)
     except Exception as exc:

@@ -2,7 +2,7 @@
 
 ``driver: {kind: nidaqmx, device: Dev1, counter: ctr0, analog_output: ao0, amp_gain: 0.5}``
 
-Through NI's Python API, the ``nidaqmx`` package (``pip install 'hapticd[nidaqmx]'``),
+Through NI's Python API, the ``nidaqmx`` package (``pip install nidaqmx``),
 over the NI-DAQmx driver, which NI ships for Linux too (``python -m nidaqmx
 installdriver``, or NI's Linux repositories), so a Linux lab with a PCIe/PXIe X-series
 board runs hapticd's real-time loop on real hardware. Imported only at ``open()``.
@@ -39,6 +39,7 @@ from typing import Any
 
 from hapticd.drivers.analog import amplifier_scale
 from hapticd.drivers.base import Driver, DriverError, DriverFault, DriverUnavailable, spec
+from hapticd.extras import install_hint
 
 __all__ = ["NidaqmxDriver", "INSTALL_HINT", "LATE_CODES"]
 
@@ -46,7 +47,7 @@ log = logging.getLogger("hapticd.drivers.nidaqmx")
 
 INSTALL_HINT = (
     "NI's Python API for NI-DAQmx is not installed in this Python environment: "
-    "python -m pip install 'hapticd[nidaqmx]' (or: python -m pip install nidaqmx), then "
+    f"{install_hint('nidaqmx')}, then "
     "the NI-DAQmx driver itself, on Linux from NI's repositories or with: "
     "python -m nidaqmx installdriver")
 

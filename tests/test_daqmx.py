@@ -83,7 +83,7 @@ def test_missing_package_says_how_to_install(monkeypatch):
         drv.open()
     text = str(err.value)
     assert text.startswith("nidaqmx driver: NI's Python API")
-    assert "pip install 'hapticd[nidaqmx]'" in text and "installdriver" in text
+    assert "pip install nidaqmx" in text and "'.[nidaqmx]'" in text and "installdriver" in text
 
 
 def test_missing_runtime_is_driver_unavailable_with_nothing_energised(daq):

@@ -209,8 +209,8 @@ def info(log: str, as_json: bool) -> None:
               required=True,
               help="csv: a header of signal names, one line per tick (lossless text); "
                    "npz: one numpy array per signal; mat: MATLAB, one column vector per "
-                   "signal (needs scipy: hapticd[mat]); parquet: Apache Parquet, one column "
-                   "per signal (needs pyarrow: hapticd[parquet]).")
+                   "signal (needs scipy); parquet: Apache Parquet, one column "
+                   "per signal (needs pyarrow).")
 @click.option("-o", "--out", type=click.Path(dir_okay=False), metavar="PATH",
               help="Output file (default: LOG with .csv or .npz beside it).")
 @click.option("--signals", metavar="NAME,NAME,...",

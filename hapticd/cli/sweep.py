@@ -12,6 +12,7 @@ import click
 
 from hapticd import __version__
 from hapticd.cli.common import CONFIG_ARG, JSON_OPT, SET_OPT, emit_json, fail, load
+from hapticd.extras import install_hint
 
 __all__ = ["SWEEP_COMMANDS"]
 
@@ -35,11 +36,11 @@ DEFAULT_AXES = ("wall.stiffness=0:40000:41", "wall.damping=0:22:23",
 @click.option("--workers", type=click.IntRange(min=1), metavar="N",
               help="Local worker processes (default: all cores).")
 @click.option("--scheduler", metavar="ADDRESS",
-              help="Run on a Dask cluster (tcp://host:8786); needs hapticd[cluster].")
+              help="Run on a Dask cluster (tcp://host:8786); needs dask.distributed.")
 @click.option("--chunk", type=click.IntRange(min=1), metavar="N",
               help="Points per task (default: a few tasks per worker).")
 @click.option("--engine", type=click.Choice(["auto", "numba", "python"]), default="auto",
-              show_default=True, help="numba: the compiled loop (hapticd[fast]); python: "
+              show_default=True, help="numba: the compiled loop (needs numba); python: "
                                       "the same loop uncompiled, ~100x slower.")
 @click.option("--rerun", type=click.IntRange(min=0), metavar="POINT",
               help="Print the `hapticd run` command of point POINT of this sweep, and stop.")
@@ -104,10 +105,10 @@ def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
                        err=True)
             compiled = False
     if compiled and not numba_available():
-        fail("--engine numba: numba is not installed: pip install 'hapticd[fast]'")
+        fail(f"--engine numba: numba is not installed: {install_hint('fast')}")
     if compiled is None and not numba_available():
         click.echo("hapticd: note: numba is not installed, so the points run uncompiled "
-                   "(~100x slower); pip install 'hapticd[fast]'", err=True)
+                   f"(~100x slower); {install_hint('fast')}", err=True)
     header = ["point", *grid.keys, "stable", "why", "fault", *FIGURES]
     identity = {"base": base.to_dict(),
                 "axes": {a.key: a.texts for a in grid.axes}, "columns": header}

@@ -1,6 +1,6 @@
 """Signals as columns for other tools: CSV (MATLAB, pandas, spreadsheets), npz (numpy),
-MATLAB's .mat (scipy.io, optional: ``hapticd[mat]``) and Parquet (pyarrow, optional:
-``hapticd[parquet]``).
+MATLAB's .mat (scipy.io, optional: ``pip install scipy``) and Parquet (pyarrow, optional:
+``pip install pyarrow``).
 
 CSV: a header line of signal names, then one line per tick. Floats are written as
 Python's ``repr`` (the shortest text that reads back to the same double), integers as
@@ -20,6 +20,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from hapticd.extras import install_hint
 from hapticd.logs.reader import Log, LogError
 from hapticd.logs.recover import write_atomically
 
@@ -82,7 +83,7 @@ def _optional(module: str, extra: str, fmt: str):
         return importlib.import_module(module)
     except ImportError:
         raise LogError(f"--format {fmt} needs {module.split('.')[0]}, which is not "
-                       f"installed: pip install 'hapticd[{extra}]'") from None
+                       f"installed: {install_hint(extra)}") from None
 
 
 def export_mat(log: Log, path: str | Path, signals: Iterable[str] | None = None) -> Path:

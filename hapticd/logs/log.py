@@ -11,6 +11,7 @@ import numpy as np
 from hapticd.config import Config, config_from_dict
 from hapticd.control.flags import FLAGS
 from hapticd.control.record import RECORD_DTYPE
+from hapticd.extras import install_hint
 
 __all__ = ["Log", "LogError", "NotMcapError", "LogFormatError", "NotHapticdLogError",
            "LogDamagedWarning"]
@@ -140,12 +141,12 @@ class Log(dict):
     def to_pandas(self, signals: Iterable[str] | None = None, flags: bool = True) -> Any:
         """The signals as a ``pandas.DataFrame`` indexed by ``t`` (s), one row per tick;
         ``flags``: a bool column per flag bit too (``contact``, ``pc_on``, ...). The log's
-        metadata is in ``df.attrs["metadata"]``. Needs pandas (``hapticd[pandas]``)."""
+        metadata is in ``df.attrs["metadata"]``. Needs pandas (``pip install pandas``)."""
         try:
             import pandas as pd
         except ImportError:
             raise ImportError("Log.to_pandas() needs pandas, which is not installed: "
-                              "pip install 'hapticd[pandas]'") from None
+                              f"{install_hint('pandas')}") from None
 
         names = list(self.signals) if signals is None else list(signals)
         unknown = [n for n in names if n not in self.signals]

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 from hapticd import __version__
+from hapticd.extras import UPGRADE_HINT
 from hapticd.logs.decode import (CHUNK_HEAD, MAGIC, OP_CHANNEL, OP_CHUNK, OP_FOOTER, OP_HEADER,
                                  OP_MESSAGE, OP_METADATA, OP_SCHEMA, RECORD_HEAD, SAMPLE_BYTES,
                                  RecordDecoder)
@@ -182,7 +183,7 @@ class _Reader(RecordDecoder):
             raise LogFormatError(
                 f"{self.path}: log format {fmt} (written by hapticd {writer}); this "
                 f"hapticd {__version__} reads log format {LOG_FORMAT} and older: upgrade "
-                f"hapticd to read it (pip install -U hapticd)")
+                f"hapticd to {writer} or newer to read it ({UPGRADE_HINT})")
 
     def _check_channels(self, log: Log) -> None:
         topics = {topic: (self.schemas.get(sid, ("?", "?")), enc)

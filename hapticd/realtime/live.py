@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from hapticd.extras import install_hint
 from hapticd.logs.format import EVENTS_TOPIC, LOG_SCHEMA, event_message
 from hapticd.logs.state import (MESSAGE_BYTES, STATE_SCHEMA, STATE_SCHEMA_DATA, STATE_TOPIC,
                                 encode_states, state_every)
@@ -106,7 +107,7 @@ def start_live(host: str, port: int, rate: float, loop_rate_hz: float
     try:
         server = LiveServer(host, port, rate, loop_rate_hz)
     except ImportError:
-        why = "no live view: the foxglove-sdk is not installed (pip install 'hapticd[live]')"
+        why = f"no live view: the foxglove-sdk is not installed: {install_hint('live')}"
     except Exception as exc:  # the SDK raises RuntimeError when it cannot bind
         why = f"no live view on {host}:{port}: {exc}"
     else:

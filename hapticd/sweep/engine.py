@@ -8,7 +8,7 @@ the clock and the record packing, each tick's signals going straight to the mete
 per-sample form. That form and the batch form ``hapticd run`` feeds reach the same state
 bit for bit (tests/test_batch_forms.py), so a point's figures are ``hapticd run``'s.
 
-With numba installed (``pip install 'hapticd[fast]'``), :func:`run_ticks` and every
+With numba installed (``pip install numba``), :func:`run_ticks` and every
 method it reaches are compiled (:mod:`hapticd.sweep.jit`); without it, the same function
 runs on the Python objects, about 100 times slower.
 """

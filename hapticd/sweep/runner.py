@@ -12,6 +12,7 @@ import os
 from typing import Any, Callable, Iterator
 
 from hapticd.config import Config
+from hapticd.extras import install_hint
 from hapticd.sweep.classify import classify, figures
 from hapticd.sweep.engine import Engine
 from hapticd.sweep.grid import point_config
@@ -123,7 +124,7 @@ def _run_dask(base: Config, keys: list[str], points: list[tuple[int, tuple]],
         from dask.distributed import Client, as_completed
     except ImportError:
         raise RuntimeError("a Dask scheduler needs dask.distributed: "
-                           "pip install 'hapticd[cluster]'") from None
+                           f"{install_hint('cluster')}") from None
     own = not isinstance(scheduler, Client)
     client = Client(scheduler) if own else scheduler
     try:
