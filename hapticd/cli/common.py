@@ -16,7 +16,7 @@ import click
 if TYPE_CHECKING:  # the config (yaml, the driver table) loads only for commands that need it
     from hapticd.config import Config
 
-__all__ = ["fail", "load", "CONFIG_ARG", "SET_OPT", "JSON_OPT", "plain", "emit_json"]
+__all__ = ["fail", "load", "with_options", "CONFIG_ARG", "SET_OPT", "JSON_OPT", "plain", "emit_json"]
 
 
 def fail(message: str, code: int = 2) -> None:
@@ -45,6 +45,21 @@ def load(config: str | None, overrides: tuple[str, ...]) -> Config:
         return load_config(path, overrides)
     except ConfigError as exc:
         fail(str(exc) + "\nnothing was run")
+    raise AssertionError  # unreachable
+
+
+def with_options(overrides: tuple[str, ...], options: list[tuple[str, str, str | None]]
+                 ) -> tuple[str, ...]:
+    """``overrides`` plus the config keys the command's own options set
+    (:func:`hapticd.options.with_options`): a key given both ways, differently, is one
+    line naming the option that sets it, exit 2."""
+    from hapticd.config import ConfigError
+    from hapticd.options import with_options as merge
+
+    try:
+        return merge(overrides, options)
+    except ConfigError as exc:
+        fail(str(exc))
     raise AssertionError  # unreachable
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import click
 
 from hapticd.cli.common import (CONFIG_ARG, JSON_OPT, complete_set, emit_json, fail,
-                                load)
+                                load, with_options)
 from hapticd.cli.keys import KEY_HELP, SessionKeys
 from hapticd.daemon.client import call
 from hapticd.daemon.wire import ControlError
@@ -71,8 +71,8 @@ def serve(config: str | None, overrides: tuple[str, ...], socket_path: str | Non
 
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="hapticd: %(levelname)s %(name)s: %(message)s")
-    if socket_path:
-        overrides = overrides + (f"daemon.socket={socket_path}",)
+    overrides = with_options(overrides, [(f"--socket {socket_path}", "daemon.socket",
+                                          socket_path or None)])
     cfg = load(config, overrides)
     say = lambda text: click.echo(f"hapticd: {text}", err=True)  # noqa: E731
     try:
@@ -89,9 +89,9 @@ def session() -> None:
 
 @session.command("start")
 @click.option("--protocol", type=click.Choice(["wall-hit", "interactive"]),
-              default="wall-hit", show_default=True,
-              help="The experiment: the automated wall hit, or a person at the handle "
-                   "feeling the wall (see `hapticd session watch` for the e-stop key).")
+              help="The experiment: the automated wall hit (the default, unless --set "
+                   "protocol.kind=... names one), or a person at the handle feeling the "
+                   "wall (see `hapticd session watch` for the e-stop key).")
 @click.option("--pc", type=click.Choice(["on", "off"]),
               help="Passivity controller on or off (default: the daemon's config).")
 @click.option("--duration", type=float, metavar="SECONDS",
@@ -109,7 +109,15 @@ def session_start(protocol: str, pc: str | None, duration: float | None,
                   overrides: tuple[str, ...], wait: bool, as_json: bool,
                   socket_path: str | None) -> None:
     """Start a session; print its id and log path."""
-    if protocol == "interactive" and duration is None:
+    kind = length = None
+    if overrides:  # the config loads only when needed: a client starts fast
+        from hapticd.options import set_value
+        kind, length = set_value(overrides, "protocol.kind"), \
+            set_value(overrides, "protocol.duration")
+    if protocol is None and kind is None:
+        protocol = "wall-hit"
+    if (protocol or str(kind[1])).replace("_", "-") == "interactive" and duration is None \
+            and length is None:
         duration = 0.0  # until stopped
     r = _call(socket_path, "session.start", {"protocol": protocol, "pc": pc,
                                              "duration": duration, "set": list(overrides)})

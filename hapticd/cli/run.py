@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 import click
 
 from hapticd import __version__
-from hapticd.cli.common import CONFIG_ARG, JSON_OPT, SET_OPT, emit_json, fail, load
+from hapticd.cli.common import CONFIG_ARG, JSON_OPT, SET_OPT, emit_json, fail, load, with_options
 
 if TYPE_CHECKING:
     from hapticd.config import Config
@@ -20,9 +20,9 @@ __all__ = ["RUN_COMMANDS"]
 
 @click.command()
 @CONFIG_ARG
-@click.option("--pc", type=click.Choice(["on", "off", "both"]), default="both",
-              show_default=True, help="Run with the passivity controller off, on, or both "
-                                      "(off first).")
+@click.option("--pc", type=click.Choice(["on", "off", "both"]),
+              help="Run with the passivity controller off, on, or both (off first). "
+                   "Default: both, or the one --set passivity.enabled=... names.")
 @click.option("--duration", type=float, metavar="SECONDS",
               help="Length of each run (sets protocol.duration).")
 @SET_OPT
@@ -36,7 +36,7 @@ __all__ = ["RUN_COMMANDS"]
               help="With --realtime: serve the live view to Foxglove on live.host, port "
                    "PORT (default: live.port, 8765; 0: any free port).")
 @JSON_OPT
-def run(config: str | None, pc: str, duration: float | None, overrides: tuple[str, ...],
+def run(config: str | None, pc: str | None, duration: float | None, overrides: tuple[str, ...],
         out: str | None, realtime: bool, live: int | None, as_json: bool) -> None:
     """Run the automated wall hit on CONFIG's driver, log it, print a summary.
 
@@ -48,30 +48,46 @@ def run(config: str | None, pc: str, duration: float | None, overrides: tuple[st
     are skipped) and the exit status is 0.
     """
     from hapticd.drivers.base import DriverError
+    from hapticd.options import set_value
     from hapticd.plan import tick_count
     from hapticd.runs.offline import run_wall_hit
     from hapticd.runs.report import summary_table
 
-    if duration is not None:
-        overrides = overrides + (f"protocol.duration={duration!r}",)
     if live is not None and not -1 <= live <= 65535:
         fail(f"--live {live}: a TCP port is 0 to 65535 (0: any free one)")
     if live is not None and not realtime:
         fail("--live needs --realtime: an offline run outruns the clock (nothing was run)")
-    if realtime:  # the live view only when asked for (live.enabled is for `hapticd serve`)
-        overrides = overrides + (f"live.enabled={'true' if live is not None else 'false'}",)
-        if live is not None and live >= 0:
-            overrides = overrides + (f"live.port={live}",)
+    if pc == "both" and set_value(overrides, "passivity.enabled") is not None:
+        fail(f"--set {set_value(overrides, 'passivity.enabled')[0]} and --pc both disagree: "
+             f"--pc both runs PC off, then on; give one of them (nothing was run)")
+    live_set = set_value(overrides, "live.enabled")
+    if live_set is not None and live_set[1] is True and not realtime:
+        fail(f"--set {live_set[0]}: an offline run has no live view (it outruns the "
+             f"clock); add --realtime (nothing was run)")
+    options = [(f"--pc {pc}", "passivity.enabled", {"on": "true", "off": "false"}.get(pc)),
+               (f"--duration {duration!r}", "protocol.duration",
+                None if duration is None else repr(duration)),
+               (f"--out {out}", "log.dir", out)]
+    if realtime and live is not None:  # the live view only when asked for: --live ...
+        options.append(("--live", "live.enabled", "true"))
+        if live >= 0:
+            options.append((f"--live {live}", "live.port", str(live)))
+    elif realtime and live_set is None:  # ... or by --set live.enabled=true
+        options.append(("no --live", "live.enabled", "false"))
+    overrides = with_options(overrides, options)
     cfg = load(config, overrides)
     if cfg.protocol.duration == 0.0:
         fail(f"{cfg.source}: protocol.duration: 0 (until stopped) is for daemon sessions "
              f"(`hapticd session start --protocol interactive`); `hapticd run` needs a "
              f"duration > 0 s, e.g. --duration 5")
-    out_dir = Path(out if out is not None else cfg.log.dir)
+    out_dir = Path(cfg.log.dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         fail(f"{out_dir}: cannot create the log directory: {exc.strerror}")
+    if pc is None:  # both, unless --set passivity.enabled named one
+        pc = "both" if set_value(overrides, "passivity.enabled") is None else \
+            ("on" if cfg.passivity.enabled else "off")
     modes = {"off": [False], "on": [True], "both": [False, True]}[pc]
     n_ticks = tick_count(cfg)
     what = {"wall_hit": "wall hit", "in_contact": "in-contact test"}.get(

@@ -11,7 +11,7 @@ from pathlib import Path
 import click
 
 from hapticd import __version__
-from hapticd.cli.common import CONFIG_ARG, JSON_OPT, SET_OPT, emit_json, fail, load
+from hapticd.cli.common import CONFIG_ARG, JSON_OPT, SET_OPT, emit_json, fail, load, with_options
 from hapticd.extras import install_hint
 
 __all__ = ["SWEEP_COMMANDS"]
@@ -63,11 +63,10 @@ def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
     from hapticd.sweep.grid import Grid, parse_axis
     from hapticd.sweep.store import Store, SweepMismatch
 
-    sets = tuple(overrides)
-    if protocol is not None:
-        sets += (f"protocol.kind={protocol}",)
-    if duration is not None:
-        sets += (f"protocol.duration={duration!r}",)
+    sets = with_options(overrides, [
+        (f"--protocol {protocol}", "protocol.kind", protocol),
+        (f"--duration {duration!r}", "protocol.duration",
+         None if duration is None else repr(duration))])
     base = load(config, sets)
     try:
         parsed = [parse_axis(a) for a in (axes or DEFAULT_AXES)]

@@ -17,6 +17,7 @@ from typing import Any
 from hapticd.config import Config, ConfigError, config_from_dict, parse_override
 from hapticd.control.fault import Fault
 from hapticd.daemon.wire import ControlError
+from hapticd.options import with_options
 from hapticd.realtime.supervisor import RealtimeOutcome, RealtimeRun
 from hapticd.units import utc_iso
 
@@ -132,15 +133,19 @@ def session_config(daemon_config: Config, args: dict) -> Config:
                 f"--set {text}: a session may change {', '.join(SESSION_SECTIONS)}; "
                 f"'{path[0]}' is the device's and the daemon's (restart `hapticd serve` "
                 f"with a changed config to change it)"))
-    if args.get("pc") is not None:
-        if args["pc"] not in ("on", "off"):
-            raise ControlError("bad_request", f"pc must be 'on' or 'off', got {args['pc']!r}")
-        overrides.append(f"passivity.enabled={'true' if args['pc'] == 'on' else 'false'}")
-    if args.get("duration") is not None:
-        overrides.append(f"protocol.duration={args['duration']!r}")
-    if args.get("protocol") is not None:
-        kind = str(args["protocol"]).replace("-", "_")
-        overrides.append(f"protocol.kind={kind}")
+    if args.get("pc") not in (None, "on", "off"):
+        raise ControlError("bad_request", f"pc must be 'on' or 'off', got {args['pc']!r}")
+    pc, duration, kind = args.get("pc"), args.get("duration"), args.get("protocol")
+    try:  # an argument and a --set of the same key: refused if they disagree
+        overrides = list(with_options(overrides, [
+            (f"--pc {pc}", "passivity.enabled", {"on": "true", "off": "false"}.get(pc)),
+            (f"--duration {duration!r}", "protocol.duration",
+             None if duration is None else repr(duration)),
+            (f"--protocol {kind}", "protocol.kind",
+             None if kind is None else str(kind).replace("-", "_"))]))
+    except ConfigError as exc:
+        raise ControlError("invalid_config", str(exc).replace(
+            " (nothing was run)", "")) from None
     try:
         return config_from_dict(daemon_config.to_dict(),
                                 f"session (on {daemon_config.source})", overrides)

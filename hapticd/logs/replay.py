@@ -27,6 +27,7 @@ from hapticd.control.record import (CONTACT, CURRENT_SATURATED, FAULT, FORCE_LIM
                                     RECORD_DTYPE, STOPPING, UNITS, VC_SATURATED)
 from hapticd.control.safety import Safety
 from hapticd.logs.reader import Log, LogError, read_log
+from hapticd.options import with_options
 from hapticd.logs.recover import write_log_copy
 from hapticd.units import si
 
@@ -86,11 +87,11 @@ def replay_config(log: Log, overrides: Iterable[str] = (), estimator: str | None
                 f"differently: `hapticd resim` runs the wall hit again with it")
     if problems:
         raise ConfigError(problems)
-    if estimator is not None:
-        overrides.append(f"estimator.kind={estimator}")
-    if pc is not None:
-        overrides.append(f"passivity.enabled={'true' if pc else 'false'}")
-    elif log.pc is not None and not any(o.startswith("passivity.enabled=") for o in overrides):
+    overrides = list(with_options(overrides, [  # --set of the same key: refused if unlike
+        (f"--estimator {estimator}", "estimator.kind", estimator),
+        (f"--pc {'on' if pc else 'off'}", "passivity.enabled",
+         None if pc is None else ("true" if pc else "false"))]))
+    if pc is None and log.pc is not None and not any(o.startswith("passivity.enabled=") for o in overrides):
         overrides.insert(0, f"passivity.enabled={'true' if log.pc else 'false'}")
     # The driver plays no part in a replay; drop its section so that a log from a
     # driver that is not installed here replays too.

@@ -15,6 +15,7 @@ from hapticd.control.metrics import wall_hit_metrics
 from hapticd.logs.reader import Log, read_log
 from hapticd.logs.recover import check_output
 from hapticd.logs.replay import config_from_log_flat, logged_flat, need, without_driver
+from hapticd.options import with_options
 from hapticd.plan import config_settle_position
 from hapticd.runs.offline import run_wall_hit
 from hapticd.runs.report import format_table, wall_hit_rows
@@ -37,9 +38,10 @@ def resim_config(log: Log, overrides: Iterable[str] = (),
         flat = without_driver(flat)
         notes.append(f"the log's driver is {kind!r}; the re-simulation runs on the sim "
                      f"plant (set driver.mass, driver.damping to match the device)")
-    if pc is not None:
-        overrides.append(f"passivity.enabled={'true' if pc else 'false'}")
-    elif log.pc is not None and not any(o.startswith("passivity.enabled=") for o in overrides):
+    overrides = list(with_options(overrides, [  # --set of the same key: refused if unlike
+        (f"--pc {'on' if pc else 'off'}", "passivity.enabled",
+         None if pc is None else ("true" if pc else "false"))]))
+    if pc is None and log.pc is not None and not any(o.startswith("passivity.enabled=") for o in overrides):
         overrides.insert(0, f"passivity.enabled={'true' if log.pc else 'false'}")
     config = config_from_log_flat(log, flat, overrides)
     return config, config.passivity.enabled, notes
