@@ -11,8 +11,7 @@ from pathlib import Path
 
 import click
 
-from hapticd.cli.common import fail
-from hapticd.cli.logs import LOG_ARG, default_out, input_errors, read
+from hapticd.cli.logs import LOG_ARG, check_target, default_out, input_errors, read
 
 __all__ = ["identify", "IDENTIFY_COMMANDS"]
 
@@ -45,12 +44,9 @@ def identify(log: str, out: str | None, smooth: float, max_delay: int, min_speed
     hapticd run CONFIG --pc off --set protocol.kind=chirp --set protocol.duration=20
     """
     from hapticd.logs import identify as idf
-    from hapticd.logs.recover import same_file
+    from hapticd.output import write_output
 
-    target = Path(out) if out else default_out(log, "-model.yaml")
-    if same_file(log, target):
-        fail(f"{target}: is the input log; hapticd never writes over its input "
-             f"(choose another --out)")
+    target = check_target(Path(out) if out else default_out(log, "-model.yaml"), [log])
     recorded = read(log, signals=["x", "current", "flags"])
     with input_errors():
         kind = recorded.metadata.get("hapticd.config", {}).get("protocol.kind", "?")
@@ -60,10 +56,10 @@ def identify(log: str, out: str | None, smooth: float, max_delay: int, min_speed
         result = idf.identify(recorded, smooth * 1e-3, max_delay, not no_coulomb,
                               min_speed * 1e-3)
     click.echo(result.summary())
-    try:
-        target.write_text(result.fragment(), encoding="utf-8")
-    except OSError as exc:
-        fail(f"{target}: cannot write: {exc.strerror or exc}")
+    text = result.fragment()
+    with input_errors():
+        write_output(target, lambda name: Path(name).write_text(text, encoding="utf-8"),
+                     [log])
     click.echo(f"wrote {target}")
 
 

@@ -41,14 +41,26 @@ def bar(length: int, label: str, threshold: int) -> Iterator:
 
 @contextmanager
 def input_errors() -> Iterator[None]:
-    """LogError and ConfigError become 'hapticd: error: ...' and exit status 2."""
+    """LogError, ConfigError and OutputError (an output that may not or could not be
+    written) become 'hapticd: error: ...' and exit status 2."""
     from hapticd.config import ConfigError
     from hapticd.logs.reader import LogError
+    from hapticd.output import OutputError
 
     try:
         yield
-    except (LogError, ConfigError) as exc:
+    except (LogError, ConfigError, OutputError) as exc:
         fail(str(exc))
+
+
+def check_target(target: Path, inputs, stream: bool = False, make_parent: bool = False
+                 ) -> Path:
+    """An output refused before any work (:func:`hapticd.output.check_target`): one
+    line, exit status 2."""
+    from hapticd.output import check_target as check
+
+    with input_errors():
+        return check(target, inputs, stream=stream, make_parent=make_parent)
 
 
 def check_log_path(path: str) -> None:
@@ -91,6 +103,14 @@ def default_out(log_path: str | Path, suffix: str) -> Path:
     return p.with_name(p.stem + suffix)
 
 
+def derived_out(log_path: str | Path, suffix: str) -> Path:
+    """A log derived from LOG (replay, resim): in ``derived/`` beside it, where a glob of
+    the run logs (``hapticd-logs/*.mcap``) does not pick it up."""
+    from hapticd.output import derived_path
+
+    return derived_path(log_path, suffix)
+
+
 @click.command()
 @LOG_ARG
 @click.option("--estimator", type=click.Choice(ESTIMATOR_KINDS),
@@ -100,7 +120,7 @@ def default_out(log_path: str | Path, suffix: str) -> Path:
 @SET_OPT
 @click.option("--out", type=click.Path(dir_okay=False), metavar="NEW.mcap",
               help="Where to write the recording and the replay side by side "
-                   "(default: LOG-replay.mcap beside LOG).")
+                   "(default: derived/LOG-replay.mcap beside LOG).")
 @JSON_OPT
 def replay(log: str, estimator: str | None, pc: str | None, overrides: tuple[str, ...],
            out: str | None, as_json: bool) -> None:
@@ -112,12 +132,9 @@ def replay(log: str, estimator: str | None, pc: str | None, overrides: tuple[str
     change: estimator.*, passivity.*, wall.*, device.force_per_amp, device.current_limit.
     """
     from hapticd.logs import replay as rp
-    from hapticd.logs.recover import same_file
 
-    target = Path(out) if out else default_out(log, "-replay.mcap")
-    if same_file(log, target):
-        fail(f"{target}: is the input log; hapticd never writes over its input "
-             f"(choose another --out)")
+    target = check_target(Path(out) if out else derived_out(log, "-replay.mcap"), [log],
+                          make_parent=not out)
     recorded = read(log)
     kind = recorded.metadata.get("hapticd.config", {}).get("protocol.kind", "wall_hit")
     if kind not in ("wall_hit", "interactive"):  # replay recomputes f_h and the wall
@@ -128,7 +145,7 @@ def replay(log: str, estimator: str | None, pc: str | None, overrides: tuple[str
             result = rp.replay(recorded, overrides, estimator,
                                None if pc is None else pc == "on", progress=update)
         with bar(len(recorded), "writing", _BAR_TICKS) as update:
-            path = rp.write_replay(result, target, progress=update)
+            path = rp.write_replay(result, target, progress=update, make_parent=not out)
     if as_json:
         emit_json({"log": recorded.path, "out": path, "topic": rp.REPLAY_TOPIC,
                    "pc": result.pc, "overrides": result.overrides,
@@ -145,7 +162,7 @@ def replay(log: str, estimator: str | None, pc: str | None, overrides: tuple[str
               help="Run with the passivity controller on or off (default: as logged).")
 @SET_OPT
 @click.option("--out", type=click.Path(dir_okay=False), metavar="NEW.mcap",
-              help="Log of the new run (default: LOG-resim.mcap beside LOG).")
+              help="Log of the new run (default: derived/LOG-resim.mcap beside LOG).")
 def resim(log: str, pc: str | None, overrides: tuple[str, ...], out: str | None) -> None:
     """Run LOG's wall hit again, closed loop on the simulated plant, from the config
     stored in LOG with any --set changes; print its figures beside the logged run's.
@@ -153,15 +170,12 @@ def resim(log: str, pc: str | None, overrides: tuple[str, ...], out: str | None)
     Exit status 1 when the new run ended in a fault.
     """
     from hapticd.drivers.base import DriverError
-    from hapticd.logs.recover import same_file
     from hapticd.plan import tick_count
     from hapticd.logs import replay as rp
     from hapticd.runs import resim as rs
 
-    target = Path(out) if out else default_out(log, "-resim.mcap")
-    if same_file(log, target):
-        fail(f"{target}: is the input log; hapticd never writes over its input "
-             f"(choose another --out)")
+    target = check_target(Path(out) if out else derived_out(log, "-resim.mcap"), [log],
+                          make_parent=not out)
     recorded = read(log)
     with input_errors():
         config, on, notes = rs.resim_config(recorded, overrides,
@@ -170,7 +184,7 @@ def resim(log: str, pc: str | None, overrides: tuple[str, ...], out: str | None)
         try:
             with bar(n, "re-simulating", _BAR_TICKS // 5) as update:
                 result = rs.resim(recorded, overrides, None if pc is None else pc == "on",
-                                  target, progress=update)
+                                  target if out else None, progress=update)
         except DriverError as exc:
             fail(str(exc), code=1)
     for note in notes:
@@ -212,19 +226,17 @@ def info(log: str, as_json: bool) -> None:
                    "signal (needs scipy); parquet: Apache Parquet, one column "
                    "per signal (needs pyarrow).")
 @click.option("-o", "--out", type=click.Path(dir_okay=False), metavar="PATH",
-              help="Output file (default: LOG with .csv or .npz beside it).")
+              help="Output file (default: LOG with .csv or .npz beside it); csv and npz "
+                   "also stream into a FIFO or to standard output (-).")
 @click.option("--signals", metavar="NAME,NAME,...",
               help="Only these signals, in this order (default: all).")
 def export(log: str, fmt: str, out: str | None, signals: str | None) -> None:
     """Write LOG's signals as columns: CSV for spreadsheets, npz for numpy, .mat for
     MATLAB, Parquet for pandas, polars, R and DuckDB."""
     from hapticd.logs import export as ex
-    from hapticd.logs.recover import same_file
 
-    target = Path(out) if out else Path(log).with_suffix("." + fmt)
-    if same_file(log, target):
-        fail(f"{target}: is the input log; hapticd never writes over its input "
-             f"(choose another -o)")
+    target = check_target(Path(out) if out else Path(log).with_suffix("." + fmt), [log],
+                          stream=fmt in ("csv", "npz"))
     names = [n.strip() for n in signals.split(",") if n.strip()] if signals else None
     recorded = read(log)
     with input_errors():
@@ -234,8 +246,9 @@ def export(log: str, fmt: str, out: str | None, signals: str | None) -> None:
         else:
             path = {"npz": ex.export_npz, "mat": ex.export_mat,
                     "parquet": ex.export_parquet}[fmt](recorded, target, names)
-    click.echo(f"wrote {path}: {len(recorded)} rows × "
-               f"{len(names) if names else len(recorded.signals)} signals")
+    click.echo(f"wrote {'standard output' if str(path) == '-' else path}: "
+               f"{len(recorded)} rows × {len(names) if names else len(recorded.signals)} "
+               f"signals", err=str(path) == "-")
 
 
 @click.command()
@@ -257,7 +270,6 @@ def plot(logs: tuple[str, ...], out: str | None, title: str | None, signals: str
     overlaid (e.g. PC off and on), contact and faults marked, the gains under the title.
     PDFs embed TrueType fonts."""
     from hapticd.logs.plot import DEFAULT_PANELS, PANELS, panel_signals, plot_logs
-    from hapticd.logs.recover import same_file
 
     panels = [p.strip() for p in signals.split(",") if p.strip()] if signals else \
         list(DEFAULT_PANELS)
@@ -272,11 +284,7 @@ def plot(logs: tuple[str, ...], out: str | None, title: str | None, signals: str
     if figsize and min(figsize) <= 0:
         fail(f"--size {size}: width and height must be positive")
 
-    target = Path(out) if out else Path(logs[0]).with_suffix(".png")
-    for src in logs:
-        if same_file(src, target):
-            fail(f"{target}: is an input log; hapticd never writes over its input "
-                 f"(choose another -o)")
+    target = check_target(Path(out) if out else Path(logs[0]).with_suffix(".png"), logs)
     read_logs = [read(path, signals=panel_signals(panels)) for path in logs]
     with input_errors():
         path = plot_logs(read_logs, target, title, signals=panels, size=figsize,
@@ -301,7 +309,7 @@ def _pair(text: str | None, sep: str, option: str, expected: str, optional: bool
 @click.command()
 @LOG_ARG
 @click.option("-o", "--out", type=click.Path(dir_okay=False), metavar="OUT.mcap",
-              help="The finished copy (default: LOG-recovered.mcap beside LOG).")
+              help="The finished copy (default: derived/LOG-recovered.mcap beside LOG).")
 def recover(log: str, out: str | None) -> None:
     """Write a finished copy of a log whose writer was killed or crashed: every complete
     chunk (samples, events, metadata), with a summary section and footer, so that every

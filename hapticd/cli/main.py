@@ -9,6 +9,8 @@ that ``hapticd --help``, ``status`` and the other clients of the daemon start fa
 from __future__ import annotations
 
 import os
+import signal
+import sys
 
 # One BLAS thread: numpy's worker threads would otherwise compete with the loop on a
 # 2-core machine. Must be set before numpy is imported.
@@ -26,8 +28,49 @@ from hapticd.cli.sweep import SWEEP_COMMANDS  # noqa: E402
 
 __all__ = ["main"]
 
+_SIGNALLED: list[int] = []  # the signal that interrupted the command, if one did
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+
+def _interrupt(signum: int, _frame: object) -> None:
+    """SIGTERM (and SIGINT) as KeyboardInterrupt: the command unwinds as it does for
+    Ctrl-C, so its clean-up runs (no temporary file left, a pool's workers ended).
+    Commands that stop in their own way (run, serve, zwidth ...) install their own."""
+    _SIGNALLED.append(signum)
+    raise KeyboardInterrupt
+
+
+class Hapticd(click.Group):
+    """The command group, with one style for every error: a usage error (a bad option
+    or value, which click finds) is ``hapticd: error: ...`` like hapticd's own, exit
+    status 2; an interrupted command exits 128 + the signal (130 for SIGINT, 143 for
+    SIGTERM), never 1 ("ended in a fault")."""
+
+    def main(self, *args, **kwargs):  # type: ignore[override]
+        from hapticd.cli.common import fail
+
+        kwargs["standalone_mode"] = False
+        signal.signal(signal.SIGTERM, _interrupt)
+        try:
+            code = super().main(*args, **kwargs)
+        except click.exceptions.NoArgsIsHelpError as exc:  # a group without a command
+            click.echo(exc.ctx.get_help(), err=True)
+            sys.exit(2)
+        except click.UsageError as exc:
+            where = exc.ctx.command_path if exc.ctx is not None else "hapticd"
+            message = exc.format_message().rstrip(".")
+            message = message[:1].lower() + message[1:]
+            fail(f"{where[len('hapticd '):] + ': ' if ' ' in where else ''}{message} "
+                 f"(see: {where} --help)")
+        except click.ClickException as exc:
+            fail(exc.format_message(), exc.exit_code)
+        except (click.Abort, KeyboardInterrupt):
+            signum = _SIGNALLED[0] if _SIGNALLED else signal.SIGINT
+            click.echo(f"hapticd: interrupted by {signal.Signals(signum).name}", err=True)
+            sys.exit(128 + signum)
+        sys.exit(code if isinstance(code, int) else 0)
+
+
+@click.group(cls=Hapticd, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="hapticd")
 def main() -> None:
     """hapticd: Levant's differentiator + ΔP passivity control for a 1-DOF haptic device.

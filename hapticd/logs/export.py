@@ -9,7 +9,8 @@ integers, so a CSV round trip is lossless. npz: one array per signal under its n
 mat: one variable per signal (a column vector, its own type) plus ``metadata_json``
 (``jsondecode`` in MATLAB reads it). Parquet: one column per signal, the log's metadata
 as JSON in the file's key-value metadata under ``hapticd``. Every format is written to a
-temporary file beside the target and renamed into place.
+temporary file beside the target and renamed into place; CSV and npz also stream into a
+FIFO or to standard output (``-``) in place (:mod:`hapticd.output`).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 
 from hapticd.extras import install_hint
 from hapticd.logs.reader import Log, LogError
-from hapticd.logs.recover import write_atomically
+from hapticd.output import write_output
 
 __all__ = ["export_csv", "export_npz", "export_mat", "export_parquet", "FORMATS"]
 
@@ -61,7 +62,7 @@ def export_csv(log: Log, path: str | Path, signals: Iterable[str] | None = None,
                 if progress is not None:
                     progress(min(_ROWS, n - i))
 
-    return write_atomically(Path(path), write)
+    return write_output(path, write, [log.path], stream=True)
 
 
 def export_npz(log: Log, path: str | Path, signals: Iterable[str] | None = None) -> Path:
@@ -73,7 +74,7 @@ def export_npz(log: Log, path: str | Path, signals: Iterable[str] | None = None)
         with open(tmp, "wb") as f:
             np.savez(f, **cols, metadata_json=np.array(meta))
 
-    return write_atomically(Path(path), write)
+    return write_output(path, write, [log.path], stream=True)
 
 
 def _optional(module: str, extra: str, fmt: str):
@@ -97,7 +98,7 @@ def export_mat(log: Log, path: str | Path, signals: Iterable[str] | None = None)
             sio.savemat(f, {**{n: c.reshape(-1, 1) for n, c in cols.items()},
                             "metadata_json": meta}, oned_as="column", do_compression=True)
 
-    return write_atomically(Path(path), write)
+    return write_output(path, write, [log.path])
 
 
 def export_parquet(log: Log, path: str | Path, signals: Iterable[str] | None = None) -> Path:
@@ -111,4 +112,4 @@ def export_parquet(log: Log, path: str | Path, signals: Iterable[str] | None = N
     def write(tmp: str) -> None:
         pq.write_table(table, tmp, compression="zstd")
 
-    return write_atomically(Path(path), write)
+    return write_output(path, write, [log.path])

@@ -24,6 +24,7 @@ import numpy as np
 
 from hapticd.control.record import CONTACT, FAULT
 from hapticd.logs.reader import Log, LogError
+from hapticd.output import write_output
 
 __all__ = ["FORMATS", "PANELS", "DEFAULT_PANELS", "plot_logs", "envelope", "run_label",
            "gains_line", "panel_signals"]
@@ -176,7 +177,9 @@ def plot_logs(logs: Sequence[Log], out: str | Path, title: str | None = None, *,
     with matplotlib.rc_context({"pdf.fonttype": 42, "ps.fonttype": 42,
                                 "font.size": min(max(width / 9.0 * 10.0, 6.5), 10.0)}):
         fig = _figure(plt, logs, panels, title, size, time_range)
-        fig.savefig(out, format=fmt, dpi=200 if fmt == "png" else None)
+        write_output(out, lambda name: fig.savefig(name, format=fmt,
+                                                   dpi=200 if fmt == "png" else None),
+                     [log.path for log in logs])
     plt.close(fig)
     return out
 

@@ -13,7 +13,6 @@ was cut off are not salvaged: only complete chunks, whose CRC holds, are trusted
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Callable, Mapping
 
@@ -22,28 +21,19 @@ import numpy as np
 from hapticd.logs.format import LOG_LEVELS, SAMPLES_TOPIC
 from hapticd.logs.state import state_every
 from hapticd.logs.writer import LogWriter
-from hapticd.logs.reader import Log, LogError, read_log
+from hapticd.logs.reader import Log, read_log
 from hapticd.control.record import RECORD_DTYPE
+from hapticd.output import check_target, derived_path, write_output
 
 __all__ = ["recover", "write_log_copy", "check_output", "write_atomically"]
 
 
-def write_atomically(path: Path, write: Callable[[str], None]) -> Path:
+def write_atomically(path: Path, write: Callable[[str], None],
+                     make_parent: bool = False) -> Path:
     """Call ``write(tmp)`` with a temporary file beside ``path``, then rename it into
-    place: a reader never sees half a file, and a failure leaves nothing behind."""
-    path = Path(path)
-    if not path.parent.is_dir():
-        raise LogError(f"{path.parent}: no such directory for the output")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    return path
+    place: a reader never sees half a file, and a failure leaves nothing behind
+    (:func:`hapticd.output.write_output`)."""
+    return write_output(path, write, make_parent=make_parent)
 
 
 def same_file(a: str | Path, b: str | Path) -> bool:
@@ -55,17 +45,10 @@ def same_file(a: str | Path, b: str | Path) -> bool:
         return a.resolve() == b.resolve()
 
 
-def check_output(out: Path, inputs) -> Path:
-    """``out`` if it may be written: not an input, not a directory, in a directory."""
-    for src in inputs:
-        if same_file(src, out):
-            raise LogError(f"{out}: is the input log; hapticd never writes over its input "
-                           f"(choose another output)")
-    if out.is_dir():
-        raise LogError(f"{out}: is a directory; the output is a file name")
-    if not out.parent.is_dir():
-        raise LogError(f"{out.parent}: no such directory for the output")
-    return out
+def check_output(out: Path, inputs, make_parent: bool = False) -> Path:
+    """``out`` if it may be written: not an input, not something other than a regular
+    file, in a directory that exists (:func:`hapticd.output.check_target`)."""
+    return check_target(out, inputs, make_parent=make_parent)
 
 
 def _block(cols: Mapping[str, np.ndarray], i: int, j: int) -> np.ndarray:
@@ -80,12 +63,13 @@ def _block(cols: Mapping[str, np.ndarray], i: int, j: int) -> np.ndarray:
 
 def write_log_copy(log: Log, out: str | Path, metadata: Mapping[str, Mapping[str, str]],
                    streams: Mapping[str, Mapping[str, np.ndarray]] | None = None,
-                   progress: Callable[[int], None] | None = None) -> Path:
+                   progress: Callable[[int], None] | None = None,
+                   make_parent: bool = False) -> Path:
     """Write ``log``'s samples and events with ``metadata`` into a new finished MCAP
     file, plus ``streams`` (topic -> signals, tick for tick with the samples) on
     SampleBatch channels of their own. Written to a temporary file and renamed: ``out``
     is either complete or untouched, and never the input."""
-    out = check_output(Path(out), [log.path])
+    out = check_output(Path(out), [log.path], make_parent)
     n = len(log)
     streams = dict(streams or {})
     try:
@@ -121,20 +105,21 @@ def write_log_copy(log: Log, out: str | Path, metadata: Mapping[str, Mapping[str
                 w.add_event(max(t_ns, 0), names.get(ev.get("level"), "info"),
                             ev.get("kind", ""), ev.get("message", ""), ev.get("tick"))
 
-    write_atomically(out, write)
+    write_output(out, write, [log.path], make_parent=make_parent)
     return out
 
 
 def recover(path: str | Path, out: str | Path | None = None,
             progress: Callable[[int], None] | None = None) -> tuple[Log, Path | None]:
-    """Write a finished copy of a damaged log (default: ``<log>-recovered.mcap``).
+    """Write a finished copy of a damaged log (default:
+    ``derived/<log>-recovered.mcap`` beside it).
 
     Returns the log as read and the copy's path, or None when the log was intact (then
     nothing is written). Raises :class:`LogError` when nothing can be read.
     """
     path = Path(path)
-    target = Path(out) if out is not None else path.with_name(path.stem + "-recovered.mcap")
-    check_output(target, [path])
+    target = Path(out) if out is not None else derived_path(path, "-recovered.mcap")
+    check_output(target, [path], make_parent=out is None)
     log = read_log(path, warn=False)
     if log.finished and not log.problems:
         return log, None
@@ -144,5 +129,5 @@ def recover(path: str | Path, out: str | Path | None = None,
         "bytes_trusted": str(log.bytes_read), "chunks": str(log.chunks),
         "samples": str(len(log)), "problems": "\n".join(log.problems)}
     streams = {topic: cols for topic, cols in log.streams.items() if topic != SAMPLES_TOPIC}
-    written = write_log_copy(log, target, meta, streams, progress)
+    written = write_log_copy(log, target, meta, streams, progress, make_parent=out is None)
     return log, written

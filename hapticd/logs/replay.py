@@ -282,7 +282,8 @@ def replay(log: Log | str | Path, overrides: Iterable[str] = (),
 
 
 def write_replay(rep: Replay, out: str | Path,
-                 progress: Callable[[int], None] | None = None) -> Path:
+                 progress: Callable[[int], None] | None = None,
+                 make_parent: bool = False) -> Path:
     """An MCAP file with the recording on ``/hapticd/samples`` and the replay on
     ``/hapticd/replay`` (same schema, same ticks), the events and the metadata, plus
     ``hapticd.logs.replay`` (what changed) and ``hapticd.logs.replay.config``. Written to a temporary
@@ -299,7 +300,8 @@ def write_replay(rep: Replay, out: str | Path,
     # the recording's tick, t_ns, counts with the replayed signals; timing 0 (not measured)
     replayed = {k: v for k, v in {**log.signals, **rep.signals}.items()
                 if k not in ("lateness_ns", "compute_ns")}
-    return write_log_copy(log, out, metadata, {REPLAY_TOPIC: replayed}, progress)
+    return write_log_copy(log, out, metadata, {REPLAY_TOPIC: replayed}, progress,
+                          make_parent=make_parent)
 
 
 def config_changes(log: Log, config: Config, pc: bool,

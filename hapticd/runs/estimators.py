@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
@@ -29,6 +30,7 @@ from hapticd.control.controller import make_estimator
 from hapticd.control.protocol import ConstantForce
 from hapticd.control.wall import VirtualWall
 from hapticd.drivers.sim import SimDriver
+from hapticd.output import write_output
 
 __all__ = ["Trace", "BenchRow", "ESTIMATOR_SET", "wall_hit_trace", "chirp_trace",
            "estimate", "estimator_error", "run_bench", "bench_table", "bench_figure"]
@@ -245,6 +247,9 @@ def bench_figure(rows: Sequence[BenchRow], traces: Sequence[Trace], config: Conf
         ax.set_ylim(1.5 * tr.v[window].min(), 1.5 * tr.v[window].max())
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7, ncol=3)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    try:
+        write_output(out, lambda name: fig.savefig(
+            name, format=Path(out).suffix[1:].lower() or "png", dpi=110))
+    finally:
+        plt.close(fig)
     return out

@@ -5,7 +5,6 @@ like. (:mod:`hapticd.logs.replay` is the open-loop replay on the recorded counts
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable
@@ -13,9 +12,9 @@ from typing import Callable, Iterable
 from hapticd.config import Config
 from hapticd.control.metrics import wall_hit_metrics
 from hapticd.logs.reader import Log, read_log
-from hapticd.logs.recover import check_output
 from hapticd.logs.replay import config_from_log_flat, logged_flat, need, without_driver
 from hapticd.options import with_options
+from hapticd.output import OutputError, derived_path, output_dir, write_output
 from hapticd.plan import config_settle_position
 from hapticd.runs.offline import run_wall_hit
 from hapticd.runs.report import format_table, wall_hit_rows
@@ -61,15 +60,18 @@ def resim(log: Log | str | Path, overrides: Iterable[str] = (), pc: bool | None 
           out: str | Path | None = None,
           progress: Callable[[int], None] | None = None) -> ResimResult:
     """Run the log's wall hit again on the sim plant (closed loop) with ``overrides``;
-    log it to ``out`` (default: ``<log>-resim.mcap`` beside it)."""
+    log it to ``out`` (default: ``derived/<log>-resim.mcap`` beside it)."""
     if not isinstance(log, Log):
         log = read_log(log)
     config, on, notes = resim_config(log, overrides, pc)
-    out = Path(out) if out is not None else log.path.with_name(log.path.stem + "-resim.mcap")
-    out = check_output(out, [log.path])
-    with tempfile.TemporaryDirectory(prefix=".hapticd-resim-", dir=out.parent) as tmp:
-        report = run_wall_hit(config, on, tmp, progress=progress)
-        os.replace(report.log_path, out)
+    default = out is None
+    out = derived_path(log.path, "-resim.mcap") if default else Path(out)
+    with output_dir(out, [log.path], make_parent=default) as tmp:  # gone on SIGTERM too
+        try:
+            report = run_wall_hit(config, on, tmp, progress=progress)
+        except OSError as exc:  # the new log could not be written (ENOSPC, EIO ...)
+            raise OutputError(f"{out}: cannot write: {exc.strerror or exc}") from None
+        write_output(out, lambda name: os.replace(report.log_path, name), [log.path])
     report.log_path = out
     need(log, ("t_ns", "flags", "x", "E", "f_e", "tick"), "comparing with the run")
     original = log.config() if log.metadata.get("hapticd.config", {}).get(

@@ -12,6 +12,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+from hapticd.output import write_output
 
 __all__ = ["K_KEY", "B_KEY", "combinations", "summary_rows", "summary_table", "plot_map",
            "passivity_bound"]
@@ -125,6 +126,8 @@ def plot_map(rows: list[dict[str, Any]], axes: dict[str, tuple], path: str | Pat
     ax.grid(alpha=0.3)
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path)
-    plt.close(fig)
+    try:
+        write_output(path, lambda name: fig.savefig(name, format=path.suffix[1:] or "png"))
+    finally:
+        plt.close(fig)
     return path
