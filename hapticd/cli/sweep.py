@@ -13,6 +13,7 @@ import click
 from hapticd import __version__
 from hapticd.cli.common import CONFIG_ARG, JSON_OPT, SET_OPT, emit_json, fail, load, with_options
 from hapticd.extras import install_hint
+from hapticd.output import OutputError
 
 __all__ = ["SWEEP_COMMANDS"]
 
@@ -119,8 +120,10 @@ def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
                    "columns": header, "complete": False}
     try:
         done = store.open(description)
-    except (SweepMismatch, OSError) as exc:
+    except (SweepMismatch, OutputError) as exc:
         fail(str(exc))
+    except OSError as exc:
+        fail(f"{out}: cannot write: {exc.strerror or exc}")
     todo = [p for p in points if p[0] not in done]
     click.echo(f"hapticd {__version__}: Z-width sweep, {len(points)} points "
                f"({' × '.join(str(len(a.values)) for a in grid.axes)}: "
@@ -188,6 +191,10 @@ def _run(base, grid, todo, store, workers, scheduler, chunk, compiled) -> bool:
         return True
     except RuntimeError as exc:
         fail(str(exc), code=1)
+    except OSError as exc:  # points.csv could not take the rows (ENOSPC, EIO ...)
+        if results is not None:
+            results.close()
+        fail(f"{store.csv_path}: cannot write: {exc.strerror or exc}")
     finally:
         note.cancel()
     return False
@@ -235,12 +242,21 @@ def _report(base, grid, rows, store, elapsed, ran, no_figure, as_json=False) -> 
             and len(axes[B_KEY]) > 1:
         period = None if "loop.rate_hz" in axes else base.period
         damping = getattr(base.driver.params, "damping", None)
-        figure = plot_map(rows, axes, Path(store.dir) / "zwidth.png",
-                          title=f"Z-width, {base.protocol.kind}, {base.protocol.duration:g} s "
-                                f"at {base.loop.rate_hz:g} Hz (hapticd {__version__})",
-                          plant_damping=damping, period=period)
+        try:
+            figure = plot_map(rows, axes, Path(store.dir) / "zwidth.png",
+                              title=f"Z-width, {base.protocol.kind}, "
+                                    f"{base.protocol.duration:g} s at {base.loop.rate_hz:g} "
+                                    f"Hz (hapticd {__version__})",
+                              plant_damping=damping, period=period)
+        except OutputError as exc:
+            fail(f"{exc} (the points are in {store.csv_path})")
         extra["figure"] = str(figure)
-    store.finish(extra)
+    try:
+        store.finish(extra)
+    except OutputError as exc:
+        fail(str(exc))
+    except OSError as exc:
+        fail(f"{store.json_path}: cannot write: {exc.strerror or exc}")
     ticks = sum(int(r["ticks"]) for r in rows)
     if as_json:  # what sweep.json says, and where the files are
         emit_json({"points": len(rows), "ticks": ticks, "ran": ran, "elapsed_s": elapsed,

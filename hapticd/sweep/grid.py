@@ -42,7 +42,8 @@ def _range(text: str) -> list[str] | None:
     try:
         start, stop, n = float(parts[0]), float(parts[1]), int(parts[2])
     except ValueError:
-        return None
+        raise ValueError(f"{text}: START:STOP:N takes two numbers and a whole number "
+                         f"of points N, e.g. 0:40000:41") from None
     if n < 1:
         raise ValueError(f"{text}: N must be at least 1")
     if n == 1:
@@ -64,7 +65,13 @@ def parse_axis(text: str) -> tuple[str, list[str]]:
     except ValueError as exc:
         raise ValueError(f"--axis {text}: {exc}") from None
     if values is None:
-        values = [v.strip() for v in spec.split(",") if v.strip()]
+        if ":" in spec and "," not in spec:
+            raise ValueError(f"--axis {text}: expected START:STOP:N (three parts), or a "
+                             f"list V1,V2,..., e.g. wall.stiffness=0:40000:41")
+        values = [v.strip() for v in spec.split(",")]
+        if not all(values):
+            raise ValueError(f"--axis {text}: an empty value in the list; expected "
+                             f"KEY=V1,V2,..., e.g. estimator.kind=levant,fdm")
     return key, values
 
 

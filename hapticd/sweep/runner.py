@@ -106,15 +106,33 @@ def run_points(base: Config, keys: list[str], points: list[tuple[int, tuple]], *
 
     _warm(base, keys, points, compiled)
     ctx = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
-    pool = ProcessPoolExecutor(max_workers=min(n, len(chunks)), mp_context=ctx)
+    pool = ProcessPoolExecutor(max_workers=min(n, len(chunks)), mp_context=ctx,
+                               initializer=_worker_signals)
     futures = [pool.submit(run_chunk, base, keys, c, compiled) for c in chunks]
+    done = False
     try:
         for fut in as_completed(futures):
             yield fut.result()
+        done = True
     finally:
         for fut in futures:
             fut.cancel()
-        pool.shutdown(wait=True, cancel_futures=True)
+        # Interrupted (Ctrl-C, SIGTERM, an error): the workers end now, not after their
+        # chunks; the rows so far are on disk already.
+        workers_left = [] if done else list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=done, cancel_futures=True)
+        for proc in workers_left:
+            proc.terminate()
+        for proc in workers_left:
+            proc.join(5)
+
+
+def _worker_signals() -> None:
+    """A worker ends at SIGTERM (the CLI's handler, inherited by the fork, would only
+    interrupt the point it runs)."""
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _run_dask(base: Config, keys: list[str], points: list[tuple[int, tuple]],

@@ -10,14 +10,16 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any, Iterable
 
-__all__ = ["Store", "SweepMismatch", "CSV_NAME", "JSON_NAME"]
+from hapticd.output import OutputError, check_target, write_output
+
+__all__ = ["Store", "SweepMismatch", "CSV_NAME", "JSON_NAME", "FIGURE_NAME"]
 
 CSV_NAME = "points.csv"
 JSON_NAME = "sweep.json"
+FIGURE_NAME = "zwidth.png"
 
 
 class SweepMismatch(ValueError):
@@ -55,8 +57,19 @@ class Store:
         self._writer = None
 
     def open(self, description: dict[str, Any]) -> set[int]:
-        """Create or continue the sweep; returns the points already done."""
-        self.dir.mkdir(parents=True, exist_ok=True)
+        """Create or continue the sweep; returns the points already done. OutputError
+        when the directory, or a file in it, is not what the sweep may write."""
+        if self.dir.exists() and not self.dir.is_dir():
+            raise OutputError(f"{self.dir}: is not a directory; --out is the directory "
+                              f"for {CSV_NAME}, {JSON_NAME} and the figure")
+        if self.dir.is_dir():
+            for name in (CSV_NAME, JSON_NAME, FIGURE_NAME):
+                check_target(self.dir / name)
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputError(f"{self.dir}: cannot create the directory: "
+                              f"{exc.strerror}") from None
         done: set[int] = set()
         if self.json_path.exists():
             old = json.loads(self.json_path.read_text(encoding="utf-8"))
@@ -102,6 +115,5 @@ class Store:
         self._write_json(data)
 
     def _write_json(self, data: dict[str, Any]) -> None:
-        tmp = self.json_path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(data, indent=2, default=str) + "\n", encoding="utf-8")
-        os.replace(tmp, self.json_path)
+        text = json.dumps(data, indent=2, default=str) + "\n"
+        write_output(self.json_path, lambda name: Path(name).write_text(text, encoding="utf-8"))
