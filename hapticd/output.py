@@ -83,10 +83,11 @@ def check_target(path: str | Path, inputs: Iterable[str | Path] = (), stream: bo
                               "a regular file): give a file name")
         return Path(STDOUT)
     path = Path(path)
+    inputs = list(inputs)
     for src in inputs:
         if _same_file(src, path):
-            raise OutputError(f"{path}: is the input log; hapticd never writes over its "
-                              f"input (choose another output)")
+            raise OutputError(f"{path}: is {'the' if len(inputs) == 1 else 'an'} input log; "
+                              f"hapticd never writes over its input (choose another output)")
     try:
         mode = os.stat(path).st_mode
     except FileNotFoundError:

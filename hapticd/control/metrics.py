@@ -35,8 +35,10 @@ class WallHitMetrics:
     # The oscillation about the equilibrium x_eq = x_w + f_h/K_e, while in contact:
     oscillation_hz: float | None = None  # from the crossings of x_eq; None: < 3 crossings
     envelope_growth: float | None = None  # 1/s: ln(A2/A1) / (duration/2); None: no contact
-    amplitude_first: float = 0.0  # m: A1, largest |x - x_eq| in contact, first half
-    amplitude_last: float = 0.0  # m: A2, the same over the second half
+    amplitude_first: float | None = None  # m: A1, largest |x - x_eq| in contact, first
+    #                  half; None: not in contact then, or no finite x_eq (K_e = 0)
+    amplitude_last: float | None = None  # m: A2, the same over the second half; None also
+    #                  when the run stopped before its second half
     # RMS of v_m's component alternating at half the sample rate, (v_m(k) - v_m(k-1)) / 2
     # with v_m(-1) = 0: the ΔP-PC's period-two mode shows here (m/s)
     vm_alt_rms: float = 0.0
@@ -241,9 +243,12 @@ class WallHitMeter:
             span = self._last_t - self._t_q
             drift = (self._E_final - self._E_q) / span if span > 0 else 0.0
         duration = self._last_t - self._first_t + self.period
-        a1, a2 = self._amp_first, self._amp_last
+        # A1, A2: None where not measured (that half not in contact, or the run stopped
+        # before it; no finite x_eq, as with K_e = 0), as E drift is
+        a1 = self._amp_first if self._seen_first and self._amp_first < math.inf else None
+        a2 = self._amp_last if self._seen_last and self._amp_last < math.inf else None
         growth = None
-        if self._seen_first and self._seen_last and 0.0 < a1 < math.inf and a2 < math.inf:
+        if a1 is not None and a2 is not None and a1 > 0.0:
             growth = float(np.log(a2 / a1)) / (duration / 2) if a2 > 0.0 else -math.inf
         hz = None
         if self._crossings >= 3 and self._t_cross_last > self._t_cross_first:
