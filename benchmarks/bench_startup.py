@@ -5,11 +5,12 @@ matplotlib, and must start within 2x of bare click. Each command runs REPEAT tim
 fresh process; the median wall time is compared with the median of the baseline,
 measured in the same run, interleaved so that a noisy moment hits both alike.
 
-    python benchmarks/bench_startup.py [REPEAT]
+    python benchmarks/bench_startup.py [--repeat REPEAT]
 """
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import subprocess
 import sys
@@ -43,7 +44,13 @@ def heavy_imports(args: list[str]) -> list[str]:
 
 
 def main() -> None:
-    repeat = int(sys.argv[1]) if len(sys.argv) > 1 else 15
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("repeat_pos", nargs="?", type=int, metavar="REPEAT",
+                        help="the same as --repeat")
+    parser.add_argument("--repeat", type=int, default=15,
+                        help="fresh processes per command (default 15)")
+    args = parser.parse_args()
+    repeat = args.repeat_pos or args.repeat
     base: list[float] = []
     times: dict[str, list[float]] = {name: [] for name in COMMANDS}
     for _ in range(repeat):

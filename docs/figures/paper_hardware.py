@@ -1,16 +1,20 @@
 """The paper's hardware figures (Figs. 6-7) on the device model: run, plot, measure.
 
-    python docs/figures/paper_hardware.py        # from the repository root
+    python docs/figures/paper_hardware.py                    # into build/figures/
+    python docs/figures/paper_hardware.py --out docs/figures # refresh the docs' figures
 
 Runs configs/paper-hardware-sim.yaml's wall hit with the PC off and on, draws the whole
 run with `hapticd plot` (paper-hw-wall-hit.png) and a 20 ms close-up in contact
 (paper-hw-closeup.png), and prints the figures the README quotes: the frequency and
 amplitude of the oscillation in contact, how saturated the current is, and E's drift and
 chatter. The same for two other readings of what the paper does not give (``VARIANTS``).
+The figures go to ``--out`` (default ``build/figures``, untracked), so running it never
+rewrites the tracked copies in docs/figures unless asked to.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 import tempfile
@@ -90,6 +94,12 @@ def closeup(logs, path: Path) -> None:
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--out", type=Path, default=Path("build/figures"), metavar="DIR",
+                        help="directory for the PNGs (default: build/figures, untracked; "
+                             "docs/figures to refresh the documentation's copies)")
+    out = parser.parse_args().out
+    out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         for k, (name, sets) in enumerate(VARIANTS.items()):
             cfg = load_config(CONFIG, sets)
@@ -103,13 +113,13 @@ def main() -> None:
                       f"saturated {f['saturated'] * 100:.0f} % of ticks; E drifts "
                       f"{f['E_drift_W']:.3g} W, chatters {f['E_chatter_mJ']:.3g} mJ rms")
             if not sets:
-                plot_logs(logs, HERE / "paper-hw-wall-hit.png",
+                plot_logs(logs, out / "paper-hw-wall-hit.png",
                           "paper-hardware-sim: wall hit, PC off and on (cf. Figs. 6-7)")
-                closeup(logs, HERE / "paper-hw-closeup.png")
+                closeup(logs, out / "paper-hw-closeup.png")
             elif "driver.amp_bandwidth=30" in sets:
-                plot_logs(logs, HERE / "paper-hw-lag30-wall-hit.png",
+                plot_logs(logs, out / "paper-hw-lag30-wall-hit.png",
                           "paper-hardware-sim, 30 Hz as a force-path lag: PC off and on")
-    print(f"wrote figures in {HERE}", file=sys.stderr)
+    print(f"wrote figures in {out}", file=sys.stderr)
 
 
 if __name__ == "__main__":
