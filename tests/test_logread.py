@@ -285,7 +285,7 @@ def test_recover_writes_a_finished_copy_that_mcap_reads(cli, tmp_path):
     before = digest(cut)
     p = cli("recover", str(cut))
     assert p.returncode == 0, p.stderr
-    out = tmp_path / "cut-recovered.mcap"
+    out = tmp_path / "derived" / "cut-recovered.mcap"  # out of a glob of the run logs
     assert f"wrote {out}: 5000 samples" in p.stdout
     assert "hapticd: warning:" in p.stderr and "cut off at byte" in p.stderr
     assert digest(cut) == before
