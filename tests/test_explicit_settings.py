@@ -64,3 +64,26 @@ def test_session_start_honours_set_protocol_kind(served):  # noqa: F811
     assert "--protocol wall-hit sets protocol.kind" in p.stderr
     assert "nothing was started" in p.stderr
     assert d.status()["state"] == "idle" and len(list(d.logs.glob("*.mcap"))) == 1
+
+
+def test_session_watch_shows_a_live_line_while_the_session_runs(served):  # noqa: F811
+    import re
+    import time
+
+    d = served()
+    d.start_session("--protocol", "interactive", "--duration", "30")
+    d.wait_state("running")
+    watch = d.watch()
+    try:
+        time.sleep(6)  # a line a second into a pipe (start-up takes a while here)
+        watch.stdin.write("q")
+        watch.stdin.flush()
+        _, err = watch.communicate(timeout=30)
+    finally:
+        if watch.poll() is None:
+            watch.kill()
+    lines = re.findall(r"^running: tick (\d+), x [-+][0-9.]+ mm, f [-0-9.]+ N, "
+                       r"E [-+][0-9.]+ mJ, PC (?:active|idle|off)$", err, re.M)
+    assert len(lines) >= 2, err
+    assert int(lines[-1]) > int(lines[0])  # it moves with the session
+    assert d.cli("session", "stop").returncode == 0

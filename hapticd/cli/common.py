@@ -16,12 +16,34 @@ import click
 if TYPE_CHECKING:  # the config (yaml, the driver table) loads only for commands that need it
     from hapticd.config import Config
 
-__all__ = ["fail", "load", "with_options", "CONFIG_ARG", "SET_OPT", "JSON_OPT", "plain", "emit_json"]
+__all__ = ["fail", "load", "with_options", "interrupt_on_sigterm", "interrupted_by", "CONFIG_ARG", "SET_OPT", "JSON_OPT", "plain", "emit_json"]
 
 
 def fail(message: str, code: int = 2) -> None:
     click.echo(f"hapticd: error: {message}".replace("\n", "\n  "), err=True)
     sys.exit(code)
+
+
+_SIGNALLED: list[int] = []  # the signal that interrupted the command, if one did
+
+
+def _interrupt(signum: int, _frame: object) -> None:
+    _SIGNALLED.append(signum)
+    raise KeyboardInterrupt
+
+
+def interrupt_on_sigterm() -> None:
+    """SIGTERM as KeyboardInterrupt: a command unwinds as it does for Ctrl-C, so its
+    clean-up runs (no temporary file left, a pool's workers ended). Commands that stop
+    in their own way (run, serve, sim-drive) install their own handler."""
+    import signal
+
+    signal.signal(signal.SIGTERM, _interrupt)
+
+
+def interrupted_by() -> int | None:
+    """The signal (SIGTERM) that raised the KeyboardInterrupt, None for a Ctrl-C."""
+    return _SIGNALLED[0] if _SIGNALLED else None
 
 
 def load(config: str | None, overrides: tuple[str, ...]) -> Config:

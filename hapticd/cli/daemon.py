@@ -11,14 +11,16 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import sys
 from pathlib import Path
 
 import click
 
 from hapticd.cli.common import (CONFIG_ARG, JSON_OPT, complete_set, emit_json, fail,
-                                load, with_options)
+                                interrupted_by, load, with_options)
 from hapticd.cli.keys import KEY_HELP, SessionKeys
+from hapticd.cli.watch import LiveLine
 from hapticd.daemon.client import call
 from hapticd.daemon.wire import ControlError
 
@@ -175,25 +177,32 @@ def watch_session(socket_path: str | None, sid: str, stream=None) -> dict | None
     read from ``stream`` (default: stdin); the ``last_session`` record at its end, or
     None if the person quit watching. A waiting command (``session start --wait``)
     calls this to give its terminal the e-stop key."""
+    line = LiveLine()
     with SessionKeys(stream) as keys:
         while True:
             try:
                 action = keys.poll(0.1)
                 if action == "quit":
+                    line.end()
                     return None
                 if action == "stop":
                     _call(socket_path, "session.stop")
-                    click.echo("stopping: the wall ramps out", err=True)
+                    line.say("stopping: the wall ramps out")
                 r = _call(socket_path, "status")
             except KeyboardInterrupt:
+                if interrupted_by() == signal.SIGTERM:  # not the person's Ctrl-C
+                    line.end()
+                    raise
                 action, r = "estop", None
             if action == "estop":
                 _call(socket_path, "estop", {"reason": "key at the device"})
-                click.echo("e-stop sent", err=True)
+                line.say("e-stop sent")
                 continue
             last = r.get("last_session") or {}
             if last.get("id") == sid and (r.get("session") or {}).get("id") != sid:
+                line.end()
                 return last
+            line.show(r)
 
 
 @session.command("stop")

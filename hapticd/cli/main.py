@@ -28,16 +28,6 @@ from hapticd.cli.sweep import SWEEP_COMMANDS  # noqa: E402
 
 __all__ = ["main"]
 
-_SIGNALLED: list[int] = []  # the signal that interrupted the command, if one did
-
-
-def _interrupt(signum: int, _frame: object) -> None:
-    """SIGTERM (and SIGINT) as KeyboardInterrupt: the command unwinds as it does for
-    Ctrl-C, so its clean-up runs (no temporary file left, a pool's workers ended).
-    Commands that stop in their own way (run, serve, zwidth ...) install their own."""
-    _SIGNALLED.append(signum)
-    raise KeyboardInterrupt
-
 
 class Hapticd(click.Group):
     """The command group, with one style for every error: a usage error (a bad option
@@ -46,10 +36,10 @@ class Hapticd(click.Group):
     SIGTERM), never 1 ("ended in a fault")."""
 
     def main(self, *args, **kwargs):  # type: ignore[override]
-        from hapticd.cli.common import fail
+        from hapticd.cli.common import fail, interrupt_on_sigterm, interrupted_by
 
         kwargs["standalone_mode"] = False
-        signal.signal(signal.SIGTERM, _interrupt)
+        interrupt_on_sigterm()
         try:
             code = super().main(*args, **kwargs)
         except click.exceptions.NoArgsIsHelpError as exc:  # a group without a command
@@ -64,7 +54,7 @@ class Hapticd(click.Group):
         except click.ClickException as exc:
             fail(exc.format_message(), exc.exit_code)
         except (click.Abort, KeyboardInterrupt):
-            signum = _SIGNALLED[0] if _SIGNALLED else signal.SIGINT
+            signum = interrupted_by() or signal.SIGINT
             click.echo(f"hapticd: interrupted by {signal.Signals(signum).name}", err=True)
             sys.exit(128 + signum)
         sys.exit(code if isinstance(code, int) else 0)

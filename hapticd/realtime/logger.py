@@ -156,7 +156,8 @@ def _progress(stats: TimingStats, latest: np.void) -> dict[str, Any]:
             "lateness_p99_ns": stats.lateness.percentile(99),
             "lateness_max_ns": stats.lateness.max,
             "tick": int(latest["tick"]), "x": float(latest["x"]), "E": float(latest["E"]),
-            "f_e": float(latest["f_e"])}
+            "f_e": float(latest["f_e"]), "v_c": float(latest["v_c"]),
+            "flags": int(latest["flags"])}
 
 
 def _drain(job: LoggerJob, ring: Ring, reader: RingReader, writer: LogWriter, conn,
