@@ -143,7 +143,7 @@ def test_start_stop_status_round_trip_and_the_logs_it_leaves(served):
     assert "state        running" in p.stdout and "E " in p.stdout and "lateness" in p.stdout
     assert d.cli("session", "start").returncode == 1  # one at a time
     p = d.cli("session", "stop")
-    assert p.returncode == 0 and "stopping" in p.stdout
+    assert p.returncode == 0 and " stopped; log: " in p.stdout
     s = last_session(d)
     assert s["state"] == "idle" and s["last_session"]["end"] == "stopped"
     log = read_log(log_path)

@@ -87,3 +87,22 @@ def test_session_watch_shows_a_live_line_while_the_session_runs(served):  # noqa
     assert len(lines) >= 2, err
     assert int(lines[-1]) > int(lines[0])  # it moves with the session
     assert d.cli("session", "stop").returncode == 0
+
+
+def test_session_stop_status_and_log_agree_on_how_a_session_ended(served):  # noqa: F811
+    """``session stop`` racing the session's own end: the client's word, ``status`` and
+    the log's ``hapticd.session`` end are one and the same, whichever wins."""
+    import time
+
+    d = served()
+    for delay in (0.0, 0.2, 0.35, 0.5):
+        path = d.start_session("--duration", "0.4")
+        time.sleep(delay)
+        p = d.cli("session", "stop")
+        if p.returncode != 0:  # it had ended before the stop arrived: nothing to stop
+            assert "no session is running" in p.stderr
+            continue
+        said = p.stdout.split(";")[0].split()[-1]
+        s = d.wait_state("idle", "faulted")
+        assert said == s["last_session"]["end"] == \
+            read_log(path).metadata["hapticd.session"]["end"], (p.stdout, s)

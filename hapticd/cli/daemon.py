@@ -209,12 +209,25 @@ def watch_session(socket_path: str | None, sid: str, stream=None) -> dict | None
 @JSON_OPT
 @SOCKET_OPT
 def session_stop(as_json: bool, socket_path: str | None) -> None:
-    """Stop the running session after its current tick; its log is finished."""
+    """Stop the running session after its current tick (an interactive one ramps the wall
+    out first); its log is finished. Prints how it ended, as `status` and the log say:
+    "stopped", or "completed" when the stop came as it ran its last tick."""
+    import time
+
     r = _call(socket_path, "session.stop")
+    give_up = time.monotonic() + 10.0  # the ramp-out, and a loaded machine's slack
+    end = None
+    while end is None and time.monotonic() < give_up:
+        s = _call(socket_path, "status")
+        last = s.get("last_session") or {}
+        if last.get("id") == r["session"] and (s.get("session") or {}).get("id") != r["session"]:
+            end = last.get("end")
+        else:
+            time.sleep(0.05)
     if as_json:
-        emit_json(r)
+        emit_json({**r, "end": end})
         return
-    click.echo(f"session {r['session']} stopping; log: {r['log']}")
+    click.echo(f"session {r['session']} {end or 'stopping'}; log: {r['log']}")
 
 
 @click.command()

@@ -48,7 +48,16 @@ class Session:
 
     def end(self) -> str:
         """How it ended, in a word or the fault's line."""
-        return session_end(self.run.outcome(), self.stop_asked is not None)
+        return session_end(self.run.outcome(), self.stopped_early())
+
+    def stopped_early(self) -> bool:
+        """A stop was asked for and the loop ended before its planned ticks: the stop
+        did it. A stop that came as the loop ran its last tick changed nothing: the
+        session completed, and the log, ``status`` and ``session stop`` all say so."""
+        if self.stop_asked is None:
+            return False
+        report = self.run.outcome().rt_report or {}
+        return int(report.get("ticks", 0)) < self.run.n_ticks
 
     def summary(self) -> dict[str, Any]:
         """The running session, as ``status`` shows it: ``live`` is the live view's URL
@@ -74,7 +83,7 @@ class Session:
         run = self.run
         out = run.outcome()
         ended = {k: v for k, v in self.summary().items() if not k.startswith("live")}
-        ended["end"] = session_end(out, self.stop_asked is not None)  # its live view is gone
+        ended["end"] = session_end(out, self.stopped_early())  # its live view is gone
         result = out.logger
         if result is not None:
             ended["samples"] = result.samples
