@@ -5,8 +5,9 @@
 # Bus, node and motor values are examples: set yours. The rest is the paper's
 # simulation (sim.yaml), which at 1 kHz and one cycle of CAN delay is far more active
 # than at 10 kHz: retune the wall for your device.
-# Try it without hardware: `hapticd sim-drive can-amp --set driver.interface=...` in one
-# shell, this config with the same bus in another (README, "Drivers").
+# Try it without hardware: `hapticd sim-drive can-amp --damping 20 --set
+# driver.interface=...` in one shell, `hapticd run can-amp --realtime` with the same bus
+# in another (docs/hardware/can-sim.md).
 
 device:
   name: can-amp

@@ -10,9 +10,13 @@ position, applies the RPDO received before this SYNC, and answers with the TPDO:
     master:  RPDO_k (controlword, torque) ─ SYNC_k ───────────── RPDO_k+1 ─ SYNC_k+1
     drive:                       step plant, sample x, apply torque_k ─ TPDO_k(x)
 
-Time is either the SYNC count × the communication cycle period 0x1006 (``clock="sync"``,
-deterministic: used in one process) or the monotonic clock (``clock="wall"``, the
-standalone ``hapticd sim-drive``).
+The plant's time is either the SYNC count × the communication cycle period 0x1006
+(``clock="sync"``: the master's tick k is at k × T, so the plant moves tick for tick as in
+one process, however late a SYNC reaches this process; the default, also of ``hapticd
+sim-drive``) or the monotonic clock at the SYNC's arrival (``clock="wall"``: the delays
+of the bus and of this process's scheduling become the plant's jitter). While
+:meth:`serve` runs (a drive in its own process) the heartbeat keeps the wall clock with
+either, as a drive's does, so that it beats before the first SYNC too.
 
 It can inject, ``fault_at`` s after its first cycle in OPERATION ENABLED, the faults the
 CAN driver must catch: ``silent`` (stops answering
@@ -115,6 +119,7 @@ class DriveSimulator(DriveDictionary):
         self.frames_in = 0
         self.frames_out = 0
         self.sync_count = 0
+        self._serving = False  # serve() runs: the heartbeat keeps the wall clock
         self._boot()
 
     # -- state ---------------------------------------------------------------------------
@@ -175,18 +180,19 @@ class DriveSimulator(DriveDictionary):
 
     def serve(self, duration: float | None = None,
               stop: Callable[[], bool] | None = None) -> None:
-        """Answer frames until ``duration`` s have passed or ``stop()`` is true."""
+        """Answer frames until ``duration`` s have passed or ``stop()`` is true; the
+        heartbeat on the wall clock."""
         end = None if duration is None else time.monotonic() + duration
+        self._serving = True
         while not (stop and stop()):
             now = time.monotonic()
             if end is not None and now >= end:
                 return
             wait = 0.05
-            if self.clock == "wall":
-                self._wall_heartbeat()
-                period = self._hb_period_ns()
-                if period:
-                    wait = min(wait, max((self._next_hb_ns - time.monotonic_ns()) / 1e9, 0))
+            self._wall_heartbeat()
+            period = self._hb_period_ns()
+            if period:
+                wait = min(wait, max((self._next_hb_ns - time.monotonic_ns()) / 1e9, 0))
             msg = self.bus.recv(timeout=wait)
             if msg is not None:
                 self.handle(msg)
@@ -224,11 +230,12 @@ class DriveSimulator(DriveDictionary):
             self.nmt = co.HB_PRE_OPERATIONAL
             self._send(co.heartbeat_id(self.node_id), bytes((co.HB_BOOTUP,)))
         elif command == co.NMT_RESET_NODE:
-            plant = self.plant
+            plant, t_ns, t0 = self.plant, self.t_ns, self._t0
             self._boot()
-            self.plant = plant  # the handle does not move because the drive rebooted
+            # the handle does not move because the drive rebooted, nor does time restart
+            self.plant, self.t_ns, self._t0 = plant, t_ns, t0
             if plant is not None:
-                plant.safe()
+                plant.write(0.0)
 
     def _on_rpdo(self, data: bytes) -> None:
         size = self._pdo_size(co.OD.RPDO1_MAP)
@@ -322,6 +329,11 @@ class DriveSimulator(DriveDictionary):
             period = self._period_ns()
             self.plant = SimDriver(self.device, self.plant_params, 1e9 / period)
             self.plant.open()
+            # Enabled once, for good: the handle at rest at x = 0 at this first SYNC. A
+            # drive's power stage switched off leaves the handle where it is, moving as
+            # it moves: re-enabling the plant would put it back at 0 and its time at 0
+            # (a jump of the handle, and one step over the whole time since).
+            self.plant.enable()
             self.t_ns = 0
         elif self.clock == "sync":
             self.t_ns += self._period_ns()
@@ -351,14 +363,12 @@ class DriveSimulator(DriveDictionary):
             entry = self.od.get((co.OD.MAX_TORQUE, 0))
             limit = entry.value if entry is not None else 32767
             torque = max(-limit, min(limit, self.od[(co.OD.TARGET_TORQUE, 0)].value))
-            if plant.state == "open":
-                plant.enable()
             # 0x6071 is in ‰ of the rated torque 0x6076 (mN·m); the motor's own
             # constant turns that torque into current
             newton_metres = torque / 1000.0 * self.od[(co.OD.RATED_TORQUE, 0)].value / 1000.0
             plant.write(newton_metres / self.torque_constant)
-        elif plant.state == "enabled":
-            plant.safe()
+        else:  # the power stage off: no current; the plant goes on
+            plant.write(0.0)
         self.od[(co.OD.TORQUE_ACTUAL, 0)].value = torque
         if self.nmt == co.HB_OPERATIONAL:
             cob = self.od[(co.OD.TPDO1_COMM, 1)].value
@@ -366,7 +376,7 @@ class DriveSimulator(DriveDictionary):
             if not cob & co.PDO_INVALID and 1 <= kind <= 240 and \
                     self.sync_count % kind == 0:
                 self._send(cob & 0x7FF, self._tpdo_data())
-        if self.clock == "sync":
+        if self.clock == "sync" and not self._serving:
             period = self._hb_period_ns()
             if period and self.t_ns >= self._next_hb_ns:
                 self._heartbeat()

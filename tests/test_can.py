@@ -208,7 +208,7 @@ def test_setup_mapping_state_machine_and_sync_as_seen_on_the_bus():
     assert ("write", 0x1016, 1, 0) in sdo_requests(stopping)  # stop watching the master
     assert (stopping[-1].arbitration_id, bytes(stopping[-1].data)) == (co.NMT, b"\x80\x01")
     assert sim.state == "SWITCH ON DISABLED" and sim.plant._current == 0.0
-    assert sim.plant.state == "open"  # the power stage is off
+    assert sim.plant.state == "enabled"  # power stage off: zero current; the handle goes on
     drv.close()
     assert [(m.arbitration_id, bytes(m.data)) for m in spy.frames()][-1] == \
         (co.NMT, b"\x80\x01")

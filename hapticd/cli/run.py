@@ -197,9 +197,10 @@ def _run_realtime(cfg: Config, modes: list[bool], out_dir: Path, as_json: bool) 
 @SET_OPT
 @click.option("--duration", type=float, metavar="SECONDS",
               help="Stop after this long (default: run until interrupted).")
-@click.option("--clock", type=click.Choice(["wall", "sync"]), default="wall",
-              show_default=True, help="Plant time: the monotonic clock, or the SYNC count "
-                                      "times the cycle period 0x1006.")
+@click.option("--clock", type=click.Choice(["sync", "wall"]), default="sync",
+              show_default=True, help="Plant time: the SYNC count times the cycle period "
+                                      "0x1006 (the master's tick times), or the monotonic "
+                                      "clock at each SYNC's arrival (its jitter too).")
 @click.option("--fault", default="none", show_default=True,
               type=click.Choice(["none", "silent", "emcy", "fault_bit", "bus_off",
                                  "error_frame", "heartbeat_loss"]),
@@ -239,12 +240,13 @@ def sim_drive(config: str | None, overrides: tuple[str, ...], duration: float | 
         fail(str(exc), code=1)
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
+    fifo = _fifo(cfg.realtime.priority)
     sim = DriveSimulator(bus, p.node_id, cfg.device, plant, clock=clock,
                          rate_hz=cfg.loop.rate_hz, fault=fault, fault_at=fault_at)
     click.echo(f"hapticd sim-drive: CiA 402 drive, node {p.node_id}, on {p.interface} "
                f"{p.channel!r} ({p.bitrate} bit/s); plant M = {mass:g} kg, "
                f"B = {damping:g} N·s/m; clock {clock}; fault {fault}"
-               + (f" at {fault_at:g} s" if fault != "none" else "") + "; ready")
+               + (f" at {fault_at:g} s" if fault != "none" else "") + f"; {fifo}; ready")
     try:
         sim.serve(duration, stop=lambda: bool(stop))
     except KeyboardInterrupt:
@@ -254,6 +256,20 @@ def sim_drive(config: str | None, overrides: tuple[str, ...], duration: float | 
     click.echo(f"stopped: {sim.sync_count} SYNCs, {sim.frames_in} frames in, "
                f"{sim.frames_out} out; drive {sim.state}, NMT "
                f"{ {5: 'OPERATIONAL', 4: 'STOPPED', 127: 'PRE-OPERATIONAL'}[sim.nmt] }")
+
+
+def _fifo(priority: int) -> str:
+    """SCHED_FIFO for the drive, a step below the master's loop, as a drive's firmware
+    answers each SYNC in time: a process left to the scheduler on a busy machine misses
+    the master's silent_cycles now and then. It blocks in recv, so it holds no core."""
+    import os
+
+    prio = max(1, priority - 1)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+    except (OSError, AttributeError) as exc:
+        return f"sched_fifo off ({getattr(exc, 'strerror', None) or exc}: answers may be late)"
+    return f"sched_fifo {prio}"
 
 
 @click.command("config")

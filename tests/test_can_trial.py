@@ -1,0 +1,48 @@
+"""The documented no-hardware trial of configs/can-amp.yaml (docs/hardware/can-sim.md):
+`hapticd sim-drive can-amp` in one process, `hapticd run can-amp --realtime` in another,
+on python-can's udp_multicast in a private network namespace. As documented, with the
+config's own safety limits, both runs go through without a fault. Needs root and
+iproute2; skipped otherwise."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+
+from conftest import HAPTICD
+from hapticd.logs.reader import read_log
+from test_can_multicast import netns, pytestmark  # noqa: F401  (the fixture, the skip)
+
+BUS = ["--set", "driver.interface=udp_multicast", "--set", "driver.channel=239.74.163.2"]
+# The master's overrun policy off, as in the daemon tests: this shared VM stalls a
+# SCHED_FIFO process for 50 ms and more now and then, which is not the CAN link's doing.
+NO_OVERRUN = ["--set", "realtime.overrun_lateness_ms=0", "--set", "realtime.overrun_late_ticks=0"]
+
+
+def in_ns(ns: str, *cmd: str, **kw) -> subprocess.Popen:
+    return subprocess.Popen(["ip", "netns", "exec", ns, *cmd], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=dict(os.environ), **kw)
+
+
+def test_the_documented_can_amp_trial_runs_through(netns, tmp_path):  # noqa: F811
+    drive = in_ns(netns, str(HAPTICD), "sim-drive", "can-amp", "--damping", "20", *BUS,
+                  "--duration", "120")
+    try:
+        ready = drive.stdout.readline()
+        assert "ready" in ready and "clock sync" in ready, drive.stderr.read()
+        for attempt in range(2):  # the second run meets the plant the first one left
+            out = tmp_path / f"logs{attempt}"
+            master = in_ns(netns, str(HAPTICD), "run", "can-amp", "--realtime", *BUS,
+                           *NO_OVERRUN, "--out", str(out), cwd=tmp_path)
+            stdout, stderr = master.communicate(timeout=120)
+            assert master.returncode == 0, stdout + stderr
+            (fault,) = [line for line in stdout.splitlines() if line.startswith("fault ")]
+            assert fault.split()[1:] == ["none", "none"], stdout
+            logs = sorted(out.glob("*.mcap"))
+            assert len(logs) == 2
+            for path in logs:
+                log = read_log(path)
+                assert log.summary.get("settling_time"), path  # it settled in contact
+    finally:
+        drive.terminate()
+        drive.communicate(timeout=30)
