@@ -43,6 +43,7 @@ nav:
       - Safety: hardware/safety.md
   - Reference:
       - Logs: reference/logs.md
+      - Output files: reference/outputs.md
   - Method and results:
       - What the method does here: method/results.md
       - Estimators and PC variants: method/estimators.md

@@ -43,7 +43,7 @@ def test_a_session_until_stopped_ramps_the_wall_in_and_out_and_logs_what_was_fel
     assert "until stopped" in d.cli("status").stdout
     asked = time.monotonic()
     p = d.cli("session", "stop")
-    assert p.returncode == 0 and " stopped; log: " in p.stdout
+    assert p.returncode == 0 and "stopping: the wall ramps out" in p.stdout
     s = last_session(d)
     last = s["last_session"]
     assert last["end"] == "stopped" and s["fault"] is None

@@ -210,13 +210,21 @@ def watch_session(socket_path: str | None, sid: str, stream=None) -> dict | None
 @SOCKET_OPT
 def session_stop(as_json: bool, socket_path: str | None) -> None:
     """Stop the running session after its current tick (an interactive one ramps the wall
-    out first); its log is finished. Prints how it ended, as `status` and the log say:
-    "stopped", or "completed" when the stop came as it ran its last tick."""
+    out first, and this returns at once); its log is finished. Prints how it ended, as
+    `status` and the log say: "stopped", or "completed" when the stop came as it ran its
+    last tick."""
     import time
 
     r = _call(socket_path, "session.stop")
-    give_up = time.monotonic() + 10.0  # the ramp-out, and a loaded machine's slack
     end = None
+    if r.get("ramp_out_s"):
+        if as_json:
+            emit_json({**r, "end": end})
+        else:
+            click.echo(f"session {r['session']} stopping: the wall ramps out over "
+                       f"{r['ramp_out_s']:g} s; log: {r['log']}")
+        return
+    give_up = time.monotonic() + 10.0  # the end of the log, on a loaded machine
     while end is None and time.monotonic() < give_up:
         s = _call(socket_path, "status")
         last = s.get("last_session") or {}

@@ -111,8 +111,10 @@ class Requests:
         if self.session is None:
             raise ControlError("no_session", "no session is running")
         self._stop_session()
+        protocol = self.session.config.protocol
         return {"session": self.session.id, "log": str(self.session.log_path),
-                "stopping": True}
+                "stopping": True,  # the ramp-out the loop runs first (interactive), s
+                "ramp_out_s": protocol.ramp_out if protocol.kind == "interactive" else 0.0}
 
     def _cmd_estop(self, args: dict, peer: Peer) -> dict:
         why = str(args.get("reason") or f"by {peer.user}")
