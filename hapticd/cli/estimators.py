@@ -40,6 +40,13 @@ def estimators(config: str | None, overrides: tuple[str, ...], rates: str, encod
     or 2 for bad input.
     """
     cfg = load(config, overrides)
+    if not no_figure:
+        from hapticd.output import OutputError, check_target
+
+        try:
+            check_target(figure)
+        except OutputError as exc:
+            fail(str(exc))
     rate_list = _numbers(rates, "rates")
     res_list = _numbers(encoders, "encoders", 1e-6)
     from hapticd.runs.estimators import bench_figure, bench_table, run_bench
@@ -49,6 +56,8 @@ def estimators(config: str | None, overrides: tuple[str, ...], rates: str, encod
     if not no_figure:
         try:
             out = bench_figure(rows, traces, cfg, figure)
+        except OutputError as exc:  # the shared writer's line names the path
+            fail(str(exc))
         except (OSError, ValueError) as exc:
             fail(f"{figure}: cannot write the figure: {exc}")
         click.echo(f"figure: {out}")
