@@ -85,7 +85,7 @@ def with_options(overrides: tuple[str, ...], options: list[tuple[str, str, str |
     raise AssertionError  # unreachable
 
 
-# -- shell completion (see the README): config names, --set keys ----------------------
+# -- shell completion (docs/tutorials/wall-hit.md): config names, --set keys ----------------------
 def complete_config(ctx: click.Context, param: click.Parameter, incomplete: str) -> list:
     """The bundled config names, and files (the shell completes those itself)."""
     from click.shell_completion import CompletionItem
