@@ -29,4 +29,7 @@ def test_the_figure_script_leaves_the_tracked_figures_alone(tmp_path):
     assert res.returncode == 0, res.stderr
     after = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in figures.glob("*.png")}
     assert after == before
-    assert sorted(p.name for p in (tmp_path / "build" / "figures").iterdir()) == sorted(before)
+    made = sorted(p.name for p in (tmp_path / "build" / "figures").iterdir())
+    assert made == ["paper-hw-closeup.png", "paper-hw-lag30-wall-hit.png",
+                    "paper-hw-wall-hit.png"]
+    assert set(made) <= set(before)  # the copies the docs show
