@@ -14,11 +14,11 @@ import termios
 from typing import Any
 
 from hapticd.drivers.base import DriverFault, DriverUnavailable
+from hapticd.extras import install_hint
 
 __all__ = ["INSTALL_HINT", "open_port", "reset_cause", "port_gone"]
 
-INSTALL_HINT = ("the serial driver needs pyserial: pip install 'hapticd[serial]' "
-                "(or pip install pyserial)")
+INSTALL_HINT = f"the serial driver needs pyserial: {install_hint('serial')}"
 
 _RESET_CAUSES = ((0x08, "watchdog"), (0x04, "brown-out"), (0x02, "external reset"),
                  (0x01, "power-on"))

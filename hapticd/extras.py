@@ -13,7 +13,7 @@ __all__ = ["install_hint", "UPGRADE_HINT"]
 _PACKAGES = {
     "live": "foxglove-sdk", "pandas": "pandas", "mat": "scipy", "parquet": "pyarrow",
     "fast": "numba", "cluster": "'dask[distributed]' numba", "can": "canopen",
-    "nidaqmx": "nidaqmx",
+    "nidaqmx": "nidaqmx", "serial": "pyserial",
 }
 
 # A newer hapticd, for a log written by one: from the clone, as it was installed.
