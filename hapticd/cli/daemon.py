@@ -11,14 +11,16 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import sys
 from pathlib import Path
 
 import click
 
 from hapticd.cli.common import (CONFIG_ARG, JSON_OPT, complete_set, emit_json, fail,
-                                load)
+                                interrupted_by, load, with_options)
 from hapticd.cli.keys import KEY_HELP, SessionKeys
+from hapticd.cli.watch import LiveLine
 from hapticd.daemon.client import call
 from hapticd.daemon.wire import ControlError
 
@@ -71,8 +73,8 @@ def serve(config: str | None, overrides: tuple[str, ...], socket_path: str | Non
 
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="hapticd: %(levelname)s %(name)s: %(message)s")
-    if socket_path:
-        overrides = overrides + (f"daemon.socket={socket_path}",)
+    overrides = with_options(overrides, [(f"--socket {socket_path}", "daemon.socket",
+                                          socket_path or None)])
     cfg = load(config, overrides)
     say = lambda text: click.echo(f"hapticd: {text}", err=True)  # noqa: E731
     try:
@@ -89,9 +91,9 @@ def session() -> None:
 
 @session.command("start")
 @click.option("--protocol", type=click.Choice(["wall-hit", "interactive"]),
-              default="wall-hit", show_default=True,
-              help="The experiment: the automated wall hit, or a person at the handle "
-                   "feeling the wall (see `hapticd session watch` for the e-stop key).")
+              help="The experiment: the automated wall hit (the default, unless --set "
+                   "protocol.kind=... names one), or a person at the handle feeling the "
+                   "wall (see `hapticd session watch` for the e-stop key).")
 @click.option("--pc", type=click.Choice(["on", "off"]),
               help="Passivity controller on or off (default: the daemon's config).")
 @click.option("--duration", type=float, metavar="SECONDS",
@@ -109,7 +111,15 @@ def session_start(protocol: str, pc: str | None, duration: float | None,
                   overrides: tuple[str, ...], wait: bool, as_json: bool,
                   socket_path: str | None) -> None:
     """Start a session; print its id and log path."""
-    if protocol == "interactive" and duration is None:
+    kind = length = None
+    if overrides:  # the config loads only when needed: a client starts fast
+        from hapticd.options import set_value
+        kind, length = set_value(overrides, "protocol.kind"), \
+            set_value(overrides, "protocol.duration")
+    if protocol is None and kind is None:
+        protocol = "wall-hit"
+    if (protocol or str(kind[1])).replace("_", "-") == "interactive" and duration is None \
+            and length is None:
         duration = 0.0  # until stopped
     r = _call(socket_path, "session.start", {"protocol": protocol, "pc": pc,
                                              "duration": duration, "set": list(overrides)})
@@ -167,37 +177,65 @@ def watch_session(socket_path: str | None, sid: str, stream=None) -> dict | None
     read from ``stream`` (default: stdin); the ``last_session`` record at its end, or
     None if the person quit watching. A waiting command (``session start --wait``)
     calls this to give its terminal the e-stop key."""
+    line = LiveLine()
     with SessionKeys(stream) as keys:
         while True:
             try:
                 action = keys.poll(0.1)
                 if action == "quit":
+                    line.end()
                     return None
                 if action == "stop":
                     _call(socket_path, "session.stop")
-                    click.echo("stopping: the wall ramps out", err=True)
+                    line.say("stopping: the wall ramps out")
                 r = _call(socket_path, "status")
             except KeyboardInterrupt:
+                if interrupted_by() == signal.SIGTERM:  # not the person's Ctrl-C
+                    line.end()
+                    raise
                 action, r = "estop", None
             if action == "estop":
                 _call(socket_path, "estop", {"reason": "key at the device"})
-                click.echo("e-stop sent", err=True)
+                line.say("e-stop sent")
                 continue
             last = r.get("last_session") or {}
             if last.get("id") == sid and (r.get("session") or {}).get("id") != sid:
+                line.end()
                 return last
+            line.show(r)
 
 
 @session.command("stop")
 @JSON_OPT
 @SOCKET_OPT
 def session_stop(as_json: bool, socket_path: str | None) -> None:
-    """Stop the running session after its current tick; its log is finished."""
+    """Stop the running session after its current tick (an interactive one ramps the wall
+    out first, and this returns at once); its log is finished. Prints how it ended, as
+    `status` and the log say: "stopped", or "completed" when the stop came as it ran its
+    last tick."""
+    import time
+
     r = _call(socket_path, "session.stop")
-    if as_json:
-        emit_json(r)
+    end = None
+    if r.get("ramp_out_s"):
+        if as_json:
+            emit_json({**r, "end": end})
+        else:
+            click.echo(f"session {r['session']} stopping: the wall ramps out over "
+                       f"{r['ramp_out_s']:g} s; log: {r['log']}")
         return
-    click.echo(f"session {r['session']} stopping; log: {r['log']}")
+    give_up = time.monotonic() + 10.0  # the end of the log, on a loaded machine
+    while end is None and time.monotonic() < give_up:
+        s = _call(socket_path, "status")
+        last = s.get("last_session") or {}
+        if last.get("id") == r["session"] and (s.get("session") or {}).get("id") != r["session"]:
+            end = last.get("end")
+        else:
+            time.sleep(0.05)
+    if as_json:
+        emit_json({**r, "end": end})
+        return
+    click.echo(f"session {r['session']} {end or 'stopping'}; log: {r['log']}")
 
 
 @click.command()

@@ -17,6 +17,7 @@ from typing import Any
 from hapticd.config import Config, ConfigError, config_from_dict, parse_override
 from hapticd.control.fault import Fault
 from hapticd.daemon.wire import ControlError
+from hapticd.options import with_options
 from hapticd.realtime.supervisor import RealtimeOutcome, RealtimeRun
 from hapticd.units import utc_iso
 
@@ -47,7 +48,16 @@ class Session:
 
     def end(self) -> str:
         """How it ended, in a word or the fault's line."""
-        return session_end(self.run.outcome(), self.stop_asked is not None)
+        return session_end(self.run.outcome(), self.stopped_early())
+
+    def stopped_early(self) -> bool:
+        """A stop was asked for and the loop ended before its planned ticks: the stop
+        did it. A stop that came as the loop ran its last tick changed nothing: the
+        session completed, and the log, ``status`` and ``session stop`` all say so."""
+        if self.stop_asked is None:
+            return False
+        report = self.run.outcome().rt_report or {}
+        return int(report.get("ticks", 0)) < self.run.n_ticks
 
     def summary(self) -> dict[str, Any]:
         """The running session, as ``status`` shows it: ``live`` is the live view's URL
@@ -73,7 +83,7 @@ class Session:
         run = self.run
         out = run.outcome()
         ended = {k: v for k, v in self.summary().items() if not k.startswith("live")}
-        ended["end"] = session_end(out, self.stop_asked is not None)  # its live view is gone
+        ended["end"] = session_end(out, self.stopped_early())  # its live view is gone
         result = out.logger
         if result is not None:
             ended["samples"] = result.samples
@@ -132,15 +142,19 @@ def session_config(daemon_config: Config, args: dict) -> Config:
                 f"--set {text}: a session may change {', '.join(SESSION_SECTIONS)}; "
                 f"'{path[0]}' is the device's and the daemon's (restart `hapticd serve` "
                 f"with a changed config to change it)"))
-    if args.get("pc") is not None:
-        if args["pc"] not in ("on", "off"):
-            raise ControlError("bad_request", f"pc must be 'on' or 'off', got {args['pc']!r}")
-        overrides.append(f"passivity.enabled={'true' if args['pc'] == 'on' else 'false'}")
-    if args.get("duration") is not None:
-        overrides.append(f"protocol.duration={args['duration']!r}")
-    if args.get("protocol") is not None:
-        kind = str(args["protocol"]).replace("-", "_")
-        overrides.append(f"protocol.kind={kind}")
+    if args.get("pc") not in (None, "on", "off"):
+        raise ControlError("bad_request", f"pc must be 'on' or 'off', got {args['pc']!r}")
+    pc, duration, kind = args.get("pc"), args.get("duration"), args.get("protocol")
+    try:  # an argument and a --set of the same key: refused if they disagree
+        overrides = list(with_options(overrides, [
+            (f"--pc {pc}", "passivity.enabled", {"on": "true", "off": "false"}.get(pc)),
+            (f"--duration {duration!r}", "protocol.duration",
+             None if duration is None else repr(duration)),
+            (f"--protocol {kind}", "protocol.kind",
+             None if kind is None else str(kind).replace("-", "_"))]))
+    except ConfigError as exc:
+        raise ControlError("invalid_config", str(exc).replace(
+            " (nothing was run)", "")) from None
     try:
         return config_from_dict(daemon_config.to_dict(),
                                 f"session (on {daemon_config.source})", overrides)
