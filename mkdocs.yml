@@ -83,6 +83,7 @@ nav:
       - Logs: reference/logs.md
       - Storage faults: reference/storage.md
       - How these pages are made: reference/examples.md
+      - Output files: reference/outputs.md
   - Method and results:
       - What the method does here: method/results.md
       - Estimators and PC variants: method/estimators.md
