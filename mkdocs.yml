@@ -81,6 +81,7 @@ nav:
       - Configuration keys: reference/configuration.md
       - Python API: reference/api.md
       - Logs: reference/logs.md
+      - Storage faults: reference/storage.md
       - How these pages are made: reference/examples.md
       - Output files: reference/outputs.md
   - Method and results:

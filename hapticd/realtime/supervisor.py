@@ -24,13 +24,17 @@ logger dying makes the device process's ring sink post CONSUMER_GONE to the cont
 word; the loop goes to the safe state at the next tick and ends with that fault (the
 supervisor posts it too, in case). The fault, whoever found it, is the loop's one
 :class:`~hapticd.control.fault.Fault`: ``RealtimeOutcome.cause``.
+
+Storage: a logger that cannot write the log posts LOG_FAILED (the loop goes safe at its
+next tick) and tells the supervisor why, which joins the loop's ``storage`` fault as an
+e-stop's reason does. A dead logger leaves the ring's last records in ``outcome.held``.
 """
 
 from __future__ import annotations
 
 import signal
 import time
-from dataclasses import dataclass, field
+from dataclasses import replace
 from multiprocessing.connection import wait as wait_for
 from pathlib import Path
 from typing import Any, Callable
@@ -46,33 +50,13 @@ from hapticd.realtime.device_link import (START_LEAD_NS, START_TIMEOUT, STOP_GRA
                                           DeviceProcess, DeviceStartError, EngineError,
                                           SessionRefused, describe_wait, ring_description)
 from hapticd.realtime.logger import LoggerJob, LoggerResult
-from hapticd.realtime.ring import Ring, ring_geometry
+from hapticd.realtime.outcome import RealtimeOutcome
+from hapticd.realtime.ring import Ring, held_records, ring_geometry
 from hapticd.realtime.setup import plan_cpus
-from hapticd.realtime.timing import TimingSummary
 
 __all__ = ["RealtimeRun", "RealtimeOutcome",  # and, from device_link, for its users:
            "DeviceProcess", "EngineError", "DeviceStartError", "SessionRefused",
            "describe_wait", "ring_description", "START_TIMEOUT", "START_LEAD_NS", "STOP_GRACE"]
-
-@dataclass
-class RealtimeOutcome:
-    log_path: Path
-    rt_report: dict[str, Any] | None  # the device process's own words (runtime.loop_report)
-    logger: LoggerResult | None  # None: the logger died before finishing the file
-    cause: Fault | None  # why the loop stopped early (overrun, driver fault, logger gone)
-    failure: str | None  # a process died or misbehaved
-    warnings: list[str] = field(default_factory=list)
-    killed_by: str | None = None  # the signal that killed a child (e.g. "SIGKILL")
-
-    @property
-    def fault(self) -> str | None:
-        """The fault as the log and the run summary put it."""
-        return None if self.cause is None else str(self.cause)
-
-    @property
-    def timing(self) -> TimingSummary | None:
-        return self.logger.timing if self.logger else None
-
 
 class RealtimeRun:
     """Supervise one session of ``n_ticks`` with the config's driver and the PC ``pc``,
@@ -115,6 +99,8 @@ class RealtimeRun:
         self.log_failure: str | None = None
         self.device_alive = self.logger_alive = False
         self.estop_why = ""  # the reason of an e-stop asked for (see estop())
+        self.storage_why = ""  # the logger's StorageError, if it could not write the log
+        self.kill_why = ""  # why the supervisor killed the device process, if it did
         self.live: str | None = None  # the live view's URL, or "failed: why" (see start())
 
     @classmethod
@@ -123,8 +109,7 @@ class RealtimeRun:
                    plan.events, plan.meter(), **kw)
 
     @property
-    def rt(self) -> Child | None:
-        """The device process's :class:`Child` (tests signal it)."""
+    def rt(self) -> Child | None:  # the device process's Child (tests signal it)
         return self.device.child if self.device is not None else None
 
     def _warn(self, text: str) -> None:
@@ -275,10 +260,8 @@ class RealtimeRun:
     def _on_device(self, msg: tuple) -> None:
         if msg[0] == "done" and self.report is None:
             self.report = msg[1]
-            for key in ("fault", "latched") if self.estop_why else ():
-                f = self.report.get(key)
-                if isinstance(f, Fault) and f.reason == "estop":
-                    self.report[key] = f.because(self.estop_why)
+            self._explain("estop", self.estop_why)
+            self._explain("storage", self.storage_why)
             extra = self.end_metadata(self.report) if self.end_metadata else None
             self._tell_logger(("finish", self.report) + ((extra,) if extra else ()))
             if self._own_device:  # its one session is over
@@ -289,13 +272,21 @@ class RealtimeRun:
         elif msg[0] == "error":
             self.rt_failure = f"the real-time process failed: {msg[1]}: {msg[2]}"
 
+    def _explain(self, reason: str, why: str) -> None:
+        """Add ``why`` (known to the supervisor alone) to the report's fault of ``reason``."""
+        for key in ("fault", "latched") if why and self.report else ():
+            f = self.report.get(key)
+            if isinstance(f, Fault) and f.reason == reason and not f.message.endswith(why):
+                self.report[key] = f.because(why)
+
     def _device_gone(self) -> None:
         self.device_alive = False
         self.device.child.join(5)
         if self.report is None:
             self._note_signal(self.device.child.exitcode)
             self.rt_failure = self.rt_failure or \
-                f"the real-time process {describe_exit(self.device.child.exitcode)}"
+                f"the real-time process {describe_exit(self.device.child.exitcode)}" + \
+                (f" (by the supervisor: {self.kill_why})" if self.kill_why else "")
             self._tell_logger(("died", self.rt_failure))
 
     def _note_signal(self, exitcode: int | None) -> None:
@@ -321,6 +312,9 @@ class RealtimeRun:
             return
         if msg[0] == "progress":
             self.progress = msg[1]
+        elif msg[0] == "storage":
+            self.storage_why = self.storage_why or msg[1]
+            self._explain("storage", self.storage_why)
         elif msg[0] == "finished":
             self.result = msg[1]
             self.logger_alive = False
@@ -333,27 +327,33 @@ class RealtimeRun:
             except OSError:
                 pass
 
-    def kill_device(self) -> None:
-        """The loop is stuck or will not stop: kill the device process."""
+    def kill_device(self, why: str = "the loop is stuck or will not stop") -> None:
+        """Kill the device process (SIGKILL); ``why`` joins the session's failure."""
+        self.kill_why = self.kill_why or why
         self.device.child.kill()
 
     def close(self) -> RealtimeOutcome:
         """Release the session (after :attr:`ended`, or to give up on it)."""
-        if self.logger_alive:
+        if self.logger_alive:  # given up on: it has not finished the file
             self.logger.kill()
             self.logger.join()
             self.logger_alive = False
+            self.log_failure = self.log_failure or ("the supervisor killed the logger "
+                                                    "process (SIGKILL): the session was given up on")
         self.logger.close()
         if self._own_device:
             if self.device_alive:
                 self.device.child.join(STOP_GRACE)
             self.device.child.close()
+        held = held_records(self.ring) if self.result is None else None
         self.ring.close()
-        return self.outcome()
+        return replace(self.outcome(), held=held)
 
     def outcome(self) -> RealtimeOutcome:
         cause = self.report.get("fault") if self.report else None
-        failure = "; ".join(f for f in (self.rt_failure, self.log_failure) if f) or None
+        storage = f"the log cannot be written: {self.storage_why}" if self.storage_why and \
+            (cause is None or cause.reason != "storage") else None  # after the loop's end
+        failure = "; ".join(f for f in (self.rt_failure, self.log_failure, storage) if f) or None
         return RealtimeOutcome(self.log_path, self.report, self.result, cause, failure,
                                self.warnings, self.killed_by)
 
@@ -379,5 +379,6 @@ class RealtimeRun:
                     stopped_at = now
                     self.stop()
                 elif now - stopped_at > STOP_GRACE:
-                    self.kill_device()
+                    self.kill_device(f"the loop did not stop within {STOP_GRACE:g} s of the "
+                                     f"stop asked at the run's time limit")
         return self.close()
