@@ -69,7 +69,7 @@ def meter_for(config: Config) -> WallHitMeter | InteractiveMeter:
     if config.protocol.kind == "interactive":
         return InteractiveMeter(config.period, config.protocol.start_distance)
     return WallHitMeter(tick_count(config), config.period, config_settle_position(config),
-                        config.protocol.settle_band)
+                        config.protocol.settle_band, 1.0 / config.device.counts_per_m)
 
 
 @dataclass

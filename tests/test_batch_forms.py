@@ -301,14 +301,18 @@ signal = st.one_of(st.floats(-5.0, 5.0), st.sampled_from([0.0, -0.0, 1.5]),
                    st.sampled_from([math.nan]))
 meter_tick = st.tuples(
     st.one_of(st.floats(X_EQ - 4 * BAND, X_EQ + 4 * BAND),
-              st.sampled_from([X_EQ, X_EQ + BAND / 4, X_EQ - BAND / 4, 0.0, 3e-3])),
+              st.sampled_from([X_EQ, X_EQ + BAND / 4, X_EQ - BAND / 4, 0.0, 3e-3, math.nan]),
+              # whole counts about x_eq, as an encoder reads them: the sustained
+              # oscillation's turning points (hapticd.control.oscillation)
+              st.integers(2197, 2203).map(lambda c: c * 1e-6)),
     st.sampled_from([0, 4, 4, 4, 5, 0x44]),  # flag sets, CONTACT = 4 most of the time
     signal, signal, signal, signal)
 
 
 def meter_state(meter) -> dict:
-    """The meter's state, floats by their bytes."""
-    return {k: bits([v]) if type(v) is float else v for k, v in vars(meter).items()}
+    """The meter's state, floats by their bytes (the boxes it holds, likewise)."""
+    return {k: bits([v]) if type(v) is float else
+            meter_state(v) if hasattr(v, "__dict__") else v for k, v in vars(meter).items()}
 
 
 @settings(max_examples=120, deadline=None)

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from hapticd.control.oscillation import ContactOscillation
 from hapticd.control.record import CONTACT, FORCE_LIMITED, VC_SATURATED
 
 __all__ = ["WallHitMetrics", "WallHitMeter", "wall_hit_metrics", "InteractiveMetrics",
@@ -43,6 +44,12 @@ class WallHitMetrics:
     # Σ T f_e v_c: the energy the PC's correction itself took out of E, i.e. made the
     # wall inject (J; > 0: the PC injected energy, < 0: it dissipated)
     pc_injected: float = 0.0
+    # A sustained oscillation in contact down to one encoder count (hapticd.control.
+    # oscillation); None: none. A sustained one means not settled.
+    sustained_hz: float | None = None
+    sustained_amplitude: float | None = None  # m
+    sustained_counts: float | None = None  # the amplitude in encoder counts
+    sustained_share: float | None = None  # of the contact time it lasts
 
     def as_strings(self) -> dict[str, str]:
         return {k: ("" if v is None else repr(v)) for k, v in asdict(self).items()}
@@ -52,8 +59,10 @@ class WallHitMeter:
     """Measure a wall hit of ``n_ticks`` ticks at ``period`` s.
 
     Settled means in contact and within ``settle_band`` of ``settle_position`` (the
-    static equilibrium x_w + f_h/K_e) from some tick to the end of the run; the settling
-    time counts from the first contact to that tick.
+    static equilibrium x_w + f_h/K_e) from some tick to the end of the run, with no
+    sustained oscillation (``count``: one encoder count, m; see
+    :mod:`hapticd.control.oscillation`); the settling time counts from the first contact
+    to that tick.
 
     The oscillation, in contact: A1 and A2 are the largest |x - x_eq| over the first and
     the second half of the run; the envelope grows at ``ln(A2/A1) / (duration/2)`` (1/s;
@@ -71,8 +80,9 @@ class WallHitMeter:
     """
 
     def __init__(self, n_ticks: int, period: float, settle_position: float,
-                 settle_band: float):
+                 settle_band: float, count: float = 1e-6):
         self.period = float(period)
+        self._osc = ContactOscillation(count, period)  # the sustained oscillation
         self.settle_position = float(settle_position)
         self.settle_band = float(settle_band)
         self.resolution = self.settle_band / 4  # m: a crossing goes beyond this
@@ -147,6 +157,7 @@ class WallHitMeter:
                     self._t_cross_last = t
                     self._crossings += 1
                 self._side = side
+        self._osc.sample(t, x, contact)
         self._last_t = t
         alt = 0.5 * (v_m - self._vm_prev)
         self._alt_sq += alt * alt
@@ -190,6 +201,7 @@ class WallHitMeter:
         self._E_min = _lowest(self._E_min, E)
         self._f_peak = _highest(self._f_peak, records["f_e"])
         self._oscillation(d, a, contact, ticks, t_ns)
+        self._osc.update(t_ns, records["x"], contact)
         self._last_t = t(n - 1)
         self._diagnose(records)
         self.ticks += n
@@ -236,6 +248,9 @@ class WallHitMeter:
         if first_contact is not None and self._last_ok:
             since = self._last_bad_t + self.period if self._has_bad else self._first_t
             settling = max(since - first_contact, 0.0)
+        osc = self._osc.result(self._last_t)
+        if osc is not None:  # a sustained oscillation has not settled
+            settling = None
         drift = None  # the run ended before the last quarter began
         if self._has_q:
             span = self._last_t - self._t_q
@@ -264,6 +279,8 @@ class WallHitMeter:
             amplitude_last=a2,
             vm_alt_rms=float(np.sqrt(self._alt_sq / self.ticks)),
             pc_injected=self.period * self._pc_sum,
+            sustained_hz=osc and osc.hz, sustained_amplitude=osc and osc.amplitude,
+            sustained_counts=osc and osc.counts, sustained_share=osc and osc.share,
         )
 
 
@@ -291,9 +308,10 @@ def _highest(start: float, values: np.ndarray) -> float:
 
 
 def wall_hit_metrics(signals: Mapping[str, np.ndarray], period: float,
-                     settle_position: float, settle_band: float) -> WallHitMetrics:
+                     settle_position: float, settle_band: float,
+                     count: float = 1e-6) -> WallHitMetrics:
     """Measure a whole log's signals at once."""
-    meter = WallHitMeter(len(signals["t_ns"]), period, settle_position, settle_band)
+    meter = WallHitMeter(len(signals["t_ns"]), period, settle_position, settle_band, count)
     meter.update(signals)
     return meter.result()
 

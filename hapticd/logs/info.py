@@ -149,6 +149,13 @@ def log_info(log: Log) -> str:
                                f"growth {f'{float(growth):+.4g} /s' if growth else '—'}, "
                                f"A1 {_f(summ.get('amplitude_first'), 'm')}, "
                                f"A2 {_f(summ.get('amplitude_last'), 'm')}")
+        if summ.get("sustained_hz"):
+            row("sustained", f"oscillation {si(float(summ['sustained_hz']), 'Hz')}, "
+                             f"±{float(summ['sustained_counts']):.3g} counts "
+                             f"({_f(summ.get('sustained_amplitude'), 'm')}), "
+                             f"{100 * float(summ['sustained_share']):.0f} % of contact")
+        elif "sustained_hz" in summ and summ.get("first_contact"):
+            row("sustained", "no oscillation sustained in contact (down to one count)")
         if summ.get("vm_alt_rms"):
             row("PC", f"v_m alternating {si(float(summ['vm_alt_rms']), 'm/s')} RMS, "
                       f"energy the PC injected {_f(summ.get('pc_injected'), 'J')}")

@@ -8,7 +8,7 @@ from pathlib import Path
 from hapticd.control.metrics import InteractiveMetrics, WallHitMetrics
 from hapticd.units import si
 
-__all__ = ["RunReport", "summary_table", "wall_hit_rows", "format_table"]
+__all__ = ["RunReport", "summary_table", "wall_hit_rows", "format_table", "sustained_text"]
 
 
 @dataclass
@@ -46,7 +46,16 @@ def wall_hit_rows(m: WallHitMetrics) -> list[tuple[str, str]]:
          f"{m.envelope_growth:+.4g} /s"),
         ("amplitude A1, first half", si(m.amplitude_first, "m")),
         ("amplitude A2, second half", si(m.amplitude_last, "m")),
+        ("sustained oscillation", sustained_text(m)),
     ]
+
+
+def sustained_text(m: WallHitMetrics) -> str:
+    """The sustained oscillation in contact (down to one count) in one cell."""
+    if m.sustained_hz is None:
+        return "none"
+    return (f"{si(m.sustained_hz, 'Hz')}, ±{m.sustained_counts:.3g} counts "
+            f"({si(m.sustained_amplitude, 'm')}), {100 * m.sustained_share:.0f} % of contact")
 
 
 def format_table(rows: list[tuple[str, list[str]]]) -> str:

@@ -73,7 +73,8 @@ def resim(log: Log | str | Path, overrides: Iterable[str] = (), pc: bool | None 
     original = log.config() if log.metadata.get("hapticd.config", {}).get(
         "driver.kind", "sim") == "sim" else config
     measured = wall_hit_metrics(log.signals, original.period, config_settle_position(original),
-                                original.protocol.settle_band)
+                                original.protocol.settle_band,
+                                1.0 / original.device.counts_per_m)
     return ResimResult(log=log, config=config, pc=on, report=report,
                        recorded_metrics=measured, notes=notes)
 

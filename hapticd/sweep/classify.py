@@ -33,7 +33,8 @@ CRITERIA = {
 # The figures of each point, in the CSV's order (WallHitMetrics fields).
 FIGURES = ("first_contact", "contact_exits", "settling_time", "E_final", "E_min",
            "E_drift", "peak_wall_force", "oscillation_hz", "envelope_growth",
-           "amplitude_first", "amplitude_last", "ticks")
+           "amplitude_first", "amplitude_last", "sustained_hz", "sustained_amplitude",
+           "sustained_counts", "sustained_share", "ticks")
 
 
 def classify(protocol: str, metrics: WallHitMetrics, fault: str | None) -> tuple[bool, str]:
