@@ -44,8 +44,7 @@ class WallHitMetrics:
     # Σ T f_e v_c: the energy the PC's correction itself took out of E, i.e. made the
     # wall inject (J; > 0: the PC injected energy, < 0: it dissipated)
     pc_injected: float = 0.0
-    # A sustained oscillation in contact down to one encoder count (hapticd.control.
-    # oscillation); None: none. A sustained one means not settled.
+    # The sustained oscillation in contact, to one count (control.oscillation); None: none
     sustained_hz: float | None = None
     sustained_amplitude: float | None = None  # m
     sustained_counts: float | None = None  # the amplitude in encoder counts
