@@ -36,9 +36,18 @@ from hapticd.control.flags import CURRENT_SATURATED, FAULT
 from hapticd.logs.reader import Log, LogError
 from hapticd.units import utc_iso
 
-__all__ = ["Identification", "identify", "gaussian_kernels"]
+__all__ = ["Identification", "identify", "gaussian_kernels", "check_settings", "MIN_R2",
+           "MAX_RESIDUAL_CORRELATION"]
 
 _PARAMS = ("mass", "damping", "coulomb")
+
+# A fit is poor (``Identification.problems``) when its delay is at the end of the scan,
+# when R² is below MIN_R2, or when its residual is not white: correlated with itself, by
+# more than MAX_RESIDUAL_CORRELATION, at one or two filter lengths, where the filter
+# alone leaves no correlation (a model that fits leaves filtered white error there).
+MIN_R2 = 0.95
+MAX_RESIDUAL_CORRELATION = 0.3
+_REACH = 7.0  # the kernels reach ±7 std (gaussian_kernels)
 
 
 @dataclass
@@ -60,6 +69,9 @@ class Identification:
     residual_rms: float  # N, filtered
     smooth: float  # s
     rss_by_delay: list[float] = field(default_factory=list)
+    max_delay: int = 0  # samples: the end of the delay scan
+    residual_correlation: float | None = None  # at one or two filter lengths (largest |.|)
+    problems: list[str] = field(default_factory=list)  # why the fit is poor; [] if none
     device: dict = field(default_factory=dict)  # the log's device: section
     safety: dict = field(default_factory=dict)
 
@@ -78,8 +90,12 @@ class Identification:
             if len(self.rss_by_delay) > 1 else float("nan")
         lines.append(f"  delay {self.delay} samples ({ms:g} ms; the next best leaves "
                      f"{second:.3g}× the residual)")
+        rho = self.residual_correlation
+        white = "" if rho is None else \
+            f", residual correlation beyond the filter {rho:+.2f}"
         lines.append(f"  fit: R² {self.r2:.6f}, residual {self.residual_rms:.3g} N rms "
-                     f"(filtered)")
+                     f"(filtered){white}")
+        lines += [f"  POOR FIT: {p}" for p in self.problems]
         return "\n".join(lines)
 
     def fragment(self) -> str:
@@ -104,6 +120,7 @@ class Identification:
                 f"# delay {self.delay} samples (an amplifier's lag included). Negative "
                 f"figures are written as 0.",
                 "# Run it as it is (hapticd run THIS.yaml) or copy driver: into a config."]
+        head += [f"# POOR FIT, written anyway (--force): {p}" for p in self.problems]
         return "\n".join(head) + "\n" + yaml.safe_dump(data, sort_keys=False)
 
 
@@ -151,16 +168,58 @@ def _hac_cov(X: np.ndarray, e: np.ndarray, lags: int) -> np.ndarray:
     return inv @ S @ inv
 
 
+def check_settings(smooth: float, min_speed: float, max_delay: int, rate: float,
+                   samples: int, count: float) -> None:
+    """Refuse settings no fit can use, before anything is allocated: ValueError with one
+    line naming the option (in the CLI's units, ms and mm/s). ``smooth`` (s) must be
+    finite and at least one sample period; its filter (±7 std) and the delay scan must
+    leave 50 filter lengths of the log's ``samples``. ``min_speed`` (m/s) is 0 (keep
+    everything) or finite and at least one encoder ``count`` (m) per second: slower is
+    standing still to any filter."""
+    ms = smooth * 1e3
+    if not (math.isfinite(smooth) and smooth > 0.0):
+        raise ValueError(f"--smooth {ms:g} ms: the filter's width must be a finite "
+                         f"number of ms above 0")
+    if not rate > 0.0 or smooth < 1.0 / rate:
+        raise ValueError(f"--smooth {ms:g} ms: narrower than one sample "
+                         f"({1e3 / rate:g} ms at {rate:g} Hz); the filter would not smooth")
+    if not (math.isfinite(min_speed) and min_speed >= 0.0):
+        raise ValueError(f"--min-speed {min_speed * 1e3:g} mm/s: must be a finite speed, "
+                         f"0 or more (0 keeps every sample)")
+    if 0.0 < min_speed < count:
+        raise ValueError(f"--min-speed {min_speed * 1e3:g} mm/s: below one encoder count "
+                         f"per second ({count * 1e3:g} mm/s), which no filter tells from "
+                         f"standing still; use 0 to keep every sample")
+    if max_delay < 0:
+        raise ValueError(f"--max-delay {max_delay}: must be 0 samples or more")
+    half = math.ceil(_REACH * smooth * rate)
+    length = 2 * half + 1
+    if _widest(samples, max_delay, rate) < 1.0 / rate:
+        raise ValueError(f"{samples} samples are too few to identify from with any "
+                         f"smoothing and up to {max_delay} samples of delay; record longer")
+    if length > samples:
+        raise ValueError(f"--smooth {ms:g} ms: its filter ({length} samples, ±7 std) is "
+                         f"longer than the log ({samples} samples); at most "
+                         f"{_widest(samples, max_delay, rate) * 1e3:.3g} ms for this log")
+    if samples - 2 * half - max_delay < 50 * length:
+        raise ValueError(f"{samples} samples are too few to identify from with {ms:g} ms "
+                         f"smoothing and up to {max_delay} samples of delay (need "
+                         f"{50 * length + 2 * half + max_delay}); record longer, or "
+                         f"--smooth at most {_widest(samples, max_delay, rate) * 1e3:.3g} ms")
+
+
+def _widest(samples: int, max_delay: int, rate: float) -> float:
+    """The widest smoothing (s) a log of ``samples`` leaves enough of (see above)."""
+    half = max((samples - max_delay - 50) // 102, 0)  # n - 2 h - d >= 50 (2 h + 1)
+    return half / (_REACH * rate)
+
+
 def identify(log: Log, smooth: float = 2e-3, max_delay: int = 20,
              coulomb: bool = True, min_speed: float = 2e-3) -> Identification:
     """Fit M, B, F_c (``coulomb``: False fits M and B only) and the delay to ``log``,
-    leaving out what is within the filter's reach of a speed below ``min_speed`` (m/s)."""
-    if not smooth > 0.0:
-        raise ValueError(f"smooth must be > 0 s, got {smooth!r}")
-    if not min_speed >= 0.0:
-        raise ValueError(f"min_speed must be >= 0 m/s, got {min_speed!r}")
-    if max_delay < 0:
-        raise ValueError(f"max_delay must be >= 0 samples, got {max_delay!r}")
+    leaving out what is within the filter's reach of a speed below ``min_speed`` (m/s).
+    Bad settings raise ValueError (:func:`check_settings`); a poor fit is returned with
+    its ``problems`` said."""
     # from the metadata alone: a log of a device whose driver is not installed here
     # (a vendor SDK) identifies as well as a sim log
     flat = log.metadata.get("hapticd.config", {})
@@ -174,13 +233,14 @@ def identify(log: Log, smooth: float = 2e-3, max_delay: int = 20,
         raise LogError(f"{log.path}: no loop rate or force_per_amp in the metadata")
     period = 1.0 / rate
     x, current, flags = _signals(log)
+    count = 1.0 / float(flat.get("device.counts_per_m", 1e6))
+    try:
+        check_settings(smooth, min_speed, max_delay, rate, len(x), count)
+    except ValueError as exc:
+        raise LogError(f"{log.path}: {exc}") from None
     g0, g1, g2, h = gaussian_kernels(smooth, period)
     half = len(g0) // 2
     n = len(x) - 2 * half - max_delay
-    if n < 50 * len(g0):
-        raise LogError(f"{log.path}: {len(x)} samples are too few to identify from with "
-                       f"{smooth * 1e3:g} ms smoothing and up to {max_delay} samples of "
-                       f"delay (need {50 * len(g0) + 2 * half + max_delay}); record longer")
     lo = half + max_delay  # the first row every delay can use
     acc = np.convolve(x, g2, "same")[lo:lo + n]
     vel = np.convolve(x, g1, "same")
@@ -197,9 +257,14 @@ def identify(log: Log, smooth: float = 2e-3, max_delay: int = 20,
                        f"lower the excitation (protocol.force) and record again")
     keep = ~(near_sat | near_slow)[lo:lo + n]
     if keep.sum() < 20 * len(g0):
-        raise LogError(f"{log.path}: the handle moved slower than {min_speed * 1e3:g} mm/s "
-                       f"nearly all the time; excite it harder (protocol.force, chirp_f1) "
-                       f"or lower the minimum speed")
+        moving = int(np.count_nonzero(~slow[lo:lo + n]))
+        raise LogError(f"{log.path}: {int(keep.sum())} samples are left, fewer than the "
+                       f"{20 * len(g0)} (20 filter lengths) a fit with {smooth * 1e3:g} ms "
+                       f"smoothing needs: the handle moved faster than {min_speed * 1e3:g} "
+                       f"mm/s in {moving} of {n}, and the filter's reach ({len(g0)} "
+                       f"samples) around each slow one leaves out the rest; narrow "
+                       f"--smooth, lower --min-speed, or excite it harder (protocol.force, "
+                       f"chirp_f1)")
     # decimate: the filtered signals hardly change within a quarter of the filter's width
     step = max(1, int(smooth * rate / 4))
     rows = np.flatnonzero(keep)[::step]
@@ -216,17 +281,62 @@ def identify(log: Log, smooth: float = 2e-3, max_delay: int = 20,
         rss.append(float(e @ e))
     d = int(np.argmin(rss))
     theta, e, y = fits[d]
-    cov = _hac_cov(X, e, int(math.ceil(len(g0) / step)))
+    lags = int(math.ceil(len(g0) / step))
+    cov = _hac_cov(X, e, lags)
     se = np.sqrt(np.maximum(np.diag(cov), 0.0))
     if not coulomb:
         theta, se = np.append(theta, 0.0), np.append(se, 0.0)
+    r2 = 1.0 - float(e @ e) / float(((y - y.mean()) ** 2).sum())
+    rho = _residual_correlation(e, rows, n, lags * step)
     return Identification(
         source=Path(log.path), mass=float(theta[0]), damping=float(theta[1]),
         coulomb=float(theta[2]), mass_se=float(se[0]), damping_se=float(se[1]),
         coulomb_se=float(se[2]), delay=d, rate_hz=rate, samples_used=len(rows) * step,
-        samples_total=len(log), r2=1.0 - float(e @ e) / float(((y - y.mean()) ** 2).sum()),
+        samples_total=len(log), r2=r2,
         residual_rms=math.sqrt(rss[d] / len(rows)), smooth=smooth, rss_by_delay=rss,
+        max_delay=max_delay, residual_correlation=rho,
+        problems=_problems(d, max_delay, r2, rho, lags * step),
         device=_section(flat, "device"), safety=_section(flat, "safety"))
+
+
+def _residual_correlation(e: np.ndarray, rows: np.ndarray, n: int,
+                          width: int) -> float | None:
+    """The residual's correlation with itself ``width`` and ``2 width`` samples on (the
+    filter's length: the filter alone correlates nothing that far), the larger in
+    magnitude; None when too few pairs of kept rows are that far apart."""
+    r = np.zeros(n)
+    have = np.zeros(n, bool)
+    r[rows], have[rows] = e, True
+    best = None
+    for lag in (width, 2 * width):
+        both = have[:-lag] & have[lag:]
+        if lag >= n or np.count_nonzero(both) < 20:
+            continue
+        a, b = r[:-lag][both], r[lag:][both]
+        denom = math.sqrt(float(a @ a) * float(b @ b))
+        rho = float(a @ b) / denom if denom > 0.0 else 0.0
+        if best is None or abs(rho) > abs(best):
+            best = rho
+    return best
+
+
+def _problems(d: int, max_delay: int, r2: float, rho: float | None,
+              width: int) -> list[str]:
+    """Why a fit is poor (see MIN_R2, MAX_RESIDUAL_CORRELATION); [] if it is not."""
+    out = []
+    if max_delay > 0 and d == max_delay:
+        out.append(f"the delay is at the end of its scan ({d} of 0 to {max_delay} "
+                   f"samples): the true delay may be longer (raise --max-delay), or the "
+                   f"model does not fit this log")
+    if not r2 >= MIN_R2:
+        out.append(f"R² {r2:.3g} is below {MIN_R2:g}: the model explains too little of "
+                   f"the force")
+    if rho is not None and abs(rho) > MAX_RESIDUAL_CORRELATION:
+        out.append(f"the residual is not white: correlated {rho:+.2f} with itself "
+                   f"{width} samples on, beyond the filter's reach (more than "
+                   f"{MAX_RESIDUAL_CORRELATION:g}): dynamics the model lacks, or "
+                   f"--smooth too narrow for the noise")
+    return out
 
 
 def _section(flat: dict[str, str], name: str) -> dict:
