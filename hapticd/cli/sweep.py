@@ -108,14 +108,14 @@ def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
     if compiled is None and not numba_available():
         click.echo("hapticd: note: numba is not installed, so the points run uncompiled "
                    "(~100x slower); pip install 'hapticd[fast]'", err=True)
-    header = ["point", *grid.keys, "stable", "why", "fault", *FIGURES]
+    header = ["point", *grid.keys, "stable", "why", "fault", "paper", "paper_why", *FIGURES]
     identity = {"base": base.to_dict(),
                 "axes": {a.key: a.texts for a in grid.axes}, "columns": header}
     store = Store(out, header, identity)
     description = {"hapticd": __version__, "config": base.source, "set": list(sets),
                    "protocol": base.protocol.kind, "points": len(points),
-                   "criteria": {k: CRITERIA[k] for k in ("fault", *_kinds(base, grid))
-                                if k in CRITERIA},
+                   "criteria": {k: CRITERIA[k] for k in ("fault", *_kinds(base, grid),
+                                                         "paper") if k in CRITERIA},
                    "columns": header, "complete": False}
     try:
         done = store.open(description)
@@ -225,11 +225,14 @@ def _read_rows(store, grid) -> list[dict]:
 
 
 def _report(base, grid, rows, store, elapsed, ran, no_figure, as_json=False) -> None:
-    from hapticd.sweep.zmap import K_KEY, B_KEY, plot_map, summary_rows, summary_table
+    from hapticd.sweep.zmap import (K_KEY, B_KEY, paper_sets, plot_map, summary_rows,
+                                    summary_table)
 
     axes = {a.key: a.values for a in grid.axes}
     summary = summary_rows(rows, axes)
     extra = {"complete": True, "summary": summary, "elapsed_s": elapsed, "ran": ran}
+    if "passivity.enabled" in axes:
+        extra["paper_both_halves"] = [r["point"] for r in paper_sets(rows, list(axes))]
     figure = None
     if not no_figure and K_KEY in axes and B_KEY in axes and len(axes[K_KEY]) > 1 \
             and len(axes[B_KEY]) > 1:
@@ -248,6 +251,13 @@ def _report(base, grid, rows, store, elapsed, ran, no_figure, as_json=False) -> 
                    "sweep_json": store.json_path, "figure": figure})
         return
     click.echo(summary_table(summary))
+    if "passivity.enabled" in axes:
+        both = paper_sets(rows, list(axes))
+        extra_line = (f"; e.g. {grid.set_line(tuple(both[0][k] for k in grid.keys))}"
+                      if both else "")
+        click.echo(f"the paper's Figs. 6-7, both halves (PC off and PC on points match): "
+                   f"{len(both)} of {len(rows) // len(axes['passivity.enabled'])} "
+                   f"parameter sets{extra_line}")
     rate = f", {ran / elapsed:.0f} points/s" if ran and elapsed > 0 else ""
     click.echo(f"{len(rows)} points ({ticks} ticks); this run: {ran} in {elapsed:.2f} s{rate}")
     click.echo(f"points: {store.csv_path}\nsweep:  {store.json_path}"

@@ -12,7 +12,7 @@ import os
 from typing import Any, Callable, Iterator
 
 from hapticd.config import Config
-from hapticd.sweep.classify import classify, figures
+from hapticd.sweep.classify import classify, figures, paper_figure
 from hapticd.sweep.engine import Engine
 from hapticd.sweep.grid import point_config
 
@@ -30,15 +30,19 @@ def _engine(compiled: bool | None) -> Engine:
 
 def run_chunk(base: Config, keys: list[str], chunk: list[tuple[int, tuple]],
               compiled: bool | None = None) -> list[dict[str, Any]]:
-    """One row per point: its index, its axis values, stable, why, fault and figures."""
+    """One row per point: its index, its axis values, stable, why, fault, whether it looks
+    like the paper's Figs. 6-7 (paper, paper_why) and figures."""
     engine = _engine(compiled)
     rows = []
     for index, values in chunk:
         cfg, pc = point_config(base, keys, values)
         r = engine.run(cfg, pc)
         stable, why = classify(cfg.protocol.kind, r.metrics, r.fault)
+        paper, paper_why = paper_figure(r.metrics, r.fault, pc) \
+            if cfg.protocol.kind == "wall_hit" else (False, "not a wall hit")
         row = {"point": index, **dict(zip(keys, values)), "stable": stable, "why": why,
-               "fault": r.fault_reason or "", **figures(r.metrics)}
+               "fault": r.fault_reason or "", "paper": paper, "paper_why": paper_why,
+               **figures(r.metrics)}
         row["ticks"] = r.ticks
         rows.append(row)
     return rows

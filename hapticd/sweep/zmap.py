@@ -14,7 +14,7 @@ from typing import Any
 
 
 __all__ = ["K_KEY", "B_KEY", "combinations", "summary_rows", "summary_table", "plot_map",
-           "passivity_bound"]
+           "passivity_bound", "paper_sets"]
 
 K_KEY, B_KEY = "wall.stiffness", "wall.damping"
 
@@ -42,6 +42,20 @@ def combinations(rows: list[dict[str, Any]], keys: list[str]) -> dict[tuple, lis
     for row in rows:
         groups[tuple(row[k] for k in other)].append(row)
     return dict(groups)
+
+
+def paper_sets(rows: list[dict[str, Any]], keys: list[str]) -> list[dict[str, Any]]:
+    """The PC-off rows whose parameter set (every axis but passivity.enabled) has both
+    halves of the paper's Figs. 6-7: its PC-off and PC-on rows both ``paper``."""
+    other = [k for k in keys if k != "passivity.enabled"]
+    on = {tuple(r[k] for k in other) for r in rows
+          if r["passivity.enabled"] and _true(r["paper"])}
+    return sorted((r for r in rows if not r["passivity.enabled"] and _true(r["paper"])
+                   and tuple(r[k] for k in other) in on), key=lambda r: r["point"])
+
+
+def _true(cell: Any) -> bool:
+    return cell is True or cell == "true"
 
 
 def summary_rows(rows: list[dict[str, Any]], axes: dict[str, tuple]) -> list[dict]:
