@@ -47,5 +47,6 @@ nav:
       - What the method does here: method/results.md
       - Estimators and PC variants: method/estimators.md
       - Device model and identification: method/device-model.md
+      - The paper's hardware result: method/paper-hardware.md
       - Architecture: method/architecture.md
       - Benchmarks: method/benchmarks.md

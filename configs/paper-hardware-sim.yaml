@@ -6,7 +6,8 @@
 # PAPER: the value is in the paper. ASSUMED: it is not; where ours comes from is given.
 # The motor figures (kM, friction torque, rotor inertia) are 3557K024C-class values
 # recalled, not copied from the datasheet here: check them against yours.
-# Figures and what this model does and does not reproduce: README, "Device model".
+# Figures and what this model does and does not reproduce: docs/method/device-model.md;
+# the search of the unknowns for both halves of Figs. 6-7: docs/method/paper-hardware.md.
 
 device:
   name: paper-hw-sim
@@ -55,7 +56,9 @@ wall:
 
 passivity:
   enabled: true
-  dv: 0.1                    # m/s, δv: ASSUMED (the paper does not give it)
+  dv: 0.1                    # m/s, δv: ASSUMED (the paper does not give it). From 3 m/s
+                             #   the PC-on run loses the oscillation (the search's nearest
+                             #   point: docs/method/paper-hardware.md)
 
 protocol:
   kind: wall_hit

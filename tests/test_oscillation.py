@@ -133,3 +133,7 @@ def test_paper_hardware_model_run_info_and_json_show_it(tmp_path):
     assert "sustained" in p.stdout and run["metrics"]["sustained_hz"] == m.sustained_hz
     p = run_cli("run", "paper-hardware-sim", "--pc", "off", "--out", str(tmp_path / "t"))
     assert "sustained oscillation        8" in p.stdout and "not settled" in p.stdout
+    p = run_cli("resim", str(report.log_path), "--out", str(tmp_path / "r.mcap"))
+    assert p.returncode == 0, p.stderr
+    row = next(line for line in p.stdout.splitlines() if line.startswith("sustained"))
+    assert row.count(" Hz, ±") == 2  # the logged run's and the re-simulation's

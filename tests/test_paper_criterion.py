@@ -1,0 +1,70 @@
+"""The paper's hardware result as a sweep criterion (sweep/classify.py: paper_figure):
+each wall-hit point is held against Figs. 6-7 for its PC setting, and `hapticd zwidth`
+names the parameter sets where both halves hold."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+
+import pytest
+
+from hapticd.config import bundled_config, load_config
+from hapticd.control.metrics import WallHitMetrics
+from hapticd.sweep.classify import PAPER_MAX_AMPLITUDE, PAPER_MIN_HZ, paper_figure
+from hapticd.sweep.engine import run_point
+from hapticd.sweep.zmap import paper_sets
+
+from conftest import run_cli
+
+BASE = WallHitMetrics(10000, 1.0, 0.07, 0, None, -0.01, -0.01, 0.0, 4.0,
+                      sustained_hz=800.0, sustained_amplitude=1e-6, sustained_counts=1.0,
+                      sustained_share=0.9)
+
+
+@pytest.mark.parametrize("pc,change,ok,why", [
+    (False, {}, True, "small sustained oscillation"),
+    (False, {"contact_exits": 2}, False, "bounces"),
+    (False, {"sustained_hz": None}, False, "no sustained oscillation"),
+    (False, {"sustained_hz": PAPER_MIN_HZ / 2}, False, "oscillation too slow"),
+    (False, {"sustained_amplitude": 2 * PAPER_MAX_AMPLITUDE}, False, "oscillation too large"),
+    (False, {"sustained_share": 0.2}, False, "oscillation too short"),
+    (False, {"first_contact": None}, False, "no contact"),
+    (True, {}, False, "sustained oscillation"),
+    (True, {"sustained_hz": None}, True, "no oscillation, E levels"),
+    (True, {"sustained_hz": None, "E_drift": -0.01}, False, "E drifts"),  # a quarter: -2.5 mJ
+    (True, {"sustained_hz": None, "E_drift": None}, False, "too short to tell E"),
+])
+def test_each_half_of_the_criterion(pc, change, ok, why):
+    m = dataclasses.replace(BASE, **change)
+    assert paper_figure(m, None, pc) == (ok, why)
+    assert paper_figure(m, "velocity", pc) == (False, "fault")
+
+
+def test_the_shipped_model_gives_the_pc_off_half():
+    cfg = load_config(bundled_config("paper-hardware-sim"))
+    r = run_point(cfg, False, compiled=False)
+    assert paper_figure(r.metrics, r.fault, False) == (True, "small sustained oscillation")
+
+
+def test_paper_sets_pairs_pc_off_and_on_rows():
+    rows = [{"point": 0, "k": 1, "passivity.enabled": False, "paper": "true"},
+            {"point": 1, "k": 1, "passivity.enabled": True, "paper": "true"},
+            {"point": 2, "k": 2, "passivity.enabled": False, "paper": "true"},
+            {"point": 3, "k": 2, "passivity.enabled": True, "paper": "false"}]
+    assert [r["point"] for r in paper_sets(rows, ["k", "passivity.enabled"])] == [0]
+
+
+def test_zwidth_writes_the_columns_and_names_the_sets(tmp_path):
+    out = tmp_path / "z"
+    p = run_cli("zwidth", "paper-hardware-sim", "--axis", "wall.damping=0,10",
+                "--axis", "passivity.enabled=false,true", "--duration", "0.5",
+                "--workers", "1", "--no-figure", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    rows = list(csv.DictReader(open(out / "points.csv")))
+    assert {r["paper"] for r in rows} <= {"true", "false"} and all(r["paper_why"] for r in rows)
+    assert all("sustained_hz" in r for r in rows)
+    doc = json.loads((out / "sweep.json").read_text())
+    assert "paper" in doc["criteria"] and isinstance(doc["paper_both_halves"], list)
+    assert "Figs. 6-7, both halves" in p.stdout
