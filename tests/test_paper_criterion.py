@@ -68,3 +68,38 @@ def test_zwidth_writes_the_columns_and_names_the_sets(tmp_path):
     doc = json.loads((out / "sweep.json").read_text())
     assert "paper" in doc["criteria"] and isinstance(doc["paper_both_halves"], list)
     assert "Figs. 6-7, both halves" in p.stdout
+
+
+def _point(sets, pc):
+    r = run_point(load_config(bundled_config("paper-hardware-sim"), sets), pc, compiled=False)
+    return r.metrics, paper_figure(r.metrics, r.fault, pc)
+
+
+def test_the_finding_each_half_alone_but_not_both():
+    """docs/method/paper-hardware.md: with δv 5 m/s the PC removes the oscillation but E
+    keeps falling; E levels only without the wall's damper, where nothing oscillates."""
+    m, verdict = _point(["passivity.dv=5"], True)
+    assert m.sustained_hz is None and verdict == (False, "E drifts")
+    m, verdict = _point(["passivity.dv=10", "wall.damping=0"], True)
+    assert verdict == (True, "no oscillation, E levels")
+    m, verdict = _point(["wall.damping=0"], False)
+    assert verdict == (False, "no sustained oscillation")
+
+
+def test_the_figure_script_draws_and_checks_the_mechanism(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "docs" / "figures" / "paper_hw_search.py"
+    p = subprocess.run([sys.executable, str(script), "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "paper-hw-fig6.png").stat().st_size > 10_000
+    assert (tmp_path / "paper-hw-fig7.png").stat().st_size > 10_000
+    out = p.stdout
+    assert "K_e 5000 N/m (half): sustained oscillation 833 Hz" in out
+    assert "K_e 20000 N/m (double): sustained oscillation 831 Hz" in out
+    assert "B_e 0 (no wall damper): sustained oscillation none" in out
+    assert "FDM estimator: sustained oscillation none" in out
+    assert "PC on : sustained oscillation none" in out and "(E drifts)" in out
