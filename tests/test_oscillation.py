@@ -137,3 +137,9 @@ def test_paper_hardware_model_run_info_and_json_show_it(tmp_path):
     assert p.returncode == 0, p.stderr
     row = next(line for line in p.stdout.splitlines() if line.startswith("sustained"))
     assert row.count(" Hz, ±") == 2  # the logged run's and the re-simulation's
+
+
+def test_a_toggle_between_two_adjacent_counts_is_no_oscillation():
+    """It can be motion of far less than a count about the counts' boundary."""
+    m = _meter([2200 + (k // 3) % 2 for k in range(5000)])
+    assert m.sustained_hz is None and m.settling_time is not None

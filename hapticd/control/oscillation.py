@@ -1,9 +1,11 @@
 """A sustained oscillation in contact, down to one encoder count.
 
-The handle's turning points are found with a hysteresis of one count: the position
-turns when it comes back by at least one count from its running extreme (half a count,
-on quantised readings, so that float rounding of ``n × count`` cannot hide a one-count
-move). Consecutive turning points form a *train*; a train breaks where a half period
+The handle's turning points are found with a hysteresis of two counts: the position
+turns when it comes back by at least two counts from its running extreme (1.5 counts, on
+quantised readings, so that float rounding of ``n × count`` cannot hide a two-count
+move). So the oscillation seen has a peak-to-peak of at least two counts, an amplitude of
+at least one: a reading that toggles between two adjacent counts can be motion of far
+less than a count about their boundary, and is not taken for one. Consecutive turning points form a *train*; a train breaks where a half period
 (the time from one turning point to the next) leaves ``[m / GAP, GAP × m]``, ``m`` the
 train's mean half period so far (the new train starts at the turning point before the
 break), and when the handle leaves the wall. The oscillation is **sustained** when, at the
@@ -47,13 +49,13 @@ class SustainedOscillation:
 
 
 class ContactOscillation:
-    """Turning points of the position in contact, one ``count`` (m) of hysteresis, ticks
+    """Turning points of the position in contact, two ``count`` (m) of hysteresis, ticks
     of ``period`` s."""
 
     def __init__(self, count: float, period: float):
         self.count = float(count)
         self.period = float(period)
-        self.threshold = 0.5 * self.count  # a move of at least one count
+        self.threshold = 1.5 * self.count  # a move of at least two counts
         self._x_prev = math.nan  # the last tick's reading (NaN: none yet)
         self._c_prev = False  # the last tick was in contact
         self._contact_ticks = 0
@@ -117,7 +119,7 @@ class ContactOscillation:
             self._ext, self._ext_t = x, t
         elif self._dir * d > 0.0:  # further the same way: a new extreme
             self._ext, self._ext_t = x, t
-        elif -self._dir * d >= self.threshold:  # back by a count: the extreme turned
+        elif -self._dir * d >= self.threshold:  # back by two counts: the extreme turned
             self._turned(self._ext_t, self._ext)
             self._dir = -self._dir
             self._ext, self._ext_t = x, t

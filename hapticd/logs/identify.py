@@ -133,7 +133,7 @@ def gaussian_kernels(sigma: float, period: float) -> tuple[np.ndarray, ...]:
     derivatives, sampled every ``period`` s and scaled so that ``np.convolve(x, g)`` is
     the continuous convolution; and h, the Gaussian integrated over each sample, for a
     signal held over each sample (ZOH). All have odd length, centred."""
-    half = int(math.ceil(7.0 * sigma / period))  # truncated where g2 is ~1e-10 of its peak
+    half = int(math.ceil(_REACH * sigma / period))  # where g2 is ~1e-10 of its peak
     t = np.arange(-half, half + 1) * period
     g0 = np.exp(-0.5 * (t / sigma) ** 2) / (math.sqrt(2 * math.pi) * sigma) * period
     g1 = -t / sigma ** 2 * g0
@@ -218,8 +218,8 @@ def identify(log: Log, smooth: float = 2e-3, max_delay: int = 20,
              coulomb: bool = True, min_speed: float = 2e-3) -> Identification:
     """Fit M, B, F_c (``coulomb``: False fits M and B only) and the delay to ``log``,
     leaving out what is within the filter's reach of a speed below ``min_speed`` (m/s).
-    Bad settings raise ValueError (:func:`check_settings`); a poor fit is returned with
-    its ``problems`` said."""
+    Settings no fit can use raise LogError with :func:`check_settings`' line, before the
+    filter is made; a poor fit is returned with its ``problems`` said."""
     # from the metadata alone: a log of a device whose driver is not installed here
     # (a vendor SDK) identifies as well as a sim log
     flat = log.metadata.get("hapticd.config", {})
