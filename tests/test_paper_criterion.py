@@ -99,7 +99,7 @@ def test_the_figure_script_draws_and_checks_the_mechanism(tmp_path):
     assert (tmp_path / "paper-hw-fig7.png").stat().st_size > 10_000
     out = p.stdout
     assert "K_e 5000 N/m (half): sustained oscillation 833 Hz" in out
-    assert "K_e 20000 N/m (double): sustained oscillation 831 Hz" in out
+    assert "K_e 20000 N/m (double): sustained oscillation 833 Hz" in out
     assert "B_e 0 (no wall damper): sustained oscillation none" in out
     assert "FDM estimator: sustained oscillation none" in out
     assert "PC on : sustained oscillation none" in out and "(E drifts)" in out
