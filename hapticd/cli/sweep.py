@@ -231,7 +231,7 @@ def _report(base, grid, rows, store, elapsed, ran, no_figure, as_json=False) -> 
     axes = {a.key: a.values for a in grid.axes}
     summary = summary_rows(rows, axes)
     extra = {"complete": True, "summary": summary, "elapsed_s": elapsed, "ran": ran}
-    if "passivity.enabled" in axes:
+    if set(axes.get("passivity.enabled", ())) == {False, True}:
         extra["paper_both_halves"] = [r["point"] for r in paper_sets(rows, list(axes))]
     figure = None
     if not no_figure and K_KEY in axes and B_KEY in axes and len(axes[K_KEY]) > 1 \
@@ -251,7 +251,7 @@ def _report(base, grid, rows, store, elapsed, ran, no_figure, as_json=False) -> 
                    "sweep_json": store.json_path, "figure": figure})
         return
     click.echo(summary_table(summary))
-    if "passivity.enabled" in axes:
+    if set(axes.get("passivity.enabled", ())) == {False, True}:
         both = paper_sets(rows, list(axes))
         extra_line = (f"; e.g. {grid.set_line(tuple(both[0][k] for k in grid.keys))}"
                       if both else "")
