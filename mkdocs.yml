@@ -72,6 +72,7 @@ nav:
       - NI-DAQmx: hardware/nidaqmx.md
       - CAN amplifier: hardware/can.md
       - CAN drive simulator: hardware/can-sim.md
+      - Serial boards (Hapkit): hardware/serial.md
       - Running as a service: hardware/service.md
       - Real time: hardware/realtime.md
       - Safety: hardware/safety.md
@@ -81,6 +82,7 @@ nav:
       - Python API: reference/api.md
       - Logs: reference/logs.md
       - How these pages are made: reference/examples.md
+      - Output files: reference/outputs.md
   - Method and results:
       - What the method does here: method/results.md
       - Estimators and PC variants: method/estimators.md

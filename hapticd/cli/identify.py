@@ -15,7 +15,7 @@ from pathlib import Path
 import click
 
 from hapticd.cli.common import fail
-from hapticd.cli.logs import LOG_ARG, default_out, input_errors, read
+from hapticd.cli.logs import LOG_ARG, check_target, default_out, input_errors, read
 
 __all__ = ["identify", "IDENTIFY_COMMANDS"]
 
@@ -55,16 +55,13 @@ def identify(log: str, out: str | None, smooth: float, max_delay: int, min_speed
     and not written, exit status 1, unless --force.
     """
     from hapticd.logs import identify as idf
-    from hapticd.logs.recover import same_file
+    from hapticd.output import write_output
 
     for name, value, unit in (("--smooth", smooth, "ms"), ("--min-speed", min_speed, "mm/s")):
         if not math.isfinite(value):  # before the log is read
             fail(f"{name} {value:g} {unit}: must be a finite number")
 
-    target = Path(out) if out else default_out(log, "-model.yaml")
-    if same_file(log, target):
-        fail(f"{target}: is the input log; hapticd never writes over its input "
-             f"(choose another --out)")
+    target = check_target(Path(out) if out else default_out(log, "-model.yaml"), [log])
     recorded = read(log, signals=["x", "current", "flags"])
     with input_errors():
         kind = recorded.metadata.get("hapticd.config", {}).get("protocol.kind", "?")
@@ -77,10 +74,10 @@ def identify(log: str, out: str | None, smooth: float, max_delay: int, min_speed
     if result.problems and not force:
         fail(f"{log}: the fit is poor, so {target} was not written (--force writes it "
              f"anyway):\n" + "\n".join(result.problems), code=1)
-    try:
-        target.write_text(result.fragment(), encoding="utf-8")
-    except OSError as exc:
-        fail(f"{target}: cannot write: {exc.strerror or exc}")
+    text = result.fragment()
+    with input_errors():
+        write_output(target, lambda name: Path(name).write_text(text, encoding="utf-8"),
+                     [log])
     click.echo(f"wrote {target}")
 
 

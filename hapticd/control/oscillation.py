@@ -140,6 +140,13 @@ class ContactOscillation:
         self._turns += 1
         self._turn_t, self._turn_x = t, x
 
+    def figures(self, last_t: float) -> dict[str, float | None]:
+        """The sustained oscillation's figures as WallHitMetrics names them (sustained_hz,
+        _amplitude, _counts, _share), None each when there is none."""
+        osc = self.result(last_t)
+        return {f"sustained_{k}": None if osc is None else getattr(osc, k)
+                for k in ("hz", "amplitude", "counts", "share")}
+
     def result(self, last_t: float) -> SustainedOscillation | None:
         """The sustained oscillation at a run's end (``last_t``: the last tick's time), or
         None."""
