@@ -2,7 +2,8 @@
 # hitting a virtual wall under a constant push, at 10 kHz.
 # Every key is optional; leaving one out gives the value shown here, except where a
 # comment says "default: X" (the built-in default, for a real device, is X).
-# Numbers have finite ranges (`hapticd config` refuses others; see the README).
+# Numbers have finite ranges (`hapticd config` refuses others; docs/reference/configuration.md
+# lists every key with its range).
 # `hapticd run` with no arguments runs this file, with the PC off and then on.
 
 device:
@@ -29,7 +30,7 @@ loop:
   rate_hz: 10000             # Hz (paper)
 
 estimator:
-  kind: levant               # levant | fdm | implicit | fdm_lowpass | hgo (README: Estimators)
+  kind: levant               # levant | fdm | implicit | fdm_lowpass | hgo (docs/method/estimators.md)
   alpha: 12.0                # m/s², α (paper); levant and implicit
   lambda: 5.0                # λ (paper); levant and implicit
   output: u1                 # v_e = u1 (eq. 5's state) or u (eq. 4); levant and implicit
@@ -79,13 +80,14 @@ realtime:
   overrun_late_ticks: 100    # this many ticks in a row late or after missed periods -> fault; 0: off
   ring_seconds: 2.0          # s of samples the shared-memory ring holds for the logger
   ring_batch: 10             # samples the loop hands to the ring at a time
+  logger_stall: 10.0         # s: the logger takes nothing from the full ring this long -> fault
 
 daemon:                      # `hapticd serve` only
   socket: /run/hapticd/{device}.sock   # control socket, mode 0660
   allowed_users: []          # besides root and the daemon's own user
   allowed_groups: []         # e.g. [hapticd]
   socket_group: ""           # group owning the socket file ("" = the daemon's group)
-  watchdog: 0.5              # s: the loop must report this often or it counts as stalled
+  watchdog: 0.5              # s: the loop's heartbeat must move this often, or: stalled
 
 live:                        # the live view in Foxglove (WebSocket), served by the logger process
   enabled: true              # in `hapticd serve` sessions; `hapticd run --realtime` only with --live

@@ -114,6 +114,10 @@ class RealtimeSection:
                                doc="samples the shared-memory ring holds for the logger")
     ring_batch: int = spec(10, unit="samples", ge=1, le=10000,
                            doc="samples the loop hands to the ring at a time")
+    logger_stall: float = spec(10.0, unit="s", gt=0.0, le=3600.0,
+                               doc="safe state and fault when the logger takes nothing from "
+                                   "the full ring this long (a shorter stall costs dropped "
+                                   "samples and a gap event)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,6 +160,9 @@ class DriverSection:
 
 @dataclasses.dataclass(frozen=True)
 class Config:
+    """A validated config: one frozen section per YAML section (the keys of each are in
+    the configuration reference), and ``source``, where it came from."""
+
     device: Device
     driver: DriverSection
     safety: SafetySection
@@ -176,6 +183,7 @@ class Config:
         return 1.0 / self.loop.rate_hz
 
     def replace(self, **sections: Any) -> "Config":
+        """A copy with whole sections replaced (``config.replace(wall=...)``)."""
         return dataclasses.replace(self, **sections)
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
@@ -189,6 +197,7 @@ class Config:
         return out
 
     def to_yaml(self) -> str:
+        """The resolved config as a YAML document that ``load_config`` reads back."""
         return yaml.safe_dump(self.to_dict(), sort_keys=False)
 
     def flat(self) -> dict[str, str]:

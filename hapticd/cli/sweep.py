@@ -11,7 +11,9 @@ from pathlib import Path
 import click
 
 from hapticd import __version__
-from hapticd.cli.common import CONFIG_ARG, JSON_OPT, SET_OPT, emit_json, fail, load
+from hapticd.cli.common import CONFIG_ARG, JSON_OPT, SET_OPT, emit_json, fail, load, with_options
+from hapticd.extras import install_hint
+from hapticd.output import OutputError
 
 __all__ = ["SWEEP_COMMANDS"]
 
@@ -35,11 +37,11 @@ DEFAULT_AXES = ("wall.stiffness=0:40000:41", "wall.damping=0:22:23",
 @click.option("--workers", type=click.IntRange(min=1), metavar="N",
               help="Local worker processes (default: all cores).")
 @click.option("--scheduler", metavar="ADDRESS",
-              help="Run on a Dask cluster (tcp://host:8786); needs hapticd[cluster].")
+              help="Run on a Dask cluster (tcp://host:8786); needs dask.distributed.")
 @click.option("--chunk", type=click.IntRange(min=1), metavar="N",
               help="Points per task (default: a few tasks per worker).")
 @click.option("--engine", type=click.Choice(["auto", "numba", "python"]), default="auto",
-              show_default=True, help="numba: the compiled loop (hapticd[fast]); python: "
+              show_default=True, help="numba: the compiled loop (needs numba); python: "
                                       "the same loop uncompiled, ~100x slower.")
 @click.option("--rerun", type=click.IntRange(min=0), metavar="POINT",
               help="Print the `hapticd run` command of point POINT of this sweep, and stop.")
@@ -52,7 +54,7 @@ def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
     """Map the Z-width: which (K_e, B_e) walls the configured loop renders stably.
 
     Each point is the configured run (same plant, encoder, protocol and duration) at the
-    axes' values, classified stable or not (see README, Z-width maps). Writes
+    axes' values, classified stable or not (docs/tutorials/zwidth.md). Writes
     OUT/points.csv as results come (Ctrl-C keeps them; a rerun continues), OUT/sweep.json
     and OUT/zwidth.png, and prints the Z-width area of each combination. Exit status: 0
     when every point ran, 130 when interrupted, 2 for bad input.
@@ -62,11 +64,10 @@ def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
     from hapticd.sweep.grid import Grid, parse_axis
     from hapticd.sweep.store import Store, SweepMismatch
 
-    sets = tuple(overrides)
-    if protocol is not None:
-        sets += (f"protocol.kind={protocol}",)
-    if duration is not None:
-        sets += (f"protocol.duration={duration!r}",)
+    sets = with_options(overrides, [
+        (f"--protocol {protocol}", "protocol.kind", protocol),
+        (f"--duration {duration!r}", "protocol.duration",
+         None if duration is None else repr(duration))])
     base = load(config, sets)
     try:
         parsed = [parse_axis(a) for a in (axes or DEFAULT_AXES)]
@@ -104,23 +105,25 @@ def zwidth(config: str | None, axes: tuple[str, ...], protocol: str | None,
                        err=True)
             compiled = False
     if compiled and not numba_available():
-        fail("--engine numba: numba is not installed: pip install 'hapticd[fast]'")
+        fail(f"--engine numba: numba is not installed: {install_hint('fast')}")
     if compiled is None and not numba_available():
         click.echo("hapticd: note: numba is not installed, so the points run uncompiled "
-                   "(~100x slower); pip install 'hapticd[fast]'", err=True)
-    header = ["point", *grid.keys, "stable", "why", "fault", *FIGURES]
+                   f"(~100x slower); {install_hint('fast')}", err=True)
+    header = ["point", *grid.keys, "stable", "why", "fault", "paper", "paper_why", *FIGURES]
     identity = {"base": base.to_dict(),
                 "axes": {a.key: a.texts for a in grid.axes}, "columns": header}
     store = Store(out, header, identity)
     description = {"hapticd": __version__, "config": base.source, "set": list(sets),
                    "protocol": base.protocol.kind, "points": len(points),
-                   "criteria": {k: CRITERIA[k] for k in ("fault", *_kinds(base, grid))
-                                if k in CRITERIA},
+                   "criteria": {k: CRITERIA[k] for k in ("fault", *_kinds(base, grid),
+                                                         "paper") if k in CRITERIA},
                    "columns": header, "complete": False}
     try:
         done = store.open(description)
-    except (SweepMismatch, OSError) as exc:
+    except (SweepMismatch, OutputError) as exc:
         fail(str(exc))
+    except OSError as exc:
+        fail(f"{out}: cannot write: {exc.strerror or exc}")
     todo = [p for p in points if p[0] not in done]
     click.echo(f"hapticd {__version__}: Z-width sweep, {len(points)} points "
                f"({' × '.join(str(len(a.values)) for a in grid.axes)}: "
@@ -196,6 +199,10 @@ def _run(base, grid, todo, store, workers, scheduler, chunk, compiled) -> bool:
         return True
     except RuntimeError as exc:
         fail(str(exc), code=1)
+    except OSError as exc:  # points.csv could not take the rows (ENOSPC, EIO ...)
+        if results is not None:
+            results.close()
+        fail(f"{store.csv_path}: cannot write: {exc.strerror or exc}")
     finally:
         note.cancel()
     return False
@@ -233,22 +240,34 @@ def _read_rows(store, grid) -> list[dict]:
 
 
 def _report(base, grid, rows, store, elapsed, ran, no_figure, as_json=False) -> None:
-    from hapticd.sweep.zmap import K_KEY, B_KEY, plot_map, summary_rows, summary_table
+    from hapticd.sweep.zmap import (K_KEY, B_KEY, paper_sets, plot_map, summary_rows,
+                                    summary_table)
 
     axes = {a.key: a.values for a in grid.axes}
     summary = summary_rows(rows, axes)
     extra = {"complete": True, "summary": summary, "elapsed_s": elapsed, "ran": ran}
+    if set(axes.get("passivity.enabled", ())) == {False, True}:
+        extra["paper_both_halves"] = [r["point"] for r in paper_sets(rows, list(axes))]
     figure = None
     if not no_figure and K_KEY in axes and B_KEY in axes and len(axes[K_KEY]) > 1 \
             and len(axes[B_KEY]) > 1:
         period = None if "loop.rate_hz" in axes else base.period
         damping = getattr(base.driver.params, "damping", None)
-        figure = plot_map(rows, axes, Path(store.dir) / "zwidth.png",
-                          title=f"Z-width, {base.protocol.kind}, {base.protocol.duration:g} s "
-                                f"at {base.loop.rate_hz:g} Hz (hapticd {__version__})",
-                          plant_damping=damping, period=period)
+        try:
+            figure = plot_map(rows, axes, Path(store.dir) / "zwidth.png",
+                              title=f"Z-width, {base.protocol.kind}, "
+                                    f"{base.protocol.duration:g} s at {base.loop.rate_hz:g} "
+                                    f"Hz (hapticd {__version__})",
+                              plant_damping=damping, period=period)
+        except OutputError as exc:
+            fail(f"{exc} (the points are in {store.csv_path})")
         extra["figure"] = str(figure)
-    store.finish(extra)
+    try:
+        store.finish(extra)
+    except OutputError as exc:
+        fail(str(exc))
+    except OSError as exc:
+        fail(f"{store.json_path}: cannot write: {exc.strerror or exc}")
     ticks = sum(int(r["ticks"]) for r in rows)
     if as_json:  # what sweep.json says, and where the files are
         emit_json({"points": len(rows), "ticks": ticks, "ran": ran, "elapsed_s": elapsed,
@@ -256,6 +275,13 @@ def _report(base, grid, rows, store, elapsed, ran, no_figure, as_json=False) -> 
                    "sweep_json": store.json_path, "figure": figure})
         return
     click.echo(summary_table(summary))
+    if set(axes.get("passivity.enabled", ())) == {False, True}:
+        both = paper_sets(rows, list(axes))
+        extra_line = (f"; e.g. {grid.set_line(tuple(both[0][k] for k in grid.keys))}"
+                      if both else "")
+        click.echo(f"the paper's Figs. 6-7, both halves (PC off and PC on points match): "
+                   f"{len(both)} of {len(rows) // len(axes['passivity.enabled'])} "
+                   f"parameter sets{extra_line}")
     rate = f", {ran / elapsed:.0f} points/s" if ran and elapsed > 0 else ""
     click.echo(f"{len(rows)} points ({ticks} ticks); this run: {ran} in {elapsed:.2f} s{rate}")
     click.echo(f"points: {store.csv_path}\nsweep:  {store.json_path}"

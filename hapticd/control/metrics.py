@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from hapticd.control.oscillation import ContactOscillation
 from hapticd.control.record import CONTACT, FORCE_LIMITED, VC_SATURATED
 
 __all__ = ["WallHitMetrics", "WallHitMeter", "wall_hit_metrics", "InteractiveMetrics",
@@ -35,14 +36,20 @@ class WallHitMetrics:
     # The oscillation about the equilibrium x_eq = x_w + f_h/K_e, while in contact:
     oscillation_hz: float | None = None  # from the crossings of x_eq; None: < 3 crossings
     envelope_growth: float | None = None  # 1/s: ln(A2/A1) / (duration/2); None: no contact
-    amplitude_first: float = 0.0  # m: A1, largest |x - x_eq| in contact, first half
-    amplitude_last: float = 0.0  # m: A2, the same over the second half
+    amplitude_first: float | None = None  # m: A1, largest |x - x_eq| in contact, first
+    #                  half; None: not in contact then, or no finite x_eq (K_e = 0)
+    amplitude_last: float | None = None  # m: A2, the same over the second half; None also
+    #                  when the run stopped before its second half
     # RMS of v_m's component alternating at half the sample rate, (v_m(k) - v_m(k-1)) / 2
     # with v_m(-1) = 0: the ΔP-PC's period-two mode shows here (m/s)
     vm_alt_rms: float = 0.0
     # Σ T f_e v_c: the energy the PC's correction itself took out of E, i.e. made the
     # wall inject (J; > 0: the PC injected energy, < 0: it dissipated)
     pc_injected: float = 0.0
+    sustained_hz: float | None = None  # in contact, to one count (control.oscillation)
+    sustained_amplitude: float | None = None  # m
+    sustained_counts: float | None = None  # the amplitude in encoder counts
+    sustained_share: float | None = None  # of the contact time it lasts
 
     def as_strings(self) -> dict[str, str]:
         return {k: ("" if v is None else repr(v)) for k, v in asdict(self).items()}
@@ -52,8 +59,9 @@ class WallHitMeter:
     """Measure a wall hit of ``n_ticks`` ticks at ``period`` s.
 
     Settled means in contact and within ``settle_band`` of ``settle_position`` (the
-    static equilibrium x_w + f_h/K_e) from some tick to the end of the run; the settling
-    time counts from the first contact to that tick.
+    static equilibrium x_w + f_h/K_e) from some tick to the end of the run, and no
+    sustained oscillation (to one ``count``, m: :mod:`hapticd.control.oscillation`);
+    the settling time counts from the first contact to that tick.
 
     The oscillation, in contact: A1 and A2 are the largest |x - x_eq| over the first and
     the second half of the run; the envelope grows at ``ln(A2/A1) / (duration/2)`` (1/s;
@@ -71,8 +79,9 @@ class WallHitMeter:
     """
 
     def __init__(self, n_ticks: int, period: float, settle_position: float,
-                 settle_band: float):
+                 settle_band: float, count: float = 1e-6):
         self.period = float(period)
+        self._osc = ContactOscillation(count, period)  # the sustained oscillation
         self.settle_position = float(settle_position)
         self.settle_band = float(settle_band)
         self.resolution = self.settle_band / 4  # m: a crossing goes beyond this
@@ -147,6 +156,7 @@ class WallHitMeter:
                     self._t_cross_last = t
                     self._crossings += 1
                 self._side = side
+        self._osc.sample(t, x, contact)
         self._last_t = t
         alt = 0.5 * (v_m - self._vm_prev)
         self._alt_sq += alt * alt
@@ -190,6 +200,7 @@ class WallHitMeter:
         self._E_min = _lowest(self._E_min, E)
         self._f_peak = _highest(self._f_peak, records["f_e"])
         self._oscillation(d, a, contact, ticks, t_ns)
+        self._osc.update(t_ns, records["x"], contact)
         self._last_t = t(n - 1)
         self._diagnose(records)
         self.ticks += n
@@ -233,7 +244,8 @@ class WallHitMeter:
             return WallHitMetrics(0, 0.0, None, 0, None, 0.0, 0.0, None, 0.0)
         first_contact = self._first_contact if self._has_contact else None
         settling = None
-        if first_contact is not None and self._last_ok:
+        osc = self._osc.figures(self._last_t)  # a sustained oscillation has not settled
+        if first_contact is not None and self._last_ok and osc["sustained_hz"] is None:
             since = self._last_bad_t + self.period if self._has_bad else self._first_t
             settling = max(since - first_contact, 0.0)
         drift = None  # the run ended before the last quarter began
@@ -241,9 +253,12 @@ class WallHitMeter:
             span = self._last_t - self._t_q
             drift = (self._E_final - self._E_q) / span if span > 0 else 0.0
         duration = self._last_t - self._first_t + self.period
-        a1, a2 = self._amp_first, self._amp_last
+        # A1, A2: None where not measured (that half not in contact, or the run stopped
+        # before it; no finite x_eq, as with K_e = 0), as E drift is
+        a1 = self._amp_first if self._seen_first and self._amp_first < math.inf else None
+        a2 = self._amp_last if self._seen_last and self._amp_last < math.inf else None
         growth = None
-        if self._seen_first and self._seen_last and 0.0 < a1 < math.inf and a2 < math.inf:
+        if a1 is not None and a2 is not None and a1 > 0.0:
             growth = float(np.log(a2 / a1)) / (duration / 2) if a2 > 0.0 else -math.inf
         hz = None
         if self._crossings >= 3 and self._t_cross_last > self._t_cross_first:
@@ -263,7 +278,7 @@ class WallHitMeter:
             amplitude_first=a1,
             amplitude_last=a2,
             vm_alt_rms=float(np.sqrt(self._alt_sq / self.ticks)),
-            pc_injected=self.period * self._pc_sum,
+            pc_injected=self.period * self._pc_sum, **osc,
         )
 
 
@@ -291,9 +306,10 @@ def _highest(start: float, values: np.ndarray) -> float:
 
 
 def wall_hit_metrics(signals: Mapping[str, np.ndarray], period: float,
-                     settle_position: float, settle_band: float) -> WallHitMetrics:
+                     settle_position: float, settle_band: float,
+                     count: float = 1e-6) -> WallHitMetrics:
     """Measure a whole log's signals at once."""
-    meter = WallHitMeter(len(signals["t_ns"]), period, settle_position, settle_band)
+    meter = WallHitMeter(len(signals["t_ns"]), period, settle_position, settle_band, count)
     meter.update(signals)
     return meter.result()
 

@@ -5,7 +5,6 @@ like. (:mod:`hapticd.logs.replay` is the open-loop replay on the recorded counts
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable
@@ -13,8 +12,9 @@ from typing import Callable, Iterable
 from hapticd.config import Config
 from hapticd.control.metrics import wall_hit_metrics
 from hapticd.logs.reader import Log, read_log
-from hapticd.logs.recover import check_output
 from hapticd.logs.replay import config_from_log_flat, logged_flat, need, without_driver
+from hapticd.options import with_options
+from hapticd.output import OutputError, derived_path, output_dir, write_output
 from hapticd.plan import config_settle_position
 from hapticd.runs.offline import run_wall_hit
 from hapticd.runs.report import format_table, wall_hit_rows
@@ -37,9 +37,10 @@ def resim_config(log: Log, overrides: Iterable[str] = (),
         flat = without_driver(flat)
         notes.append(f"the log's driver is {kind!r}; the re-simulation runs on the sim "
                      f"plant (set driver.mass, driver.damping to match the device)")
-    if pc is not None:
-        overrides.append(f"passivity.enabled={'true' if pc else 'false'}")
-    elif log.pc is not None and not any(o.startswith("passivity.enabled=") for o in overrides):
+    overrides = list(with_options(overrides, [  # --set of the same key: refused if unlike
+        (f"--pc {'on' if pc else 'off'}", "passivity.enabled",
+         None if pc is None else ("true" if pc else "false"))]))
+    if pc is None and log.pc is not None and not any(o.startswith("passivity.enabled=") for o in overrides):
         overrides.insert(0, f"passivity.enabled={'true' if log.pc else 'false'}")
     config = config_from_log_flat(log, flat, overrides)
     return config, config.passivity.enabled, notes
@@ -59,21 +60,25 @@ def resim(log: Log | str | Path, overrides: Iterable[str] = (), pc: bool | None 
           out: str | Path | None = None,
           progress: Callable[[int], None] | None = None) -> ResimResult:
     """Run the log's wall hit again on the sim plant (closed loop) with ``overrides``;
-    log it to ``out`` (default: ``<log>-resim.mcap`` beside it)."""
+    log it to ``out`` (default: ``derived/<log>-resim.mcap`` beside it)."""
     if not isinstance(log, Log):
         log = read_log(log)
     config, on, notes = resim_config(log, overrides, pc)
-    out = Path(out) if out is not None else log.path.with_name(log.path.stem + "-resim.mcap")
-    out = check_output(out, [log.path])
-    with tempfile.TemporaryDirectory(prefix=".hapticd-resim-", dir=out.parent) as tmp:
-        report = run_wall_hit(config, on, tmp, progress=progress)
-        os.replace(report.log_path, out)
+    default = out is None
+    out = derived_path(log.path, "-resim.mcap") if default else Path(out)
+    with output_dir(out, [log.path], make_parent=default) as tmp:  # gone on SIGTERM too
+        try:
+            report = run_wall_hit(config, on, tmp, progress=progress)
+        except OSError as exc:  # the new log could not be written (ENOSPC, EIO ...)
+            raise OutputError(f"{out}: cannot write: {exc.strerror or exc}") from None
+        write_output(out, lambda name: os.replace(report.log_path, name), [log.path])
     report.log_path = out
     need(log, ("t_ns", "flags", "x", "E", "f_e", "tick"), "comparing with the run")
     original = log.config() if log.metadata.get("hapticd.config", {}).get(
         "driver.kind", "sim") == "sim" else config
     measured = wall_hit_metrics(log.signals, original.period, config_settle_position(original),
-                                original.protocol.settle_band)
+                                original.protocol.settle_band,
+                                1.0 / original.device.counts_per_m)
     return ResimResult(log=log, config=config, pc=on, report=report,
                        recorded_metrics=measured, notes=notes)
 

@@ -12,7 +12,8 @@ import os
 from typing import Any, Callable, Iterator
 
 from hapticd.config import Config
-from hapticd.sweep.classify import classify, figures
+from hapticd.extras import install_hint
+from hapticd.sweep.classify import classify, figures, paper_figure
 from hapticd.sweep.engine import Engine
 from hapticd.sweep.grid import point_config
 
@@ -30,15 +31,19 @@ def _engine(compiled: bool | None) -> Engine:
 
 def run_chunk(base: Config, keys: list[str], chunk: list[tuple[int, tuple]],
               compiled: bool | None = None) -> list[dict[str, Any]]:
-    """One row per point: its index, its axis values, stable, why, fault and figures."""
+    """One row per point: its index, its axis values, stable, why, fault, whether it looks
+    like the paper's Figs. 6-7 (paper, paper_why) and figures."""
     engine = _engine(compiled)
     rows = []
     for index, values in chunk:
         cfg, pc = point_config(base, keys, values)
         r = engine.run(cfg, pc)
         stable, why = classify(cfg.protocol.kind, r.metrics, r.fault)
+        paper, paper_why = paper_figure(r.metrics, r.fault, pc) \
+            if cfg.protocol.kind == "wall_hit" else (False, "not a wall hit")
         row = {"point": index, **dict(zip(keys, values)), "stable": stable, "why": why,
-               "fault": r.fault_reason or "", **figures(r.metrics)}
+               "fault": r.fault_reason or "", "paper": paper, "paper_why": paper_why,
+               **figures(r.metrics)}
         row["ticks"] = r.ticks
         rows.append(row)
     return rows
@@ -105,15 +110,33 @@ def run_points(base: Config, keys: list[str], points: list[tuple[int, tuple]], *
 
     _warm(base, keys, points, compiled)
     ctx = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
-    pool = ProcessPoolExecutor(max_workers=min(n, len(chunks)), mp_context=ctx)
+    pool = ProcessPoolExecutor(max_workers=min(n, len(chunks)), mp_context=ctx,
+                               initializer=_worker_signals)
     futures = [pool.submit(run_chunk, base, keys, c, compiled) for c in chunks]
+    done = False
     try:
         for fut in as_completed(futures):
             yield fut.result()
+        done = True
     finally:
         for fut in futures:
             fut.cancel()
-        pool.shutdown(wait=True, cancel_futures=True)
+        # Interrupted (Ctrl-C, SIGTERM, an error): the workers end now, not after their
+        # chunks; the rows so far are on disk already.
+        workers_left = [] if done else list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=done, cancel_futures=True)
+        for proc in workers_left:
+            proc.terminate()
+        for proc in workers_left:
+            proc.join(5)
+
+
+def _worker_signals() -> None:
+    """A worker ends at SIGTERM (the CLI's handler, inherited by the fork, would only
+    interrupt the point it runs)."""
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _run_dask(base: Config, keys: list[str], points: list[tuple[int, tuple]],
@@ -123,7 +146,7 @@ def _run_dask(base: Config, keys: list[str], points: list[tuple[int, tuple]],
         from dask.distributed import Client, as_completed
     except ImportError:
         raise RuntimeError("a Dask scheduler needs dask.distributed: "
-                           "pip install 'hapticd[cluster]'") from None
+                           f"{install_hint('cluster')}") from None
     own = not isinstance(scheduler, Client)
     client = Client(scheduler) if own else scheduler
     try:
