@@ -97,6 +97,7 @@ class Engine:
         self._loop = _compiled_loop() if self.compiled else run_ticks
         self._counts = np.zeros(2, np.int64)  # the last two readings (tick & 1)
         self.fallbacks = 0  # points run again uncompiled (a path off the compiled one)
+        self._checked: dict[tuple, bool] = {}  # layouts -> a method swapped (_swapped)
 
     def run(self, config: Config, pc: bool) -> PointResult:
         result = self._run(config, pc, self.compiled)
@@ -106,6 +107,17 @@ class Engine:
             self.fallbacks += 1
             result = self._run(config, pc, False)
         return result
+
+    def _swapped(self, objs: tuple, records: list) -> bool:
+        """Whether an object replaced a method the compiled loop cannot follow; asked
+        once per layout of the objects and their records (a fifth of a point's Python
+        time when asked every point)."""
+        key = (tuple(r.dtype for r in records),
+               tuple((type(o), tuple(vars(o))) for o in objs))
+        known = self._checked.get(key)
+        if known is None:
+            known = self._checked[key] = any(swapped_methods(o) for o in objs)
+        return known
 
     def _run(self, config: Config, pc: bool, compiled: bool) -> PointResult:
         n = tick_count(config)
@@ -118,7 +130,7 @@ class Engine:
         try:
             if compiled:
                 args = [to_record(o)[0] for o in objs]
-                if any(swapped_methods(o) for o in objs):
+                if self._swapped(objs, args):
                     raise ValueError(f"{config.source}: {uncompilable(config)}: the "
                                      f"compiled loop would not run it; use the uncompiled "
                                      f"engine")
