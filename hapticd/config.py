@@ -26,23 +26,16 @@ from hapticd.control.params import (Device, EstimatorSection, LoopSection, Passi
                                     ProtocolSection, WallSection, spec)
 from hapticd.control.protocol import protocol_problems
 from hapticd.control.safety import SafetySection
+from hapticd.control.scene_params import SceneSection
 from hapticd.drivers.base import DriverError, load_driver
+from hapticd.scene_config import (build_scene, copy_scene, scene_flat, scene_list,
+                                  scene_problems, scene_wall, set_scene_key, set_wall_key)
 from hapticd.schema import build_section, section_to_dict, yaml_scalar
 from hapticd.yamlsafe import YamlRefused, load_yaml, read_config_text, show
 
-__all__ = [
-    "Config",
-    "ConfigError",
-    "DriverSection",
-    "LiveSection",
-    "RealtimeSection",
-    "load_config",
-    "bundled_config",
-    "bundled_configs",
-    "parse_override",
-    "MAX_TICKS",
-    "MAX_PROBLEMS",
-]
+__all__ = ["Config", "ConfigError", "DriverSection", "LiveSection", "RealtimeSection",
+           "load_config", "bundled_config", "bundled_configs", "parse_override", "MAX_TICKS",
+           "MAX_PROBLEMS"]
 
 MAX_TICKS = 1_000_000_000  # ticks in one run: protocol.duration × loop.rate_hz (27.7 h at 10 kHz)
 MAX_PROBLEMS = 20  # problems a ConfigError shows; the rest are counted
@@ -168,6 +161,7 @@ class Config:
     realtime: RealtimeSection = dataclasses.field(default_factory=RealtimeSection)
     daemon: DaemonSection = dataclasses.field(default_factory=DaemonSection)
     live: LiveSection = dataclasses.field(default_factory=LiveSection)
+    scene: SceneSection = dataclasses.field(default_factory=SceneSection)  # empty: wall:
     source: str = "<defaults>"  # where it came from, for messages
 
     @property
@@ -178,11 +172,14 @@ class Config:
     def replace(self, **sections: Any) -> "Config":
         return dataclasses.replace(self, **sections)
 
-    def to_dict(self) -> dict[str, dict[str, Any]]:
-        """The resolved config as plain YAML-able data (keys as in the file)."""
-        out: dict[str, dict[str, Any]] = {}
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved config as plain YAML-able data (keys as in the file); with a
+        scene, its list and no ``wall:`` (the scene's first wall is it)."""
+        out: dict[str, Any] = {}
         for name, cls in _SECTIONS.items():
-            if name == "driver":
+            if name == "wall" and self.scene.objects:
+                out["scene"] = scene_list(self.scene)
+            elif name == "driver":
                 out[name] = {"kind": self.driver.kind, **section_to_dict(self.driver.params)}
             else:
                 out[name] = section_to_dict(getattr(self, name))
@@ -193,8 +190,8 @@ class Config:
 
     def flat(self) -> dict[str, str]:
         """``section.key`` -> value as YAML text; ``load_config(overrides=...)`` reads it back."""
-        return {f"{s}.{k}": yaml_scalar(v)
-                for s, keys in self.to_dict().items() for k, v in keys.items()}
+        return {f"{s}.{k}": yaml_scalar(v) for s, keys in self.to_dict().items()
+                if s != "scene" for k, v in keys.items()} | scene_flat(self.scene)
 
 
 _SECTIONS: dict[str, Any] = {
@@ -240,33 +237,46 @@ def config_from_dict(raw: Any, source: str = "<dict>",
     if not isinstance(raw, dict):
         raise ConfigError([f"{source}: the top level must be a mapping of sections, "
                            f"got {type(raw).__name__}"])
-    raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in raw.items()}
+    raw = {k: (dict(v) if isinstance(v, dict) else copy_scene(v)) for k, v in raw.items()}
     origins = {"@file": source}
+    file_wall = "wall" in raw and "scene" in raw  # --set scene.*: the scene replaces it
     for text in overrides:
         path, value = parse_override(text)
+        origins[".".join(path)] = f"--set {text}"
+        if path[0] == "scene":  # scene.N.key (scene_config)
+            why = set_scene_key(raw, path, value)
+            if why:
+                problems.append(f"--set {text}: {why}")
+            continue
         if len(path) != 2:
             problems.append(f"--set {text}: keys are section.key, two levels deep")
             continue
         section, key = path
+        if section == "wall" and set_wall_key(raw, key, value):
+            continue  # the scene's first wall ahead
         if section not in _SECTIONS:
             problems.append(f"--set {text}: unknown section {section!r} "
-                            f"(sections: {', '.join(_SECTIONS)})")
+                            f"(sections: {', '.join(_SECTIONS)}, scene)")
             continue
         sub = raw.setdefault(section, {})
         if not isinstance(sub, dict):
             sub = raw[section] = {}
         sub[key] = value
-        origins[f"{section}.{key}"] = f"--set {text}"
     for section in raw:
-        if section not in _SECTIONS:
+        if section not in _SECTIONS and section != "scene":
             name = section if isinstance(section, str) and len(section) <= 64 else show(section, 40)
             problems.append(f"{source}: {name}: unknown section "
-                            f"(sections: {', '.join(_SECTIONS)})")
+                            f"(sections: {', '.join(_SECTIONS)}, scene)")
     built: dict[str, Any] = {}
     for name, cls in _SECTIONS.items():
         if name != "driver":
             built[name] = build_section(cls, raw.get(name), name, origins, problems)
     built["driver"] = _build_driver(raw.get("driver"), origins, problems)
+    built["scene"] = scene = build_scene(raw.get("scene"), origins, problems)
+    for key, why in scene_problems(scene, built["protocol"], file_wall):
+        problems.append(f"{origins.get(key, source)}: {key}: {why}")
+    if built["wall"] is not None:
+        built["wall"] = scene_wall(scene, built["wall"])
     if built["safety"] is not None:
         for key, why in built["safety"].problems():
             problems.append(f"{origins.get('safety.' + key, source)}: safety.{key}: {why}")

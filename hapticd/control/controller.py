@@ -26,7 +26,7 @@ from hapticd.control.passivity_variants import make_pc
 from hapticd.control.flags import CONTACT, FORCE_LIMITED, PC_ON, STOPPING, VC_SATURATED
 from hapticd.control.protocol import make_protocol
 from hapticd.control.params import ControlSettings
-from hapticd.control.wall import VirtualWall
+from hapticd.control.scene import make_environment
 
 __all__ = ["WallHitController", "InteractiveController", "make_controller", "ESTIMATORS",
            "make_estimator"]
@@ -66,11 +66,11 @@ class WallHitController:
         self.pc = make_pc(config.passivity.variant, period, config.passivity.dv, enabled)
         # the wall hit, the in-contact test (preloaded on this wall) or a chirp (no wall)
         self.protocol = make_protocol(config.protocol, config.wall.stiffness)
-        self.wall = VirtualWall(config.wall.stiffness, config.wall.damping,
-                                self.protocol.wall_position)
+        # the environment: the wall, or a scene whose first wall ahead the protocol placed
+        self.wall, self._x_wall = make_environment(config, self.protocol.wall_position,
+                                                   period)
         self._m_per_count = 1.0 / config.device.counts_per_m
         self._amp_per_newton = 1.0 / config.device.force_per_amp
-        self._x_wall = self.wall.position
         self._flags_pc = PC_ON if enabled else 0
         self.reset()
 
@@ -78,6 +78,8 @@ class WallHitController:
         """Back to the state before the first tick."""
         self.estimator.reset()
         self.pc.reset()
+        if hasattr(self.wall, "reset"):  # a scene's virtual mass back at rest
+            self.wall.reset()
         self.x = self.v_e = self.v_m = self.f_e = self.f_c = self.f_h = 0.0
         self.current = 0.0
         self.flags = 0

@@ -10,7 +10,8 @@ tick is two calls, in this order::
 The observer runs whether or not the controller is ``enabled``, so a run with the PC off
 still shows how much energy the estimator leaked. See :mod:`hapticd` for the signs.
 
-The batch form runs those three calls for a block of ticks, the wall included::
+The batch form runs those three calls for a block of ticks, the wall (or a scene,
+:mod:`hapticd.control.scene`, tick by tick) included::
 
     blk = pc.batch(x, v_e, wall)   # arrays in: blk.v_m, blk.f_e, blk.E, ... out
 
@@ -107,6 +108,8 @@ class DeltaPPC:
         ``force(f_e)``, bit for bit, from and to this object's state."""
         x = np.asarray(x, np.float64)
         v_e = np.asarray(v_e, np.float64)
+        if type(wall) is not VirtualWall:  # a scene: its force closes the loop
+            return self._batch_by_ticks(x, v_e, wall)
         n = len(x)
         period, dv = self.period, self.dv
         f_prev, vm_prev = self._f_e, self._v_m  # f_c = f_e (eq. 11)
@@ -138,6 +141,26 @@ class DeltaPPC:
             self._x_prev, self._v_m = float(x[-1]), float(v_m[-1])
             self._f_e = self._f_c = float(f_e[-1])
         return PCBlock(v_c, v_m, f_e, dE, E, saturated)
+
+    def _batch_by_ticks(self, x: np.ndarray, v_e: np.ndarray, env) -> PCBlock:
+        """:meth:`batch` for any environment (a scene, a virtual mass with its state):
+        ``velocity``, ``env.force``, ``force`` tick by tick, nothing coded twice."""
+        cols = [array("d") for _ in range(5)]
+        sat = array("b")
+        velocity, force, law = self.velocity, self.force, env.force
+        put_c, put_m, put_f, put_d, put_e = (c.append for c in cols)
+        for x_k, ve_k in zip(x.tolist(), v_e.tolist()):
+            v_m = velocity(x_k, ve_k)
+            put_f(force(law(x_k, v_m)))
+            put_c(self.v_c)
+            put_m(v_m)
+            put_d(self.dE)
+            put_e(self.E)
+            sat.append(self.saturated)
+        v_c, v_m, f_e, dE, E = (np.frombuffer(c, np.float64) if len(c) else np.zeros(0)
+                                for c in cols)
+        return PCBlock(v_c, v_m, f_e, dE, E, np.frombuffer(sat, np.bool_) if len(sat)
+                       else np.zeros(0, bool))
 
     def _correction_energy(self, dx: np.ndarray, f_before: np.ndarray, p_f: np.ndarray,
                            dE: np.ndarray, v_e: np.ndarray) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-__all__ = ["VirtualWall"]
+__all__ = ["VirtualWall", "WallBehind"]
 
 
 class VirtualWall:
@@ -36,3 +36,19 @@ class VirtualWall:
         with np.errstate(all="ignore"):  # inf and NaN in, as force() takes them
             d = x - self.position
             return np.where(d > 0.0, self.stiffness * d + self.damping * v, 0.0)
+
+
+class WallBehind(VirtualWall):
+    """:class:`VirtualWall` mirrored: solid for ``x < position`` (a wall behind the
+    handle), f_e = K_e (x - x_w) + B_e v there (negative: it pushes towards +x)."""
+
+    def force(self, x: float, v: float) -> float:
+        d = x - self.position
+        if d < 0.0:
+            return self.stiffness * d + self.damping * v
+        return 0.0
+
+    def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        with np.errstate(all="ignore"):
+            d = x - self.position
+            return np.where(d < 0.0, self.stiffness * d + self.damping * v, 0.0)

@@ -1,0 +1,193 @@
+"""The force laws of a scene's objects (:mod:`hapticd.control.scene_params` declares their
+parameters), each a class with its per-sample form beside its batch form, as every box
+of Fig. 2 has (:class:`~hapticd.control.wall.VirtualWall`).
+
+``force(x, v)``: f_e (N, positive pushes towards −x) at position ``x`` (m) and the
+velocity the PC hands on, v_m (m/s); plain floats and ``math``. ``batch(x, v)``: the same
+over arrays, element by element, with the same IEEE operations in the same order (a
+libm function, sin or exp, is called element by element: numpy's own may differ in
+the last bit). Positions come in scene coordinates plus ``origin`` (m), where the
+protocol put the scene. :class:`VirtualMass` is the one with a state. A wall is
+:class:`~hapticd.control.wall.VirtualWall` (ahead) or :class:`~hapticd.control.wall.WallBehind`.
+"""
+
+from __future__ import annotations
+
+import math
+from array import array
+
+import numpy as np
+
+from hapticd.control.arrays import clip
+
+__all__ = ["Spring", "Damper", "Friction", "Detents", "Bump", "Texture",
+           "VirtualMass", "expm"]
+
+
+def _libm(fn, a: np.ndarray) -> np.ndarray:
+    """``fn`` (a libm function of :mod:`math`) of each element of ``a``."""
+    return np.fromiter(map(fn, a.tolist()), np.float64, len(a))
+
+
+class Spring:
+    """f_e = K (x - p)."""
+
+    def __init__(self, p, origin: float = 0.0):
+        self.position, self.stiffness = p.position + origin, p.stiffness
+
+    def force(self, x: float, v: float) -> float:
+        return self.stiffness * (x - self.position)
+
+    def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        with np.errstate(all="ignore"):
+            return self.stiffness * (x - self.position)
+
+
+class Damper:
+    """f_e = B v."""
+
+    def __init__(self, p, origin: float = 0.0):
+        self.damping = p.damping
+
+    def force(self, x: float, v: float) -> float:
+        return self.damping * v
+
+    def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        with np.errstate(all="ignore"):
+            return self.damping * v
+
+
+class Friction:
+    """f_e = F_c clip(v / v_s, ±1) + B v."""
+
+    def __init__(self, p, origin: float = 0.0):
+        self.coulomb, self.viscous, self.band = p.coulomb, p.viscous, p.band
+
+    def force(self, x: float, v: float) -> float:
+        q = v / self.band
+        if q > 1.0:
+            q = 1.0
+        elif q < -1.0:
+            q = -1.0
+        return self.coulomb * q + self.viscous * v
+
+    def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        with np.errstate(all="ignore"):
+            q, _ = clip(v / self.band, -1.0, 1.0)
+            return self.coulomb * q + self.viscous * v
+
+
+class Detents:
+    """f_e = K r, r = d - s·n the distance to the nearest notch (d = x - p, notches every
+    s): fmod (exact) folded into [-s/2, s/2]."""
+
+    def __init__(self, p, origin: float = 0.0):
+        self.position, self.spacing, self.stiffness = p.position + origin, p.spacing, p.stiffness
+        self.half = 0.5 * p.spacing
+
+    def force(self, x: float, v: float) -> float:
+        r = math.fmod(x - self.position, self.spacing)
+        if r > self.half:
+            r -= self.spacing
+        elif r < -self.half:
+            r += self.spacing
+        return self.stiffness * r
+
+    def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        r = np.fmod(x - self.position, self.spacing)
+        r = np.where(r > self.half, r - self.spacing, np.where(r < -self.half,
+                                                               r + self.spacing, r))
+        return self.stiffness * r
+
+
+class Bump:
+    """f_e = g u e^{-u²/2}, u = (x - p) / w, g = -F √e: the slope of a Gaussian hill of
+    height F w √e (J), largest force |F| at u = ±1."""
+
+    def __init__(self, p, origin: float = 0.0):
+        self.position, self.width = p.position + origin, p.width
+        self.gain = -p.force * math.sqrt(math.e)
+
+    def force(self, x: float, v: float) -> float:
+        u = (x - self.position) / self.width
+        return self.gain * u * math.exp(-0.5 * u * u)
+
+    def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        u = (x - self.position) / self.width
+        return self.gain * u * _libm(math.exp, -0.5 * u * u)
+
+
+class Texture:
+    """f_e = A sin(k (x - p)), k = 2π / λ."""
+
+    def __init__(self, p, origin: float = 0.0):
+        self.position, self.amplitude = p.position + origin, p.amplitude
+        self.wavenumber = 2.0 * math.pi / p.wavelength
+
+    def force(self, x: float, v: float) -> float:
+        return self.amplitude * math.sin(self.wavenumber * (x - self.position))
+
+    def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return self.amplitude * _libm(math.sin, self.wavenumber * (x - self.position))
+
+
+def expm(a: np.ndarray) -> np.ndarray:
+    """e^A of a small square matrix: scaling and squaring of a Taylor series (its terms
+    to 1e-18 of the scaled matrix, whose norm is at most 1/2)."""
+    a = np.asarray(a, np.float64)
+    norm = float(np.abs(a).sum(axis=1).max())
+    s = max(0, math.frexp(norm)[1] + 1) if norm > 0.0 else 0
+    b = a * 0.5 ** s
+    e, term = np.eye(len(a)), np.eye(len(a))
+    for k in range(1, 40):
+        term = term @ b / k
+        e = e + term
+        if np.abs(term).max() < 1e-18:
+            break
+    for _ in range(s):
+        e = e @ e
+    return e
+
+
+class VirtualMass:
+    """A mass m at y coupled by a spring K and damper B to the handle, damped by b to the
+    ground::
+
+        f_e = K (x - y) + B (v - ẏ),    m ÿ = K (x - y) + B (v - ẏ) - b ẏ
+
+    Each tick renders f_e from the state and steps (y, ẏ) over one period T exactly: the
+    linear system with the handle moving at v over the tick (x(t) = x + v t, a ramp, the
+    triangle-hold equivalent), as one matrix exponential of the state (y, ẏ, x, v)
+    (Franklin, Powell & Workman, *Digital Control of Dynamic Systems*, 3rd ed., §6.3.2;
+    Van Loan 1978 for the augmented matrix). The mass starts at rest at its position.
+    """
+
+    def __init__(self, p, origin: float = 0.0, period: float = 1e-4):
+        self.position = p.position + origin
+        self.stiffness, self.damping = p.stiffness, p.damping
+        m, k, b, g = p.mass, p.stiffness, p.damping, p.friction
+        a = np.array([[0.0, 1.0, 0.0, 0.0], [-k / m, -(b + g) / m, k / m, b / m],
+                      [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
+        phi = expm(a * period)
+        (self.a_yy, self.a_yw, self.a_yx, self.a_yv), (self.a_wy, self.a_ww, self.a_wx,
+                                                       self.a_wv) = phi[:2].tolist()
+        self.reset()
+
+    def reset(self) -> None:
+        """The mass at rest at its position."""
+        self.y = self.position
+        self.w = 0.0
+
+    def force(self, x: float, v: float) -> float:
+        y, w = self.y, self.w
+        f = self.stiffness * (x - y) + self.damping * (v - w)
+        self.y = self.a_yy * y + self.a_yw * w + self.a_yx * x + self.a_yv * v
+        self.w = self.a_wy * y + self.a_ww * w + self.a_wx * x + self.a_wv * v
+        return f
+
+    def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """force() tick by tick, from and to this object's state (each tick's force
+        needs the last tick's state: a recursion, so nothing here is coded twice)."""
+        out = array("d", map(self.force, np.asarray(x, np.float64).tolist(),
+                             np.asarray(v, np.float64).tolist()))
+        return np.frombuffer(out, np.float64) if len(out) else np.zeros(0)
