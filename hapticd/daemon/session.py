@@ -23,7 +23,7 @@ from hapticd.units import utc_iso
 __all__ = ["Session", "Latched", "SESSION_SECTIONS", "session_config", "timing_brief"]
 
 # What a session may change with --set; the rest belongs to the device and the daemon.
-SESSION_SECTIONS = ("estimator", "wall", "passivity", "protocol")
+SESSION_SECTIONS = ("estimator", "wall", "scene", "passivity", "protocol")
 
 
 @dataclass

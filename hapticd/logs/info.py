@@ -77,8 +77,14 @@ def log_info(log: Log) -> str:
         gains = (f"α {_f(cfg.get('estimator.alpha'), 'm/s²')}, λ "
                  f"{_f(cfg.get('estimator.lambda'))}, output {cfg.get('estimator.output', '?')}")
     row("estimator", f"{kind}: {gains}" if gains else kind)
-    row("wall", f"K_e {_f(cfg.get('wall.stiffness'), 'N/m')}, B_e "
-                f"{_f(cfg.get('wall.damping'), 'N·s/m')}")
+    if "scene.1.kind" in cfg:  # scene.N.key: one line per object
+        for n in range(1, 1 + sum(k.endswith(".kind") for k in cfg if k.startswith("scene."))):
+            keys = {k.split(".", 2)[2]: v for k, v in cfg.items() if k.startswith(f"scene.{n}.")}
+            row("scene" if n == 1 else "", f"{n} {keys.pop('kind', '?')}: " +
+                ", ".join(f"{k} {v}" for k, v in keys.items()))
+    else:
+        row("wall", f"K_e {_f(cfg.get('wall.stiffness'), 'N/m')}, B_e "
+                    f"{_f(cfg.get('wall.damping'), 'N·s/m')}")
     pc = run.get("pc") or ("on" if cfg.get("passivity.enabled") == "true" else "off")
     row("passivity", f"PC {pc}, δv {_f(cfg.get('passivity.dv'), 'm/s')}, variant "
                      f"{cfg.get('passivity.variant', 'paper')}")

@@ -41,7 +41,7 @@ REPLAYED = WallHitController.SIGNALS
 CONTROL_FLAGS = PC_ON | VC_SATURATED | CONTACT | CURRENT_SATURATED | FORCE_LIMITED | STOPPING
 #: What a replay may change: it runs on the recorded counts, so nothing that would have
 #: moved the handle differently.
-REPLAY_SECTIONS = ("estimator", "passivity", "wall")
+REPLAY_SECTIONS = ("estimator", "passivity", "wall", "scene")
 REPLAY_KEYS = ("device.force_per_amp", "device.current_limit")
 _BLOCK = 1 << 16  # ticks per block of the batch forms (progress granularity)
 

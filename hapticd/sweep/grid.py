@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from typing import Any, Iterator
 
 from hapticd.config import Config, ConfigError, config_from_dict, parse_override
+from hapticd.scene_config import replace_scene_key, scene_wall
 from hapticd.schema import KEY_ALIASES, yaml_scalar
 
 __all__ = ["Axis", "Grid", "parse_axis", "PC_KEY"]
@@ -68,6 +69,15 @@ def parse_axis(text: str) -> tuple[str, list[str]]:
     return key, values
 
 
+def _value(cfg: Config, key: str) -> Any:
+    """The value of ``key`` in ``cfg`` (``scene.N.name``: object N's, from 1)."""
+    section, name = _field(key)
+    if section == "scene":
+        number, name = name.split(".", 1)
+        return getattr(cfg.scene.objects[int(number) - 1], name)
+    return getattr(getattr(cfg, section), name)
+
+
 def _field(key: str) -> tuple[str, str]:
     section, name = key.split(".", 1)
     return section, _FIELDS.get(name, name)
@@ -103,8 +113,7 @@ class Grid:
                 except ConfigError as exc:
                     problems.extend(str(exc).splitlines())
                     continue
-                section, name = _field(key)
-                values.append(getattr(getattr(cfg, section), name))
+                values.append(_value(cfg, key))
             built.append(Axis(key, tuple(values)))
         kinds = next((a.values for a in built if a.key == "protocol.kind"),
                      (base.protocol.kind,))
@@ -158,10 +167,17 @@ def point_config(base: Config, keys: list[str], values: tuple) -> tuple[Config, 
     """``base`` with each ``keys[i]`` set to ``values[i]`` (validated values), and the PC
     switch (``passivity.enabled``)."""
     changes: dict[str, dict[str, Any]] = {}
+    scene = base.scene
     for key, value in zip(keys, values):
         section, name = _field(key)
+        if section == "scene" or (section == "wall" and scene.objects):  # scene_config
+            scene = replace_scene_key(scene, name if section == "scene" else key, value)
+            continue
         changes.setdefault(section, {})[name] = value
     sections = {s: _section(base, s, kw) for s, kw in changes.items()}
+    if scene is not base.scene:
+        sections["scene"] = scene
+        sections["wall"] = scene_wall(scene, base.wall)
     cfg = base.replace(**sections) if sections else base
     return cfg, cfg.passivity.enabled
 
