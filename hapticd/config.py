@@ -272,8 +272,10 @@ def config_from_dict(raw: Any, source: str = "<dict>",
         if name != "driver":
             built[name] = build_section(cls, raw.get(name), name, origins, problems)
     built["driver"] = _build_driver(raw.get("driver"), origins, problems)
+    before = len(problems)
     built["scene"] = scene = build_scene(raw.get("scene"), origins, problems)
-    for key, why in scene_problems(scene, built["protocol"], file_wall):
+    for key, why in scene_problems(scene, built["protocol"], file_wall,
+                                   len(problems) > before):
         problems.append(f"{origins.get(key, source)}: {key}: {why}")
     if built["wall"] is not None:
         built["wall"] = scene_wall(scene, built["wall"])

@@ -130,17 +130,17 @@ def scene_wall(scene: SceneSection, wall: WallSection) -> WallSection:
     return WallSection(stiffness=w.stiffness, damping=w.damping)
 
 
-def scene_problems(scene: SceneSection, protocol: Any, file_wall: bool) -> list[tuple[str, str]]:
+def scene_problems(scene: SceneSection, protocol: Any, file_wall: bool,
+                   refused: bool = False) -> list[tuple[str, str]]:
     """(key, why) for a scene the protocol cannot run; ``file_wall``: the file gave a
-    ``wall:`` section beside it."""
-    if not scene.objects:
-        return []
+    ``wall:`` section beside it; ``refused``: an object was refused (the rest is not
+    the scene meant)."""
     out = []
     if file_wall:
         out.append(("wall", "a config with a scene: gives its walls as scene objects "
                             "(- kind: wall); --set wall.KEY sets the scene's first wall ahead"))
-    if protocol is not None and protocol.kind in ("wall_hit", "in_contact") and \
-            scene.first_wall() is None:
+    if scene.objects and not refused and protocol is not None and \
+            protocol.kind in ("wall_hit", "in_contact") and scene.first_wall() is None:
         out.append(("scene", f"protocol.kind {protocol.kind} pushes the handle into the "
                              f"scene's first wall ahead; this scene has none (add "
                              f"- kind: wall, side: ahead)"))

@@ -1,0 +1,28 @@
+# The Hapkit course's bump and valley: a Gaussian hill 4 mm from the start and a valley 10 mm from it.
+# Positions are in scene coordinates (m, positive away from the start, as x); the
+# protocol puts the scene's first wall ahead at protocol.start_distance (its 0 there
+# without one). `hapticd run hapkit-bump-valley` renders it offline to the sim driver's hand, below,
+# PC off then on; on a device, give your device's sections (docs: Hardware) and run
+# an interactive session (docs: Tutorials, Scenes).
+
+protocol:
+  kind: interactive
+  duration: 2.0
+  start_distance: 0.0
+
+scene:
+  - {kind: bump, position: 0.004, width: 0.0015, force: 1.0}     # N at its steepest
+  - {kind: bump, position: 0.010, width: 0.0015, force: -1.0}    # negative: a valley
+
+passivity:
+  variant: ve
+
+driver:                      # the sim driver's hand presses in and lets go (offline runs)
+  kind: sim
+  hand_mass: 0.3             # kg
+  hand_damping: 3.0          # N·s/m
+  hand_stiffness: 300.0      # N/m, towards the set point
+  hand_at: 0.1               # s: the set point starts moving
+  hand_speed: 0.02           # m/s
+  hand_hold: 0.5             # s at the target
+  hand_target: 0.014
