@@ -29,7 +29,7 @@ from hapticd.control.safety import SafetySection
 from hapticd.control.scene_params import SceneSection
 from hapticd.drivers.base import DriverError, load_driver
 from hapticd.scene_config import (build_scene, copy_scene, scene_flat, scene_list,
-                                  scene_problems, scene_wall, set_scene_key, set_wall_key)
+                                  set_scene_key, set_wall_key)
 from hapticd.schema import build_section, section_to_dict, yaml_scalar
 from hapticd.yamlsafe import YamlRefused, load_yaml, read_config_text, show
 
@@ -272,13 +272,7 @@ def config_from_dict(raw: Any, source: str = "<dict>",
         if name != "driver":
             built[name] = build_section(cls, raw.get(name), name, origins, problems)
     built["driver"] = _build_driver(raw.get("driver"), origins, problems)
-    before = len(problems)
-    built["scene"] = scene = build_scene(raw.get("scene"), origins, problems)
-    for key, why in scene_problems(scene, built["protocol"], file_wall,
-                                   len(problems) > before):
-        problems.append(f"{origins.get(key, source)}: {key}: {why}")
-    if built["wall"] is not None:
-        built["wall"] = scene_wall(scene, built["wall"])
+    build_scene(built, raw.get("scene"), file_wall, origins, problems)  # and wall from it
     if built["safety"] is not None:
         for key, why in built["safety"].problems():
             problems.append(f"{origins.get('safety.' + key, source)}: safety.{key}: {why}")

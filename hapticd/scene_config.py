@@ -79,7 +79,22 @@ def set_wall_key(raw: dict, key: str, value: Any) -> bool:
     return False
 
 
-def build_scene(raw: Any, origins: dict[str, str], problems: list[str]) -> SceneSection:
+def build_scene(built: dict[str, Any], raw: Any, file_wall: bool, origins: dict[str, str],
+                problems: list[str]) -> None:
+    """``built["scene"]``: the validated scene of the raw ``scene:`` value; with one,
+    ``built["wall"]`` becomes its first wall ahead's (:func:`scene_wall`). ``file_wall``:
+    the file gave a ``wall:`` section beside the scene (refused)."""
+    before = len(problems)
+    built["scene"] = scene = _scene(raw, origins, problems)
+    source = origins["@file"]
+    for key, why in scene_problems(scene, built.get("protocol"), file_wall,
+                                   len(problems) > before):
+        problems.append(f"{origins.get(key, source)}: {key}: {why}")
+    if built.get("wall") is not None:
+        built["wall"] = scene_wall(scene, built["wall"])
+
+
+def _scene(raw: Any, origins: dict[str, str], problems: list[str]) -> SceneSection:
     """The validated scene (empty when there is none)."""
     if raw is None:
         return SceneSection()

@@ -197,3 +197,51 @@ def test_the_bundled_scenes_load_and_run():
         for k in range(200):
             c.step(k * 20, k * T)  # swept over 4 mm: every object acts
         assert math.isfinite(c.f_e), name
+
+
+# -- the log: each object's force -------------------------------------------------------
+def test_the_log_carries_each_objects_force_decoded_as_foxglove_would(tmp_path):
+    import re
+    from importlib import resources
+
+    from google.protobuf import descriptor_pb2
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    from hapticd.logs.scene_topic import SCENE_SCHEMA_DATA, SCENE_TOPIC, read_scene
+    from hapticd.logs.state import read_states
+
+    cfg = load_config(None, ["protocol.duration=0.3", *FIVE])
+    path = run_wall_hit(cfg, True, tmp_path, stamp="t").log_path
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        msgs = [m for _, _, _, m in reader.iter_decoded_messages(topics=[SCENE_TOPIC])]
+    cols, state = read_scene(str(path)), read_states(str(path))
+    assert len(msgs) == len(cols["t"]) == len(state["t"]) == 300  # at log.state_rate
+    assert [m.tick for m in msgs] == cols["tick"].tolist() == state["tick"].tolist()
+    assert [m.f_5 for m in msgs] == cols["f_5"].tolist() and not cols["f_6"].any()
+    # the forces the loop added up, in its order, to the f_e it rendered
+    total = cols["f_1"]
+    for n in range(2, 6):
+        total = total + cols[f"f_{n}"]
+    assert np.array_equal(total, state["f_e"]) and cols["f_2"].any() and cols["f_5"].any()
+    # the shipped .proto says what the encoder writes
+    text = (resources.files("hapticd.logs") / "proto" / "hapticd" / "scene.proto").read_text()
+    declared = re.findall(r"^\s+(\w+) (\w+) = (\d+);", text, re.M)
+    fd = descriptor_pb2.FileDescriptorSet.FromString(SCENE_SCHEMA_DATA).file[0]
+    types = {1: "double", 16: "sfixed64"}
+    assert [(t, n, int(k)) for t, n, k in declared] == [
+        (types[f.type], f.name, f.number) for f in fd.message_type[0].field]
+
+
+def test_a_log_without_a_scene_has_no_scene_channel_and_plot_says_so(tmp_path, cli):
+    plain = run_wall_hit(load_config(None, ["protocol.duration=0.05"]), True, tmp_path,
+                         stamp="a").log_path
+    assert "/hapticd/scene" not in read_log(plain).channels
+    p = cli("plot", str(plain), "--signals", "scene", "-o", str(tmp_path / "a.png"))
+    assert p.returncode == 2 and "needs a run with a scene" in p.stderr
+    scene = run_wall_hit(load_config(None, ["protocol.duration=0.05", *FIVE]), True,
+                         tmp_path, stamp="b").log_path
+    p = cli("plot", str(scene), "--signals", "x,scene", "-o", str(tmp_path / "b.png"))
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "b.png").stat().st_size > 10_000

@@ -30,6 +30,11 @@ def bits(values) -> bytes:
     return b"".join(struct.pack("<d", float(v)) for v in values)
 
 
+def state(obj) -> dict:
+    """An object's attributes, floats by their bytes."""
+    return {k: bits(v if isinstance(v, tuple) else [v]) for k, v in vars(obj).items()}
+
+
 def per_sample(obj, x=X, v=V) -> np.ndarray:
     return np.array([obj.force(a, b) for a, b in zip(x.tolist(), v.tolist())])
 
@@ -165,7 +170,7 @@ def test_each_batch_form_is_its_per_sample_form_bit_for_bit(kind, data, ticks):
     cut = data.draw(st.integers(0, len(ticks)))  # two blocks: a state carries over
     got = np.concatenate([blocks.batch(x[:cut], v[:cut]), blocks.batch(x[cut:], v[cut:])])
     assert bits(got) == bits(expect)
-    assert bits(vars(blocks).values()) == bits(vars(one).values())
+    assert state(blocks) == state(one)
 
 
 @settings(max_examples=40, deadline=None)

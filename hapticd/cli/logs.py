@@ -246,7 +246,7 @@ def export(log: str, fmt: str, out: str | None, signals: str | None) -> None:
 @click.option("--signals", metavar="NAME,NAME,...",
               help="Panels, top to bottom (default: x,E,contact): any of x, E, dE, v_e, "
                    "v_m, v_c, f_e, f_c, f_h, current, counts, lateness_ns, compute_ns, "
-                   "contact.")
+                   "contact, scene (each scene object's force).")
 @click.option("--time", "time_range", metavar="START:END",
               help="Time range in s, e.g. 0.01:0.2 or 0.5: (default: the whole run).")
 @click.option("--size", metavar="WxH", help="Figure size in inches, e.g. 3.5x2.8 for one "

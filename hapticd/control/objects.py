@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from array import array
+from math import exp, fmod, sin  # one global load each in the tick
 
 import numpy as np
 
@@ -86,11 +87,12 @@ class Detents:
         self.half = 0.5 * p.spacing
 
     def force(self, x: float, v: float) -> float:
-        r = math.fmod(x - self.position, self.spacing)
-        if r > self.half:
-            r -= self.spacing
-        elif r < -self.half:
-            r += self.spacing
+        s, half = self.spacing, self.half
+        r = fmod(x - self.position, s)
+        if r > half:
+            r -= s
+        elif r < -half:
+            r += s
         return self.stiffness * r
 
     def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -110,7 +112,7 @@ class Bump:
 
     def force(self, x: float, v: float) -> float:
         u = (x - self.position) / self.width
-        return self.gain * u * math.exp(-0.5 * u * u)
+        return self.gain * u * exp(-0.5 * u * u)
 
     def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         u = (x - self.position) / self.width
@@ -125,7 +127,7 @@ class Texture:
         self.wavenumber = 2.0 * math.pi / p.wavelength
 
     def force(self, x: float, v: float) -> float:
-        return self.amplitude * math.sin(self.wavenumber * (x - self.position))
+        return self.amplitude * sin(self.wavenumber * (x - self.position))
 
     def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         return self.amplitude * _libm(math.sin, self.wavenumber * (x - self.position))
@@ -169,8 +171,11 @@ class VirtualMass:
         a = np.array([[0.0, 1.0, 0.0, 0.0], [-k / m, -(b + g) / m, k / m, b / m],
                       [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
         phi = expm(a * period)
-        (self.a_yy, self.a_yw, self.a_yx, self.a_yv), (self.a_wy, self.a_ww, self.a_wx,
-                                                       self.a_wv) = phi[:2].tolist()
+        # Φ's first two rows: y' = y + Φ02 (x - y) + Φ01 ẏ + Φ03 v and ẏ' = Φ11 ẏ +
+        # Φ12 (x - y) + Φ13 v (the system depends on x - y only: Φ00 = 1 - Φ02 and
+        # Φ10 = -Φ12); one tuple, one load per tick
+        self._phi = (phi[0, 2], phi[0, 1], phi[0, 3], phi[1, 1], phi[1, 2], phi[1, 3])
+        self._phi = tuple(map(float, self._phi))
         self.reset()
 
     def reset(self) -> None:
@@ -180,10 +185,11 @@ class VirtualMass:
 
     def force(self, x: float, v: float) -> float:
         y, w = self.y, self.w
-        f = self.stiffness * (x - y) + self.damping * (v - w)
-        self.y = self.a_yy * y + self.a_yw * w + self.a_yx * x + self.a_yv * v
-        self.w = self.a_wy * y + self.a_ww * w + self.a_wx * x + self.a_wv * v
-        return f
+        r = x - y
+        c_yr, c_yw, c_yv, c_ww, c_wr, c_wv = self._phi
+        self.y = y + c_yr * r + c_yw * w + c_yv * v
+        self.w = c_ww * w + c_wr * r + c_wv * v
+        return self.stiffness * r + self.damping * (v - w)
 
     def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         """force() tick by tick, from and to this object's state (each tick's force

@@ -24,6 +24,7 @@ import numpy as np
 
 from hapticd.control.record import CONTACT, FAULT
 from hapticd.logs.reader import Log, LogError
+from hapticd.logs.scene_topic import read_scene, scene_labels
 
 __all__ = ["FORMATS", "PANELS", "DEFAULT_PANELS", "plot_logs", "envelope", "run_label",
            "gains_line", "panel_signals"]
@@ -41,6 +42,7 @@ PANELS = {
     "current": ("current (A)", 1.0), "counts": ("encoder (counts)", 1.0),
     "lateness_ns": ("lateness (µs)", 1e-3), "compute_ns": ("compute time (µs)", 1e-3),
     "contact": ("in contact", 1.0),
+    "scene": ("scene object forces (N)", 1.0),  # /hapticd/scene, one line per object
 }
 DEFAULT_PANELS = ("x", "E", "contact")
 # (config key, name, unit, the estimator kinds it belongs to; None: every run)
@@ -124,10 +126,13 @@ def gains_line(logs: Sequence[Log]) -> str:
 
 def panel_signals(panels: Sequence[str]) -> list[str]:
     """The signals a figure of ``panels`` reads from each log."""
-    return sorted({"t", "flags", *(p for p in panels if p != "contact")})
+    return sorted({"t", "flags", *(p for p in panels if p not in ("contact", "scene"))})
 
 
 def _need(log: Log, panels: Sequence[str]) -> None:
+    if "scene" in panels and "scene.1.kind" not in _config(log):
+        raise LogError(f"{log.path}: the scene panel needs a run with a scene: (this "
+                       f"log's run had the one wall of its wall: section)")
     missing = [n for n in panel_signals(panels) if n not in log.signals]
     if missing:
         raise LogError(f"{log.path}: plotting needs the signal(s) {', '.join(missing)}, "
@@ -206,6 +211,9 @@ def _figure(plt, logs, panels, title, size, time_range):
                 ax.broken_barh(_intervals(t, (flags & CONTACT) != 0, 1.0 / rate),
                                (i - 0.35, 0.7), color=color)
                 continue
+            if name == "scene":
+                _scene_lines(ax, log, time_range, i, len(logs), handles)
+                continue
             scale = PANELS[name][1]
             (line,) = ax.plot(*envelope(t, s[name][win] * scale), color=color, lw=1.1)
             if name == panels[0]:
@@ -282,3 +290,23 @@ def _figure(plt, logs, panels, title, size, time_range):
     fig.legend([h for h, _ in handles], labels, loc="outside lower center", ncols=ncols,
                fontsize="small", frameon=False)
     return fig
+
+
+def _scene_lines(ax, log: Log, time_range, run: int, runs: int, handles: list) -> None:
+    """Each scene object's force from the log's /hapticd/scene, a colour per object (a
+    line style per run when there are several)."""
+    import matplotlib.pyplot as plt
+
+    cols = read_scene(str(log.path))
+    if not len(cols["t"]):
+        raise LogError(f"{log.path}: no /hapticd/scene messages (a log written before "
+                       f"hapticd logged each object's force)")
+    win = _window(cols["t"], time_range)
+    style = ("-", "--", ":", "-.")[run % 4]
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for n, label in enumerate(scene_labels(_config(log)), 1):
+        (line,) = ax.plot(*envelope(cols["t"][win], cols[f"f_{n}"][win]), lw=0.9, ls=style,
+                          color=colors[(n - 1) % len(colors)])
+        text = f"scene {label}" + (f", {run_label(log)}" if runs > 1 else "")
+        if text not in (lbl for _, lbl in handles):
+            handles.append((line, text))

@@ -30,6 +30,8 @@ from hapticd.logs.bulk import add_fixed_messages
 from hapticd.logs.format import (EVENTS_TOPIC, LOG_FORMAT, LOG_SCHEMA, SAMPLE_SCHEMA,
                                  SAMPLE_SCHEMA_DATA, SAMPLES_TOPIC, columns, encode_parts,
                                  event_message)
+from hapticd.logs.scene_topic import MESSAGE_BYTES as SCENE_BYTES
+from hapticd.logs.scene_topic import SCENE_SCHEMA, SCENE_SCHEMA_DATA, SCENE_TOPIC, SceneForces
 from hapticd.logs.state import (MESSAGE_BYTES, STATE_SCHEMA, STATE_SCHEMA_DATA, STATE_TOPIC,
                                 encode_states)
 
@@ -105,6 +107,7 @@ class LogWriter:
         self._sequence = 0
         self._last_flush = 0.0
         self._finished = False
+        self._scene = None
 
     def start(self, metadata: dict[str, dict[str, str]], start_ns: int | None = None) -> None:
         """Write the header, schemas and metadata (name -> {key: value} strings).
@@ -123,6 +126,12 @@ class LogWriter:
         self._state_id = w.register_channel(
             STATE_TOPIC, "protobuf", w.register_schema(STATE_SCHEMA, "protobuf",
                                                        STATE_SCHEMA_DATA))
+        self._scene = SceneForces.for_metadata(metadata, self.state_every)
+        if self._scene is not None:  # a run with a scene: each object's force
+            self._scene_id = w.register_channel(
+                SCENE_TOPIC, "protobuf", w.register_schema(SCENE_SCHEMA, "protobuf",
+                                                           SCENE_SCHEMA_DATA))
+            self.scenes = 0
         for name, data in metadata.items():
             w.add_metadata(name, {str(k): str(v) for k, v in data.items()})
         self._last_flush = time.monotonic()
@@ -148,6 +157,11 @@ class LogWriter:
             self._sequence += 1
         if channel is None:
             self._add_states(records)
+            if self._scene is not None:
+                t_ns, data = self._scene.encode(records)
+                add_fixed_messages(self._writer, self._scene_id, self.start_ns + t_ns, data,
+                                   SCENE_BYTES, self.scenes)
+                self.scenes += len(t_ns)
         self.samples += n
         now = time.monotonic()
         if now - self._last_flush >= self.flush_interval:
