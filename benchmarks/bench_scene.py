@@ -10,7 +10,9 @@ printed with the ratios (on a loaded host the fastest runs are the ones least
 disturbed):
 
 * **tick**: the per-tick pipeline of the loop, driver read + controller step + safety
-  limit + driver write (what ``compute_ns`` times in a log), on the sim driver;
+  limit + driver write (what ``compute_ns`` times in a log), on the sim driver; again
+  for an interactive session (the ramp and the force limit in the step; no hand: the
+  trajectory is the ideal plant's);
 * **step**: the controller's step alone (estimator, PC, environment, protocol);
 * **run**: a whole offline run, ``hapticd run``'s tick: the loop, the record and the MCAP
   log at full rate, wall time over ticks.
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import statistics
 import tempfile
 import time
@@ -92,26 +95,31 @@ def run_cost(cfg, n: int) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--ticks", type=int, default=10000)
-    ap.add_argument("--repeat", type=int, default=15)
+    ap.add_argument("--ticks", type=int, default=5000, help="ticks per timed run")
+    ap.add_argument("--repeat", type=int, default=30, help="pairs of runs per figure")
     args = ap.parse_args()
-    wall = load_config(None)
+    interactive = ["protocol.kind=interactive", "protocol.ramp_in=0", "protocol.ramp_out=0"]
+    print(f"load average {os.getloadavg()[0]:.2f} (2 cores shared: timings drift; the "
+          f"ratios of interleaved runs are the figures)")
     for label, sets in SCENES.items():
-        scene = load_config(None, sets)
-        assert len(scene.scene.objects) == 5
         print(f"5-object scene: {label}")
-        for name, cost in (("tick", tick_cost), ("step", step_cost), ("run", run_cost)):
+        for name, cost, more in (("tick", tick_cost, []), ("tick, interactive", tick_cost,
+                                                            interactive),
+                                 ("step", step_cost, []), ("run", run_cost, [])):
+            wall, scene = load_config(None, more), load_config(None, [*more, *sets])
+            assert len(scene.scene.objects) == 5
             cost(wall, 2000), cost(scene, 2000)  # warm up
             a, b = [], []
-            for _ in range(args.repeat if name != "run" else max(3, args.repeat // 3)):
+            for _ in range(args.repeat if name != "run" else max(3, args.repeat // 5)):
                 a.append(cost(wall, args.ticks))
                 b.append(cost(scene, args.ticks))
             ma, mb = statistics.median(a), statistics.median(b)
             ratios = sorted(y / x for x, y in zip(a, b))
             print(f"  {name}: one wall {ma * 1e6:.3f} µs, scene {mb * 1e6:.3f} µs (medians), "
                   f"ratio {mb / ma:.3f}; fastest {min(a) * 1e6:.3f} and {min(b) * 1e6:.3f} "
-                  f"µs, ratio {min(b) / min(a):.3f}; pairwise {ratios[0]:.3f}-"
-                  f"{ratios[-1]:.3f} ({len(a)} pairs of {args.ticks} ticks)")
+                  f"µs, ratio {min(b) / min(a):.3f}; median pairwise ratio "
+                  f"{statistics.median(ratios):.3f} ({len(a)} pairs of {args.ticks} ticks)")
+
 
 if __name__ == "__main__":
     main()

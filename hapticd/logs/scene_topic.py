@@ -63,17 +63,20 @@ class SceneForces:
 
     def encode(self, records: np.ndarray) -> tuple[np.ndarray, bytes]:
         """(t_ns, the ``Scene`` messages back to back) of the records whose tick is a
-        multiple of ``every``; every record goes through the batch forms (a state)."""
+        multiple of ``every``."""
         x, v_m = records["x"].astype(np.float64), records["v_m"].astype(np.float64)
-        forces = [obj.batch(x, v_m) for obj in scene_objects(self.env)]
         pick = records["tick"] % self.every == 0
+        # an object with a state (a virtual mass) steps through every tick; the others
+        # are element by element, so only the ticks logged are computed
+        forces = [obj.batch(x, v_m)[pick] if hasattr(obj, "reset") else
+                  obj.batch(x[pick], v_m[pick]) for obj in scene_objects(self.env)]
         out = np.zeros(int(pick.sum()), _MESSAGE)
         for name, key in _KEYS.items():
             out["k_" + name] = key
         out["tick"] = records["tick"][pick]
         out["t"] = records["t_ns"][pick] * 1e-9
         for n, f in enumerate(forces, 1):
-            out[f"f_{n}"] = f[pick]
+            out[f"f_{n}"] = f
         return records["t_ns"][pick], out.tobytes()
 
 
