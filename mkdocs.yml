@@ -32,6 +32,12 @@ nav:
       - Interactive sessions: tutorials/interactive.md
       - Live view: tutorials/live-view.md
       - A log in Python: tutorials/analysis.md
+      - Scenes:
+          - tutorials/scenes/index.md
+          - Walls: tutorials/scenes/walls.md
+          - Springs, dampers and friction: tutorials/scenes/springs.md
+          - Detents, bumps and textures: tutorials/scenes/fields.md
+          - A virtual mass: tutorials/scenes/mass.md
   - Hardware:
       - hardware/index.md
       - Quanser HIL: hardware/quanser.md
