@@ -17,7 +17,9 @@ disturbed):
 * **run**: a whole offline run, ``hapticd run``'s tick: the loop, the record and the MCAP
   log at full rate, wall time over ticks.
 
-Two five-object scenes: the heaviest objects (a wall, a texture, detents, a damper and
+First, the environment's force alone: the wall's, the heaviest scene's, and its five
+laws written out in one function for scale (what calling five objects costs over
+their arithmetic). Two five-object scenes: the heaviest objects (a wall, a texture, detents, a damper and
 a virtual mass) and a Hapkit-like one (walls either side, a damper, friction, a
 texture). The bar (issue 25): a scene's tick <= 1.3 × the one-wall tick.
 """
@@ -93,6 +95,46 @@ def run_cost(cfg, n: int) -> float:
         return (time.perf_counter() - t0) / report.metrics.ticks
 
 
+def environment_costs(n: int, repeat: int) -> tuple[float, float, float]:
+    """Seconds per call, fastest of ``repeat``: the one wall's force, the heaviest
+    scene's force, and (for scale: what dispatching to five objects costs) the same five
+    laws written out in one function."""
+    from math import fmod, sin
+
+    wall = make_controller(load_config(None)).wall
+    scene = make_controller(load_config(None, SCENE)).wall
+    w, t, d, b, m = scene.objects()
+
+    def inlined(x, v, w=w, t=t, d=d, b=b, m=m):
+        r = x - w.position
+        f = w.stiffness * r + w.damping * v if r > 0.0 else 0.0
+        f = f + t.amplitude * sin(t.wavenumber * (x - t.position))
+        s, half = d.spacing, d.half
+        r = fmod(x - d.position, s)
+        if r > half:
+            r -= s
+        elif r < -half:
+            r += s
+        f = f + d.stiffness * r
+        f = f + b.damping * v
+        y, u = m.y, m.w
+        r = x - y
+        c_yr, c_yw, c_yv, c_ww, c_wr, c_wv = m._phi
+        m.y = y + c_yr * r + c_yw * u + c_yv * v
+        m.w = c_ww * u + c_wr * r + c_wv * v
+        return f + (m.stiffness * r + m.damping * (v - u))
+
+    xs = [0.002 + 1e-6 * (k % 400) for k in range(n)]
+    best = {}
+    for _ in range(repeat):
+        for name, fn in (("wall", wall.force), ("scene", scene.force), ("inlined", inlined)):
+            t0 = time.perf_counter()
+            for x in xs:
+                fn(x, 0.01)
+            best[name] = min(best.get(name, 1.0), (time.perf_counter() - t0) / n)
+    return best["wall"], best["scene"], best["inlined"]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=5000, help="ticks per timed run")
@@ -101,6 +143,10 @@ def main() -> None:
     interactive = ["protocol.kind=interactive", "protocol.ramp_in=0", "protocol.ramp_out=0"]
     print(f"load average {os.getloadavg()[0]:.2f} (2 cores shared: timings drift; the "
           f"ratios of interleaved runs are the figures)")
+    wall, scene, inlined = environment_costs(args.ticks, args.repeat)
+    print(f"environment alone (fastest of {args.repeat}): one wall {wall * 1e9:.0f} ns, "
+          f"heaviest scene {scene * 1e9:.0f} ns, its five laws written out in one "
+          f"function {inlined * 1e9:.0f} ns")
     for label, sets in SCENES.items():
         print(f"5-object scene: {label}")
         for name, cost, more in (("tick", tick_cost, []), ("tick, interactive", tick_cost,
