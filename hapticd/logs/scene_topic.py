@@ -38,7 +38,8 @@ MESSAGE_BYTES = _MESSAGE.itemsize
 
 def _environment(flat: dict[str, str]):
     """The environment of a run from its metadata ``hapticd.config``, or None without
-    a scene (the config module is imported only then: logs without a scene pay nothing)."""
+    a scene. The config and the controller are imported only then (no cycle: a heavy
+    import that light commands reading logs, ``plot`` and ``info``, never need)."""
     if "scene.1.kind" not in flat:
         return None
     from hapticd.config import config_from_dict
