@@ -87,6 +87,34 @@ def test_a_foxglove_client_subscribes_and_decodes_the_live_state_and_events(tmp_
     assert log.metadata["hapticd.realtime"]["live"] == url
 
 
+def test_a_scene_is_live_on_hapticd_scene_as_it_is_logged(tmp_path):
+    from hapticd.logs.scene_topic import SCENE_SCHEMA, SCENE_TOPIC, read_scene
+
+    proc, url = _start_run(tmp_path, "--set", "live.rate=500", "--set", "scene.1.kind=wall",
+                           "--set", "scene.2.kind=texture", "--set", "scene.3.kind=mass")
+    try:
+        client = FoxgloveClient(url)
+        chans = client.wait_for_channels({SCENE_TOPIC})
+        assert chans[SCENE_TOPIC]["schemaName"] == SCENE_SCHEMA
+        client.subscribe({SCENE_TOPIC})
+        client.collect(15)
+        client.close()
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    Scene = _message_class(chans[SCENE_TOPIC]["schema"], SCENE_SCHEMA)
+    got = [Scene.FromString(p) for topic, _, p in client.messages if topic == SCENE_TOPIC]
+    assert len(got) > 100 and all(m.tick % 20 == 0 for m in got)
+    (path,) = tmp_path.glob("*.mcap")
+    logged = read_scene(str(path))
+    row = {int(k): i for i, k in enumerate(logged["tick"])}
+    for m in got:  # the live forces are the logged ones, bit for bit
+        i = row[m.tick]
+        assert (m.f_1, m.f_2, m.f_3) == (logged["f_1"][i], logged["f_2"][i], logged["f_3"][i])
+    assert any(m.f_1 for m in got) and any(m.f_3 for m in got)
+
+
 def test_a_port_in_use_is_a_warning_and_the_run_goes_on(tmp_path):
     import socket
 

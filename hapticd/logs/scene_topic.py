@@ -56,6 +56,7 @@ class SceneForces:
     def __init__(self, env, every: int):
         self.env, self.every = env, max(1, int(every))
         self.count = len(scene_objects(env))
+        self.last = (np.zeros(0, np.int64), np.zeros(0, _MESSAGE))
 
     @classmethod
     def for_metadata(cls, metadata: dict, every: int) -> "SceneForces | None":
@@ -78,7 +79,8 @@ class SceneForces:
         out["t"] = records["t_ns"][pick] * 1e-9
         for n, f in enumerate(forces, 1):
             out[f"f_{n}"] = f
-        return records["t_ns"][pick], out.tobytes()
+        self.last = (records["t_ns"][pick], out)  # for the live view
+        return self.last[0], out.tobytes()
 
 
 def decode_scene(data: bytes) -> dict[str, np.ndarray]:

@@ -11,6 +11,8 @@ Channels, the same as in the log so one Foxglove layout serves both:
 * ``/hapticd/state``: ``hapticd.State`` (protobuf, :mod:`hapticd.logs.state`), one message
   per sample at ``live.rate`` (x, v_e, v_m, f_e, f_c, E, current, flags, a bool per flag);
   encoded only while a client subscribes;
+* ``/hapticd/scene``: ``hapticd.Scene`` (protobuf, :mod:`hapticd.logs.scene_topic`), each
+  scene object's force, for a run with a ``scene:`` (as the log has it, at ``live.rate``);
 * ``/hapticd/events``: ``foxglove.Log`` (JSON): start, warnings, gaps, faults, stop, for
   the Log panel. A client that subscribes late gets the events so far, to itself only.
 
@@ -30,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from hapticd.logs.format import EVENTS_TOPIC, LOG_SCHEMA, event_message
+from hapticd.logs.scene_topic import SCENE_SCHEMA, SCENE_SCHEMA_DATA, SCENE_TOPIC
 from hapticd.logs.state import (MESSAGE_BYTES, STATE_SCHEMA, STATE_SCHEMA_DATA, STATE_TOPIC,
                                 encode_states, state_every)
 from hapticd.logs.writer import LogWriter
@@ -66,6 +69,10 @@ class LiveServer:
         self.events = foxglove.Channel(
             EVENTS_TOPIC, message_encoding="json", context=self._context,
             schema=foxglove.Schema(name="foxglove.Log", encoding="jsonschema", data=LOG_SCHEMA))
+        self.scene = foxglove.Channel(
+            SCENE_TOPIC, message_encoding="protobuf", context=self._context,
+            schema=foxglove.Schema(name=SCENE_SCHEMA, encoding="protobuf",
+                                   data=SCENE_SCHEMA_DATA))
         self.host = host
         self.port = self.server.port
 
@@ -81,6 +88,15 @@ class LiveServer:
         size, log = MESSAGE_BYTES, self.state.log
         for k, t in enumerate(t_ns.tolist()):
             log(data[k * size:(k + 1) * size], log_time=start_ns + t)
+
+    def publish_scene(self, t_ns: np.ndarray, messages: np.ndarray, start_ns: int) -> None:
+        """Send the scene messages the log writer made (every ``every``-th tick of
+        them), if anyone listens."""
+        if not self.scene.has_sinks():
+            return
+        keep = messages["tick"] % self.every == 0
+        for t, msg in zip(t_ns[keep].tolist(), messages[keep]):
+            self.scene.log(msg.tobytes(), log_time=start_ns + t)
 
     def event(self, t: int, message: bytes) -> None:
         """Send an event (epoch ns ``t``, a ``foxglove.Log`` JSON message) and keep it."""
@@ -130,6 +146,8 @@ class LiveLog(LogWriter):
         super().add_batch(records, channel)
         if channel is None and len(records):
             self.live.publish(records, self.start_ns)
+            if self._scene is not None:  # a scene: each object's force, as logged
+                self.live.publish_scene(*self._scene.last, self.start_ns)
 
     def add_event(self, t_ns: int, level: str, kind: str, message: str,
                   tick: int | None = None) -> None:
