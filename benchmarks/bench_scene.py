@@ -15,7 +15,10 @@ disturbed):
   trajectory is the ideal plant's);
 * **step**: the controller's step alone (estimator, PC, environment, protocol);
 * **run**: a whole offline run, ``hapticd run``'s tick: the loop, the record and the MCAP
-  log at full rate, wall time over ticks.
+  log at full rate, wall time over ticks. Offline the log writer is in the same process,
+  so this includes ``/hapticd/scene``: each object's force recomputed by its batch form
+  (a virtual mass tick by tick, for its state); in real time that is the logger
+  process's work, not the loop's.
 
 First, the environment's force alone: the wall's, the heaviest scene's, and its five
 laws written out in one function for scale (what calling five objects costs over
@@ -156,15 +159,16 @@ def main() -> None:
             assert len(scene.scene.objects) == 5
             cost(wall, 2000), cost(scene, 2000)  # warm up
             a, b = [], []
+            n = args.ticks if name != "run" else 4 * args.ticks  # a run's start-up amortized
             for _ in range(args.repeat if name != "run" else max(3, args.repeat // 5)):
-                a.append(cost(wall, args.ticks))
-                b.append(cost(scene, args.ticks))
+                a.append(cost(wall, n))
+                b.append(cost(scene, n))
             ma, mb = statistics.median(a), statistics.median(b)
             ratios = sorted(y / x for x, y in zip(a, b))
             print(f"  {name}: one wall {ma * 1e6:.3f} µs, scene {mb * 1e6:.3f} µs (medians), "
                   f"ratio {mb / ma:.3f}; fastest {min(a) * 1e6:.3f} and {min(b) * 1e6:.3f} "
                   f"µs, ratio {min(b) / min(a):.3f}; median pairwise ratio "
-                  f"{statistics.median(ratios):.3f} ({len(a)} pairs of {args.ticks} ticks)")
+                  f"{statistics.median(ratios):.3f} ({len(a)} pairs of {n} ticks)")
 
 
 if __name__ == "__main__":

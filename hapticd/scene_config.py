@@ -110,7 +110,7 @@ def _scene(raw: Any, origins: dict[str, str], problems: list[str]) -> SceneSecti
     for n, obj in enumerate(raw, 1):
         path = f"scene.{n}"
         kind = obj.get("kind") if isinstance(obj, dict) else None
-        if kind not in OBJECT_KINDS:
+        if not isinstance(kind, str) or kind not in OBJECT_KINDS:
             at = origins.get(f"{path}.kind", origins.get(path, where))
             problems.append(f"{at}: {path}.kind: must be one of "
                             f"{', '.join(map(repr, OBJECT_KINDS))}, got {show(kind)}"

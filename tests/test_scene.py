@@ -245,3 +245,23 @@ def test_a_log_without_a_scene_has_no_scene_channel_and_plot_says_so(tmp_path, c
     p = cli("plot", str(scene), "--signals", "x,scene", "-o", str(tmp_path / "b.png"))
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "b.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("scene", [
+    [{"kind": [1, 2]}], [{"kind": {"a": 1}}], [None], [[]], [{"kind": "wall", 5: 3}],
+    [{"kind": "wall", "stiffness": "1e400"}], [{"kind": "wall", "side": ["ahead"]}],
+    [{"kind": "mass", "mass": 0}], "wall", 3, [{"kind": "wall"}] * 100,
+])
+def test_a_hostile_scene_is_refused_in_words(scene):
+    with pytest.raises(ConfigError) as info:
+        config_from_dict({"scene": scene}, "s.yaml", ["protocol.kind=interactive"])
+    assert all(line.startswith("s.yaml: scene") for line in str(info.value).splitlines())
+
+
+@pytest.mark.parametrize("sets", [["scene.1.kind=[1, 2]"], ["scene.1.kind={a: 1}"],
+                                  ["scene.99999999999999999999.kind=wall"],
+                                  ["scene.1.kind=wall", "scene.1.x.y=3"], ["scene..kind=wall"]])
+def test_a_hostile_scene_override_is_refused_in_words(sets):
+    with pytest.raises(ConfigError) as info:
+        config_from_dict({}, "s.yaml", sets)
+    assert str(info.value).startswith("--set scene") or "scene" in str(info.value)
