@@ -114,6 +114,9 @@ def _scene(raw: Any, origins: dict[str, str], problems: list[str]) -> SceneSecti
             at = origins.get(f"{path}.kind", origins.get(path, where))
             problems.append(f"{at}: {path}.kind: must be one of "
                             f"{', '.join(map(repr, OBJECT_KINDS))}, got {show(kind)}"
+                            if isinstance(obj, dict) and "kind" in obj else
+                            f"{at}: {path}: no kind (scene.{n}.kind: one of "
+                            f"{', '.join(map(repr, OBJECT_KINDS))})"
                             if isinstance(obj, dict) else
                             f"{at}: {path}: must be a mapping with a kind, got {show(obj)}")
             continue

@@ -265,3 +265,13 @@ def test_a_hostile_scene_override_is_refused_in_words(sets):
     with pytest.raises(ConfigError) as info:
         config_from_dict({}, "s.yaml", sets)
     assert str(info.value).startswith("--set scene") or "scene" in str(info.value)
+
+
+def test_a_sweep_refuses_a_kind_axis_and_names_a_missing_kind():
+    from hapticd.sweep.grid import Grid, parse_axis
+
+    base = load_config(None, FIVE)
+    with pytest.raises(ConfigError, match="sweep an object's keys, not its kind"):
+        Grid(base, None, (), [parse_axis("scene.2.kind=texture,spring")])
+    with pytest.raises(ConfigError, match=r"scene.6: no kind \(scene.6.kind: one of"):
+        Grid(base, None, (), [parse_axis("scene.6.amplitude=1,2")])

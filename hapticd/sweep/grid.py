@@ -101,6 +101,10 @@ class Grid:
                 problems.append(f"--axis {key}: given twice")
                 continue
             seen.add(key)
+            if key.startswith("scene.") and key.endswith(".kind"):
+                problems.append(f"--axis {key}: sweep an object's keys, not its kind (a "
+                                f"scene per kind is a config each)")
+                continue
             if key.startswith("driver."):
                 problems.append(f"--axis {key}: the plant is the sweep's fixed part; "
                                 f"sweep the control keys (device, loop, estimator, wall, "
