@@ -111,7 +111,8 @@ def _scene(raw: Any, origins: dict[str, str], problems: list[str]) -> SceneSecti
         path = f"scene.{n}"
         kind = obj.get("kind") if isinstance(obj, dict) else None
         if not isinstance(kind, str) or kind not in OBJECT_KINDS:
-            at = origins.get(f"{path}.kind", origins.get(path, where))
+            at = origins.get(f"{path}.kind") or next(
+                (o for k, o in origins.items() if k.startswith(f"{path}.")), where)
             problems.append(f"{at}: {path}.kind: must be one of "
                             f"{', '.join(map(repr, OBJECT_KINDS))}, got {show(kind)}"
                             if isinstance(obj, dict) and "kind" in obj else
