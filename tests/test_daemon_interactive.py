@@ -119,3 +119,25 @@ def test_the_estop_key_of_the_person_at_the_device(served):
     assert s["fault"]["reason"] == "estop"
     assert d.cli("fault", "clear").returncode == 0
     assert d.stop() == 0
+
+
+def test_a_session_renders_a_scene_set_at_the_start(served):
+    """A scene given at `session start` (a wall, detents and a texture): the session's
+    log carries each object's force on /hapticd/scene, and replays bit for bit."""
+    from hapticd.logs.scene_topic import read_scene
+
+    d = served(*HAND)
+    p = d.cli("session", "start", "--protocol", "interactive", "--pc", "on", "--duration",
+              "1.5", "--set", "passivity.variant=ve", "--set", "scene.1.kind=wall",
+              "--set", "scene.2.kind=detents", "--set", "scene.2.stiffness=500",
+              "--set", "scene.3.kind=texture", "--set", "scene.3.amplitude=0.2")
+    assert p.returncode == 0, p.stderr
+    (log_path,) = [x[5:] for x in p.stdout.splitlines() if x.startswith("log: ")]
+    s = last_session(d)
+    assert s["last_session"]["end"] == "completed" and s["fault"] is None
+    log = read_log(log_path)
+    assert log.metadata["hapticd.config"]["scene.2.kind"] == "detents"
+    forces = read_scene(log_path)
+    assert len(forces["t"]) > 1000 and forces["f_1"].max() > 0.5 and forces["f_2"].any()
+    assert all(diff.identical for diff in replay(log).differences())
+    assert d.stop() == 0
