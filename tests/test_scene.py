@@ -181,7 +181,10 @@ def test_a_sweep_reaches_into_the_scene_compiled_as_not():
     assert [(c.scene.objects[1].amplitude, c.scene.objects[0].damping) for c in cfgs] == \
         [(0.1, 2.0), (0.1, 20.0), (0.9, 2.0), (0.9, 20.0)]
     assert "--set scene.2.amplitude=0.9" in grid.set_line((0.9, 2.0))
-    for cfg in cfgs[::3]:
+    behind = load_config(None, ["protocol.duration=0.05", "scene.1.kind=wall",
+                                "scene.2.kind=wall", "scene.2.side=behind",
+                                "scene.2.position=-0.001", "scene.2.stiffness=100"])
+    for cfg in [*cfgs[::3], behind]:  # the handle starts inside the wall behind
         compiled = run_point(cfg, True, compiled=True)
         plain = run_point(cfg, True, compiled=False)
         assert compiled.fault is None and repr(compiled.metrics) == repr(plain.metrics)

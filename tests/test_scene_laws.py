@@ -201,3 +201,18 @@ def test_a_scene_of_the_wrong_count_is_refused():
     with pytest.raises(ValueError, match="holds 3 objects"):
         SCENES[3]([Damper(DamperObject())])
     assert issubclass(SCENES[5], Scene)
+
+
+def test_every_law_has_a_record_layout_of_its_own():
+    """The sweep's compiled engine maps a numba record type, which is its fields, back
+    to the class whose methods it runs: two laws with the same attributes would run
+    one's force for both."""
+    from hapticd.control.scene_params import OBJECT_KINDS
+
+    layouts = {}
+    for kind, cls in OBJECT_KINDS.items():
+        for params in (cls(), WallObject(side="behind")) if kind == "wall" else (cls(),):
+            obj = make_object(params, 0.0, T)
+            layout = tuple((k, type(v)) for k, v in vars(obj).items())
+            assert layouts.setdefault(layout, type(obj)) is type(obj), kind
+    assert len(layouts) == 9

@@ -40,7 +40,15 @@ class VirtualWall:
 
 class WallBehind(VirtualWall):
     """:class:`VirtualWall` mirrored: solid for ``x < position`` (a wall behind the
-    handle), f_e = K_e (x - x_w) + B_e v there (negative: it pushes towards +x)."""
+    handle), f_e = K_e (x - x_w) + B_e v there (negative: it pushes towards +x).
+
+    ``side`` (-1) is the side it is solid on; it also keeps the sweep's compiled engine
+    from taking it for a :class:`VirtualWall` (numba's record types are their fields:
+    with the same three, one class's methods would run for both)."""
+
+    def __init__(self, stiffness: float, damping: float, position: float = 0.0):
+        super().__init__(stiffness, damping, position)
+        self.side = -1.0
 
     def force(self, x: float, v: float) -> float:
         d = x - self.position
