@@ -184,8 +184,11 @@ def test_a_sweep_reaches_into_the_scene_compiled_as_not():
     behind = load_config(None, ["protocol.duration=0.05", "scene.1.kind=wall",
                                 "scene.2.kind=wall", "scene.2.side=behind",
                                 "scene.2.position=-0.001", "scene.2.stiffness=100"])
+    from hapticd.sweep.engine import Engine
+
+    engine = Engine(True)
     for cfg in [*cfgs[::3], behind]:  # the handle starts inside the wall behind
-        compiled = run_point(cfg, True, compiled=True)
+        compiled = engine._run(cfg, True, True)  # the compiled loop only, no fallback
         plain = run_point(cfg, True, compiled=False)
         assert compiled.fault is None and repr(compiled.metrics) == repr(plain.metrics)
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from array import array
-from math import exp, fmod, sin  # one global load each in the tick
+from math import exp, sin  # one global load each in the tick
 
 import numpy as np
 
@@ -80,26 +80,23 @@ class Friction:
 
 class Detents:
     """f_e = K r, r = d - s·n the distance to the nearest notch (d = x - p, notches every
-    s): fmod (exact) folded into [-s/2, s/2]."""
+    s): Python's float ``%`` (fmod's exact remainder moved into [0, s), as numpy's
+    remainder and numba's ``%`` do it), then folded into (-s/2, s/2]."""
 
     def __init__(self, p, origin: float = 0.0):
         self.position, self.spacing, self.stiffness = p.position + origin, p.spacing, p.stiffness
         self.half = 0.5 * p.spacing
 
     def force(self, x: float, v: float) -> float:
-        s, half = self.spacing, self.half
-        r = fmod(x - self.position, s)
-        if r > half:
+        s = self.spacing
+        r = (x - self.position) % s
+        if r > self.half:
             r -= s
-        elif r < -half:
-            r += s
         return self.stiffness * r
 
     def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
-        r = np.fmod(x - self.position, self.spacing)
-        r = np.where(r > self.half, r - self.spacing, np.where(r < -self.half,
-                                                               r + self.spacing, r))
-        return self.stiffness * r
+        r = np.remainder(x - self.position, self.spacing)
+        return self.stiffness * np.where(r > self.half, r - self.spacing, r)
 
 
 class Bump:
