@@ -20,9 +20,9 @@ disturbed):
   (a virtual mass tick by tick, for its state); in real time that is the logger
   process's work, not the loop's.
 
-First, the environment's force alone: the wall's, the heaviest scene's as the
-controller calls it (its objects' ``force`` methods inlined into one, scene_inline),
-the same scene calling its five objects, and the five laws written out by hand. Two five-object scenes: the heaviest objects (a wall, a texture, detents, a damper and
+First, the environment's force alone: the wall's, the heaviest scene's, and its five
+laws written out by hand in one function for scale (what calling five objects costs
+over their arithmetic). Two five-object scenes: the heaviest objects (a wall, a texture, detents, a damper and
 a virtual mass) and a Hapkit-like one (walls either side, a damper, friction, a
 texture). The bar (issue 25): a scene's tick <= 1.3 × the one-wall tick.
 """
@@ -39,7 +39,6 @@ import time
 from hapticd.config import load_config
 from hapticd.control.controller import make_controller
 from hapticd.control.safety import Safety
-from hapticd.control.scene import SCENES as SCENES_BY_COUNT
 from hapticd.drivers.sim import SimDriver
 from hapticd.runs.offline import run_wall_hit
 
@@ -101,13 +100,12 @@ def run_cost(cfg, n: int) -> float:
 
 def environment_costs(n: int, repeat: int) -> tuple[float, float, float]:
     """Seconds per call, fastest of ``repeat``: the one wall's force, the heaviest
-    scene's force as the controller calls it (its objects' methods inlined), the same
-    scene calling its five objects, and the five laws written out by hand."""
+    scene's force, and (for scale: what calling five objects costs over their
+    arithmetic) the five laws written out by hand in one function."""
     from math import sin
 
     wall = make_controller(load_config(None)).wall
     scene = make_controller(load_config(None, SCENE)).wall
-    calls = SCENES_BY_COUNT[5](make_controller(load_config(None, SCENE)).wall.objects())
     w, t, d, b, m = scene.objects()
 
     def inlined(x, v, w=w, t=t, d=d, b=b, m=m):
@@ -130,13 +128,12 @@ def environment_costs(n: int, repeat: int) -> tuple[float, float, float]:
     xs = [0.002 + 1e-6 * (k % 400) for k in range(n)]
     best = {}
     for _ in range(repeat):
-        for name, fn in (("wall", wall.force), ("scene", scene.force),
-                         ("calls", calls.force), ("inlined", inlined)):
+        for name, fn in (("wall", wall.force), ("scene", scene.force), ("inlined", inlined)):
             t0 = time.perf_counter()
             for x in xs:
                 fn(x, 0.01)
             best[name] = min(best.get(name, 1.0), (time.perf_counter() - t0) / n)
-    return best["wall"], best["scene"], best["calls"], best["inlined"]
+    return best["wall"], best["scene"], best["inlined"]
 
 
 def main() -> None:
@@ -147,10 +144,10 @@ def main() -> None:
     interactive = ["protocol.kind=interactive", "protocol.ramp_in=0", "protocol.ramp_out=0"]
     print(f"load average {os.getloadavg()[0]:.2f} (2 cores shared: timings drift; the "
           f"ratios of interleaved runs are the figures)")
-    wall, scene, calls, inlined = environment_costs(args.ticks, args.repeat)
+    wall, scene, inlined = environment_costs(args.ticks, args.repeat)
     print(f"environment alone (fastest of {args.repeat}): one wall {wall * 1e9:.0f} ns, "
-          f"heaviest scene {scene * 1e9:.0f} ns (calling its five objects instead: "
-          f"{calls * 1e9:.0f} ns; the laws written out by hand: {inlined * 1e9:.0f} ns)")
+          f"heaviest scene {scene * 1e9:.0f} ns, its five laws written out by hand in one "
+          f"function {inlined * 1e9:.0f} ns")
     for label, sets in SCENES.items():
         print(f"5-object scene: {label}")
         for name, cost, more in (("tick", tick_cost, []), ("tick, interactive", tick_cost,

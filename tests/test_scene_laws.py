@@ -216,18 +216,3 @@ def test_every_law_has_a_record_layout_of_its_own():
             layout = tuple((k, type(v)) for k, v in vars(obj).items())
             assert layouts.setdefault(layout, type(obj)) is type(obj), kind
     assert len(layouts) == 9
-
-
-@settings(max_examples=40, deadline=None)
-@given(data=st.data(), ticks=st.lists(st.tuples(position, velocity), max_size=80))
-def test_the_inlined_scene_is_the_scene_bit_for_bit(data, ticks):
-    from hapticd.control.scene_inline import inlined
-
-    n = data.draw(st.integers(2, 8))
-    params = [data.draw(st.one_of(*OBJECTS.values())) for _ in range(n)]
-    plain = SCENES[n]([make_object(p, ORIGIN, T) for p in params])
-    fast = inlined(SCENES[n]([make_object(p, ORIGIN, T) for p in params]))
-    assert type(fast) is not SCENES[n] and isinstance(fast, SCENES[n])  # it inlined
-    assert bits([fast.force(a, b) for a, b in ticks]) == bits([plain.force(a, b)
-                                                               for a, b in ticks])
-    assert [state(o) for o in fast.objects()] == [state(o) for o in plain.objects()]
