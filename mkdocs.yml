@@ -88,6 +88,7 @@ nav:
       - Python API: reference/api.md
       - Logs: reference/logs.md
       - How these pages are made: reference/examples.md
+      - Output files: reference/outputs.md
   - Method and results:
       - What the method does here: method/results.md
       - Estimators and PC variants: method/estimators.md

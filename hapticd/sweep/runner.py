@@ -12,6 +12,7 @@ import os
 from typing import Any, Callable, Iterator
 
 from hapticd.config import Config
+from hapticd.extras import install_hint
 from hapticd.sweep.classify import classify, figures
 from hapticd.sweep.engine import Engine
 from hapticd.sweep.grid import point_config
@@ -105,15 +106,33 @@ def run_points(base: Config, keys: list[str], points: list[tuple[int, tuple]], *
 
     _warm(base, keys, points, compiled)
     ctx = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
-    pool = ProcessPoolExecutor(max_workers=min(n, len(chunks)), mp_context=ctx)
+    pool = ProcessPoolExecutor(max_workers=min(n, len(chunks)), mp_context=ctx,
+                               initializer=_worker_signals)
     futures = [pool.submit(run_chunk, base, keys, c, compiled) for c in chunks]
+    done = False
     try:
         for fut in as_completed(futures):
             yield fut.result()
+        done = True
     finally:
         for fut in futures:
             fut.cancel()
-        pool.shutdown(wait=True, cancel_futures=True)
+        # Interrupted (Ctrl-C, SIGTERM, an error): the workers end now, not after their
+        # chunks; the rows so far are on disk already.
+        workers_left = [] if done else list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=done, cancel_futures=True)
+        for proc in workers_left:
+            proc.terminate()
+        for proc in workers_left:
+            proc.join(5)
+
+
+def _worker_signals() -> None:
+    """A worker ends at SIGTERM (the CLI's handler, inherited by the fork, would only
+    interrupt the point it runs)."""
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _run_dask(base: Config, keys: list[str], points: list[tuple[int, tuple]],
@@ -123,7 +142,7 @@ def _run_dask(base: Config, keys: list[str], points: list[tuple[int, tuple]],
         from dask.distributed import Client, as_completed
     except ImportError:
         raise RuntimeError("a Dask scheduler needs dask.distributed: "
-                           "pip install 'hapticd[cluster]'") from None
+                           f"{install_hint('cluster')}") from None
     own = not isinstance(scheduler, Client)
     client = Client(scheduler) if own else scheduler
     try:
