@@ -87,12 +87,14 @@ nav:
       - Configuration keys: reference/configuration.md
       - Python API: reference/api.md
       - Logs: reference/logs.md
+      - Storage faults: reference/storage.md
       - How these pages are made: reference/examples.md
       - Output files: reference/outputs.md
   - Method and results:
       - What the method does here: method/results.md
       - Estimators and PC variants: method/estimators.md
       - Device model and identification: method/device-model.md
+      - The paper's hardware result: method/paper-hardware.md
       - Architecture: method/architecture.md
       - Benchmarks: method/benchmarks.md
   - Troubleshooting:

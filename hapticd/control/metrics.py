@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from hapticd.control.oscillation import ContactOscillation
 from hapticd.control.record import CONTACT, FORCE_LIMITED, VC_SATURATED
 
 __all__ = ["WallHitMetrics", "WallHitMeter", "wall_hit_metrics", "InteractiveMetrics",
@@ -45,6 +46,10 @@ class WallHitMetrics:
     # Σ T f_e v_c: the energy the PC's correction itself took out of E, i.e. made the
     # wall inject (J; > 0: the PC injected energy, < 0: it dissipated)
     pc_injected: float = 0.0
+    sustained_hz: float | None = None  # in contact, to one count (control.oscillation)
+    sustained_amplitude: float | None = None  # m
+    sustained_counts: float | None = None  # the amplitude in encoder counts
+    sustained_share: float | None = None  # of the contact time it lasts
 
     def as_strings(self) -> dict[str, str]:
         return {k: ("" if v is None else repr(v)) for k, v in asdict(self).items()}
@@ -54,8 +59,9 @@ class WallHitMeter:
     """Measure a wall hit of ``n_ticks`` ticks at ``period`` s.
 
     Settled means in contact and within ``settle_band`` of ``settle_position`` (the
-    static equilibrium x_w + f_h/K_e) from some tick to the end of the run; the settling
-    time counts from the first contact to that tick.
+    static equilibrium x_w + f_h/K_e) from some tick to the end of the run, and no
+    sustained oscillation (to one ``count``, m: :mod:`hapticd.control.oscillation`);
+    the settling time counts from the first contact to that tick.
 
     The oscillation, in contact: A1 and A2 are the largest |x - x_eq| over the first and
     the second half of the run; the envelope grows at ``ln(A2/A1) / (duration/2)`` (1/s;
@@ -73,8 +79,9 @@ class WallHitMeter:
     """
 
     def __init__(self, n_ticks: int, period: float, settle_position: float,
-                 settle_band: float):
+                 settle_band: float, count: float = 1e-6):
         self.period = float(period)
+        self._osc = ContactOscillation(count, period)  # the sustained oscillation
         self.settle_position = float(settle_position)
         self.settle_band = float(settle_band)
         self.resolution = self.settle_band / 4  # m: a crossing goes beyond this
@@ -149,6 +156,7 @@ class WallHitMeter:
                     self._t_cross_last = t
                     self._crossings += 1
                 self._side = side
+        self._osc.sample(t, x, contact)
         self._last_t = t
         alt = 0.5 * (v_m - self._vm_prev)
         self._alt_sq += alt * alt
@@ -192,6 +200,7 @@ class WallHitMeter:
         self._E_min = _lowest(self._E_min, E)
         self._f_peak = _highest(self._f_peak, records["f_e"])
         self._oscillation(d, a, contact, ticks, t_ns)
+        self._osc.update(t_ns, records["x"], contact)
         self._last_t = t(n - 1)
         self._diagnose(records)
         self.ticks += n
@@ -235,7 +244,8 @@ class WallHitMeter:
             return WallHitMetrics(0, 0.0, None, 0, None, 0.0, 0.0, None, 0.0)
         first_contact = self._first_contact if self._has_contact else None
         settling = None
-        if first_contact is not None and self._last_ok:
+        osc = self._osc.figures(self._last_t)  # a sustained oscillation has not settled
+        if first_contact is not None and self._last_ok and osc["sustained_hz"] is None:
             since = self._last_bad_t + self.period if self._has_bad else self._first_t
             settling = max(since - first_contact, 0.0)
         drift = None  # the run ended before the last quarter began
@@ -268,7 +278,7 @@ class WallHitMeter:
             amplitude_first=a1,
             amplitude_last=a2,
             vm_alt_rms=float(np.sqrt(self._alt_sq / self.ticks)),
-            pc_injected=self.period * self._pc_sum,
+            pc_injected=self.period * self._pc_sum, **osc,
         )
 
 
@@ -296,9 +306,10 @@ def _highest(start: float, values: np.ndarray) -> float:
 
 
 def wall_hit_metrics(signals: Mapping[str, np.ndarray], period: float,
-                     settle_position: float, settle_band: float) -> WallHitMetrics:
+                     settle_position: float, settle_band: float,
+                     count: float = 1e-6) -> WallHitMetrics:
     """Measure a whole log's signals at once."""
-    meter = WallHitMeter(len(signals["t_ns"]), period, settle_position, settle_band)
+    meter = WallHitMeter(len(signals["t_ns"]), period, settle_position, settle_band, count)
     meter.update(signals)
     return meter.result()
 

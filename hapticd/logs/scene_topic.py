@@ -56,7 +56,8 @@ class SceneForces:
     def __init__(self, env, every: int):
         self.env, self.every = env, max(1, int(every))
         self.count = len(scene_objects(env))
-        self.last = (np.zeros(0, np.int64), np.zeros(0, _MESSAGE))
+        self.keep = False  # the live view: keep what encode() made until take()
+        self._kept: list[tuple[np.ndarray, np.ndarray]] = []
 
     @classmethod
     def for_metadata(cls, metadata: dict, every: int) -> "SceneForces | None":
@@ -79,8 +80,17 @@ class SceneForces:
         out["t"] = records["t_ns"][pick] * 1e-9
         for n, f in enumerate(forces, 1):
             out[f"f_{n}"] = f
-        self.last = (records["t_ns"][pick], out)  # for the live view
-        return self.last[0], out.tobytes()
+        if self.keep:
+            self._kept.append((records["t_ns"][pick], out))
+        return records["t_ns"][pick], out.tobytes()
+
+    def take(self) -> tuple[np.ndarray, np.ndarray]:
+        """(t_ns, messages as records) that encode() made since the last take(), when
+        ``keep`` (the live view publishes them)."""
+        kept, self._kept = self._kept, []
+        if not kept:
+            return np.zeros(0, np.int64), np.zeros(0, _MESSAGE)
+        return np.concatenate([k[0] for k in kept]), np.concatenate([k[1] for k in kept])
 
 
 def decode_scene(data: bytes) -> dict[str, np.ndarray]:

@@ -143,12 +143,17 @@ class LiveLog(LogWriter):
         super().__init__(*args, **kwargs)
         self.live = live
 
+    def start(self, *args: Any, **kwargs: Any) -> None:
+        super().start(*args, **kwargs)
+        if self._scene is not None:  # keep the scene's messages for publish_scene
+            self._scene.keep = True
+
     def add_batch(self, records: np.ndarray, channel: int | None = None) -> None:
         super().add_batch(records, channel)
         if channel is None and len(records):
             self.live.publish(records, self.start_ns)
             if self._scene is not None:  # a scene: each object's force, as logged
-                self.live.publish_scene(*self._scene.last, self.start_ns)
+                self.live.publish_scene(*self._scene.take(), self.start_ns)
 
     def add_event(self, t_ns: int, level: str, kind: str, message: str,
                   tick: int | None = None) -> None:

@@ -6,6 +6,9 @@ The real-time process writes; the logger process reads. The producer side,
 publishes the slot. The producer never waits: when the ring is full the loop's records go
 to a scratch buffer instead, are counted as dropped, and the next slot that is published
 carries the count and the first dropped tick, so the consumer logs the gap exactly.
+Every commit stores ``write_seq`` or, while the ring is full, the drop count: a
+supervisor watching the loop's liveness watches their sum (``Ring.beat``), not
+``write_seq`` alone, which stops while the ring drops.
 
 The shared file's layout and the :class:`Ring` that maps it are in
 :mod:`hapticd.realtime.ring_file` (re-exported here).
@@ -32,7 +35,7 @@ from hapticd.realtime.ring_file import (_CONSUMER_PID, _DROPPED, _HIGH_WATER, _P
                                         RUNNING, SLOT_HEADER, Ring, RingError, ring_geometry)
 
 __all__ = ["Ring", "RingSink", "RingReader", "Chunk", "RingError", "ring_geometry",
-           "IDLE", "RUNNING", "DONE"]
+           "held_records", "IDLE", "RUNNING", "DONE"]
 
 
 class _ProcessWatch:
@@ -76,10 +79,13 @@ class RingSink:
 
     ``on_consumer_gone`` is called (once) when the consumer process, whose pid the reader
     put in the ring, has ended; it is checked on every ``check_every``-th commit.
+    ``on_stalled`` is called (once) when ``stall_records`` records in a row were dropped
+    (the consumer took nothing from the full ring that long); checked only while dropping.
     """
 
     def __init__(self, ring: Ring, on_consumer_gone: Callable[[], None] | None = None,
-                 check_every: int = 1):
+                 check_every: int = 1, on_stalled: Callable[[], None] | None = None,
+                 stall_records: int = 0):
         self.ring = ring
         self.batch = ring.batch
         self._buf = ring.buf
@@ -96,6 +102,8 @@ class RingSink:
         self._dropped = ring.dropped
         self._high = 0
         self._on_gone = on_consumer_gone
+        self._on_stalled = on_stalled
+        self._stall_records = max(int(stall_records), 1)
         self._watch = _ProcessWatch(ring.consumer_pid) if on_consumer_gone else None
         self._check_every = max(int(check_every), 1)
         self._countdown = self._check_every
@@ -129,6 +137,9 @@ class RingSink:
             self._pending += n
             self._dropped += n
             self._words[_DROPPED] = self._dropped
+            if self._pending >= self._stall_records and self._on_stalled is not None:
+                self._on_stalled()
+                self._on_stalled = None
         else:
             seq = self._seq
             SLOT_HEADER.pack_into(self._buf, self._table + (seq % self._slots) * SLOT_HEADER.size,
@@ -166,6 +177,23 @@ class Chunk:
 
     records: np.ndarray
     gaps: list[tuple[int, int, int]] = field(default_factory=list)
+
+
+def held_records(ring: Ring) -> np.ndarray:
+    """The records of the published slots the ring still holds (the last ``slots`` of
+    them, read or not), in tick order: what the loop last did, for a supervisor whose
+    logger died. Call it once the producer is done (nothing overwrites them then)."""
+    end = ring.write_seq
+    records = np.frombuffer(ring.buf, RECORD_DTYPE, ring.capacity, ring.records_offset)
+    parts = []
+    for seq in range(max(end - ring.slots, 0), end):
+        i = seq % ring.slots
+        got, n, _, _ = SLOT_HEADER.unpack_from(ring.buf, ring.table_offset + i * SLOT_HEADER.size)
+        if got == seq and 0 <= n <= ring.batch:
+            parts.append(records[i * ring.batch:i * ring.batch + n])
+    out = np.concatenate(parts) if parts else np.empty(0, RECORD_DTYPE)  # a copy
+    del records
+    return out
 
 
 class RingReader:

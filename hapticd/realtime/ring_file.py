@@ -178,6 +178,14 @@ class Ring:
         return self.words[_HIGH_WATER] * self.batch
 
     @property
+    def beat(self) -> int:
+        """The loop's heartbeat: slots published plus records dropped. Every commit of
+        the producer advances one or the other (the ring takes the batch, or it is full
+        and the batch is dropped), so it advances while the loop runs however far behind
+        the logger is, at no cost to the tick: both words are stored anyway."""
+        return self.words[_WRITE] + self.words[_DROPPED]
+
+    @property
     def state(self) -> int:
         """The producer's state: IDLE, RUNNING or DONE (it finished and published all)."""
         return self.words[_STATE]
