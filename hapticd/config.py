@@ -28,8 +28,7 @@ from hapticd.control.protocol import protocol_problems
 from hapticd.control.safety import SafetySection
 from hapticd.control.scene_params import SceneSection
 from hapticd.drivers.base import DriverError, load_driver
-from hapticd.scene_config import (build_scene, copy_scene, scene_flat, scene_list,
-                                  set_scene_key, set_wall_key)
+from hapticd.scene_config import build_scene, copy_scene, scene_flat, scene_list, scene_override
 from hapticd.schema import build_section, section_to_dict, yaml_scalar
 from hapticd.yamlsafe import YamlRefused, load_yaml, read_config_text, show
 
@@ -181,8 +180,7 @@ class Config:
         return dataclasses.replace(self, **sections)
 
     def to_dict(self) -> dict[str, Any]:
-        """The resolved config as plain YAML-able data (keys as in the file); with a
-        scene, its list and no ``wall:`` (the scene's first wall is it)."""
+        """The config as plain YAML-able data (keys as in the file); a scene: no wall:."""
         out: dict[str, Any] = {}
         for name, cls in _SECTIONS.items():
             if name == "wall" and self.scene.objects:
@@ -252,17 +250,14 @@ def config_from_dict(raw: Any, source: str = "<dict>",
     for text in overrides:
         path, value = parse_override(text)
         origins[".".join(path)] = f"--set {text}"
-        if path[0] == "scene":  # scene.N.key (scene_config)
-            why = set_scene_key(raw, path, value)
-            if why:
-                problems.append(f"--set {text}: {why}")
+        done, why = scene_override(raw, path, value)  # scene.N.key, and wall.* on a scene
+        problems += [f"--set {text}: {why}"] if why else []
+        if done:
             continue
         if len(path) != 2:
             problems.append(f"--set {text}: keys are section.key, two levels deep")
             continue
         section, key = path
-        if section == "wall" and set_wall_key(raw, key, value):
-            continue  # the scene's first wall ahead
         if section not in _SECTIONS:
             problems.append(f"--set {text}: unknown section {section!r} "
                             f"(sections: {', '.join(_SECTIONS)}, scene)")

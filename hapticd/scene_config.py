@@ -23,7 +23,7 @@ from hapticd.control.scene_params import MAX_OBJECTS, OBJECT_KINDS, SceneSection
 from hapticd.schema import build_section, section_to_dict, yaml_scalar
 from hapticd.yamlsafe import show
 
-__all__ = ["copy_scene", "set_scene_key", "set_wall_key", "build_scene", "scene_list", "scene_flat",
+__all__ = ["copy_scene", "scene_override", "set_scene_key", "set_wall_key", "build_scene", "scene_list", "scene_flat",
            "scene_wall", "scene_problems", "replace_scene_key"]
 
 
@@ -43,6 +43,17 @@ def _index(word: str, count: int) -> int | str:
         return (f"the scene has {count} object{'s' * (count != 1)}: scene.{count + 1}.kind "
                 f"adds one, scene.{int(word)} would leave a gap")
     return i
+
+
+def scene_override(raw: dict, path: list[str], value: Any) -> tuple[bool, str | None]:
+    """Apply ``--set`` of ``path`` to ``raw`` if it is the scene's: (whether it was, why
+    it is refused or None). ``scene.N.key`` always is; ``wall.key`` when there is a
+    scene (its first wall ahead's)."""
+    if path[0] == "scene":
+        return True, set_scene_key(raw, path, value)
+    if path[0] == "wall" and len(path) == 2:
+        return set_wall_key(raw, path[1], value), None
+    return False, None
 
 
 def set_scene_key(raw: dict, path: list[str], value: Any) -> str | None:
