@@ -157,20 +157,23 @@ class LogWriter:
             raise StorageError(self.path, errno.ENOENT, "the log file is gone from its "
                                "directory (removed or moved away while it was written)")
 
-    def start(self, metadata: dict[str, dict[str, str]], start_ns: int | None = None) -> None:
+    def start(self, metadata: dict[str, dict[str, str]], start_ns: int | None = None,
+              scene: Any = None) -> None:
         """Write the header, schemas and metadata (name -> {key: value} strings).
 
-        Metadata ``hapticd`` gets ``log_format`` (:data:`LOG_FORMAT`) unless given."""
+        Metadata ``hapticd`` gets ``log_format`` (:data:`LOG_FORMAT`) unless given.
+        ``scene``: the run's scene, fresh (:func:`~hapticd.control.scene.make_environment`),
+        for ``/hapticd/scene``; None: built from the metadata's config if it has one."""
         metadata = dict(metadata)
         metadata["hapticd"] = {"log_format": LOG_FORMAT, **metadata.get("hapticd", {})}
         self.start_ns = time.time_ns() if start_ns is None else int(start_ns)
         try:
-            self._start(metadata)
+            self._start(metadata, scene)
         except OSError as exc:
             self._fail(exc)
         self._last_flush = time.monotonic()
 
-    def _start(self, metadata: dict[str, dict[str, str]]) -> None:
+    def _start(self, metadata: dict[str, dict[str, str]], scene: Any) -> None:
         w = self._writer
         w.start(profile="", library=f"hapticd {__version__}")
         sid = self._sample_schema_id = w.register_schema(SAMPLE_SCHEMA, "protobuf",
@@ -181,7 +184,8 @@ class LogWriter:
         self._state_id = w.register_channel(
             STATE_TOPIC, "protobuf", w.register_schema(STATE_SCHEMA, "protobuf",
                                                        STATE_SCHEMA_DATA))
-        self._scene = SceneForces.for_metadata(metadata, self.state_every)
+        self._scene = SceneForces(scene, self.state_every) if scene is not None else \
+            SceneForces.for_metadata(metadata, self.state_every)
         if self._scene is not None:  # a run with a scene: each object's force
             self._scene_id = w.register_channel(
                 SCENE_TOPIC, "protobuf", w.register_schema(SCENE_SCHEMA, "protobuf",

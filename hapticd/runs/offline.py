@@ -82,7 +82,8 @@ def run_wall_hit(config: Config, pc: bool, out_dir: str | Path,
                        config.log.flush_interval,
                        state_every=state_every(config.loop.rate_hz, config.log.state_rate))
     try:
-        writer.start(plan.metadata, plan.metadata["hapticd"]["start_ns"])
+        scene = make_controller(config, pc).wall if config.scene.objects else None
+        writer.start(plan.metadata, plan.metadata["hapticd"]["start_ns"], scene)
         consumers = [meter.update, writer.add_batch]  # the meter sees what ran, logged or not
         if progress is not None:
             consumers.append(lambda records: progress(len(records)))
