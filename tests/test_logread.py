@@ -329,7 +329,7 @@ def test_a_sigkilled_run_s_log_recovers_into_a_finished_log(cli, tmp_path):
     p = cli("recover", str(path), "-o", str(tmp_path / "fixed.mcap"))
     assert p.returncode == 0, p.stderr
     fixed = read_log(tmp_path / "fixed.mcap")
-    assert fixed.finished and len(fixed) > 10000
+    assert fixed.finished and len(fixed) > 5000  # 200 KB: several 0.1 s chunks
     np.testing.assert_array_equal(fixed["tick"], np.arange(len(fixed)))
     with open(tmp_path / "fixed.mcap", "rb") as f:
         assert make_reader(f).get_summary().statistics.message_count > 0

@@ -114,7 +114,7 @@ def test_a_read_only_and_a_full_filesystem_are_one_line_and_leave_nothing(
                     f.write(b"x" * 512)
         target = full / ("x.png" if name in ("plot", "estimators") else "x.out")
         line = one_error_line(run_cli(*commands(*logs, target)[name]))
-        assert "No space left on device" in line
+        assert "No space left on device" in line or "ENOSPC" in line  # (resim: the pre-flight)
         assert list(ro.iterdir()) == [] and list(full.iterdir()) == [full / "filler"]
     finally:
         subprocess.run(["umount", str(ro)], check=True)

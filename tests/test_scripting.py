@@ -79,7 +79,7 @@ def test_an_export_without_its_optional_library_names_the_extra(one_log, tmp_pat
     from hapticd.logs import export
 
     monkeypatch.setitem(sys.modules, "pyarrow", None)
-    with pytest.raises(LogError, match=r"pip install 'hapticd\[parquet\]'"):
+    with pytest.raises(LogError, match=r"pip install pyarrow .*'\.\[parquet\]'"):
         export.export_parquet(read_log(one_log), tmp_path / "x.parquet")
     assert not list(tmp_path.iterdir())
 
@@ -110,7 +110,7 @@ def test_to_pandas_is_indexed_by_time_with_a_column_per_flag(one_log, monkeypatc
     assert df.attrs["metadata"]["hapticd"]["pc"] == "on"
     assert list(log.to_pandas(["x", "E"], flags=False).columns) == ["x", "E"]
     monkeypatch.setitem(sys.modules, "pandas", None)
-    with pytest.raises(ImportError, match=r"hapticd\[pandas\]"):
+    with pytest.raises(ImportError, match=r"pip install pandas .*'\.\[pandas\]'"):
         log.to_pandas()
 
 

@@ -41,15 +41,17 @@ def bar(length: int, label: str, threshold: int) -> Iterator:
 
 @contextmanager
 def input_errors() -> Iterator[None]:
-    """LogError, ConfigError and OutputError (an output that may not or could not be
-    written) become 'hapticd: error: ...' and exit status 2."""
+    """LogError, ConfigError, OutputError (an output that may not or could not be
+    written) and StorageError (a log copy or a re-simulated run's log that the disk does
+    not take) become 'hapticd: error: ...' and exit status 2."""
     from hapticd.config import ConfigError
     from hapticd.logs.reader import LogError
+    from hapticd.logs.storage import StorageError
     from hapticd.output import OutputError
 
     try:
         yield
-    except (LogError, ConfigError, OutputError) as exc:
+    except (LogError, ConfigError, OutputError, StorageError) as exc:
         fail(str(exc))
 
 
