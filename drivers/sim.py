@@ -35,6 +35,9 @@ The set-point script: x_d = 0 until ``hand_at`` s, then it moves at ``hand_speed
 goes back to 0 at the same speed (the person lets go of the wall). Typical hands (Hogan,
 Kuchenbecker): M_h 0.1-0.5 kg, B_h 1-10 N·s/m, K_h 100-1000 N/m.
 
+``encoder_sign`` and ``output_sign`` (1 or -1, as the quanser and daqmx drivers have
+them) wire the encoder or the motor backwards: a device for ``hapticd bringup`` to find.
+
 For tests of what happens when things go wrong, the plant can inject one fault per run
 (``inject``) at ``inject_at`` seconds: ``encoder_jump`` (the reading jumps by
 ``jump_size`` and stays off), ``read_error`` (``read`` raises DriverFault) or ``stall``
@@ -100,6 +103,12 @@ class SimDriver(Driver):
                               doc="hand: when the set-point starts moving")
         hand_hold: float = spec(1.0, unit="s", ge=0.0, le=604800.0,
                                 doc="hand: how long the set-point stays at hand_target")
+        encoder_sign: int = spec(1, choices=(1, -1),
+                                 doc="wiring: -1 counts the encoder the other way (a "
+                                     "device to bring up)")
+        output_sign: int = spec(1, choices=(1, -1),
+                                doc="wiring: -1 turns the motor the other way (a device "
+                                    "to bring up)")
 
     @property
     def hand_on(self) -> bool:
@@ -116,7 +125,8 @@ class SimDriver(Driver):
 
     def _open(self) -> None:
         p = self.params
-        self._cpm = self.device.counts_per_m
+        self._cpm = self.device.counts_per_m * p.encoder_sign  # a backwards encoder
+        self._kf = self.device.force_per_amp * p.output_sign  # a motor wired backwards
         self._period_ns = round(1e9 / self.rate_hz)
         self._nominal = self._coefficients(self._period_ns)
         self.x = 0.0  # true position (m)
@@ -128,6 +138,7 @@ class SimDriver(Driver):
         self._imax = p.max_current
         self._t_ns = 0
         self._offset = 0  # counts added to the reading (an injected encoder jump)
+        self._let_go = False  # the hand let go (let_go()): the plant without it
         self._inject_ns = 1 << 62  # no fault to inject
         if self.model_on:  # the ideal read/write stay as they are when every effect is off
             self._open_model()
@@ -136,7 +147,7 @@ class SimDriver(Driver):
 
     def _open_model(self) -> None:
         p = self.params
-        kf = self.device.force_per_amp
+        kf = self._kf
         self._late: dict[int, tuple[float, ...]] = {}  # hand: coefficients by step length
         self._model = self._model_coefficients(self._period_ns)
         self._fc = p.coulomb
@@ -173,8 +184,22 @@ class SimDriver(Driver):
         p = self.params
         self._inject_ns = round(p.inject_at * 1e9) if p.inject != "none" else 1 << 62
         if self.model_on:
+            if self._let_go:  # a new run: the hand holds the handle again
+                self._let_go = False
+                self._hand = self.hand_on
+                self._model = self._model_coefficients(self._period_ns)
             self._reset_model()
         self._enabled = True
+
+    def let_go(self) -> None:
+        """The hand lets go of the handle (``hapticd bringup`` asks the person to, once the
+        encoder step is over): from the next read on, the plant without it. Called
+        between ticks, never from the per-tick path; a new run (``enable``) grips again."""
+        if self.hand_on and not self._let_go:
+            self._let_go = True
+            self._hand = False
+            self.hand_force = 0.0
+            self._model = self._model_coefficients(self._period_ns)
 
     def _inject(self) -> None:
         """Off the fast path: the configured fault, once per run."""
@@ -191,12 +216,12 @@ class SimDriver(Driver):
         """ZOH coefficients over dt_ns, with F in amperes folded in (force_per_amp)."""
         p = self.params
         a_vv, c_xv, c_xF, c_vF = zoh_coefficients(p.mass, p.damping, dt_ns * 1e-9)
-        kf = self.device.force_per_amp
+        kf = self._kf
         return a_vv, c_xv, c_xF * kf, c_vF * kf
 
     def _model_coefficients(self, dt_ns: int) -> tuple[float, ...]:
         p = self.params
-        if self.hand_on:  # twelve: the hand's spring adds (c_xx, c_vx)
+        if self.hand_on and not self._let_go:  # twelve: the hand's spring adds (c_xx, c_vx)
             late = self._late
             c = late.get(dt_ns)
             if c is None:  # a matrix exponential: computed once per step length
@@ -204,9 +229,9 @@ class SimDriver(Driver):
                     late.clear()
                 c = late[dt_ns] = hand_coefficients(
                     p.mass + p.hand_mass, p.damping + p.hand_damping, p.hand_stiffness,
-                    self.device.force_per_amp, p.amp_bandwidth, dt_ns * 1e-9)
+                    self._kf, p.amp_bandwidth, dt_ns * 1e-9)
             return c
-        return amp_coefficients(p.mass, p.damping, self.device.force_per_amp,
+        return amp_coefficients(p.mass, p.damping, self._kf,
                                 p.amp_bandwidth, dt_ns * 1e-9)
 
     def hand_setpoint(self, t: float) -> tuple[float, float]:

@@ -56,16 +56,18 @@ class WallHitController:
     """Estimator + ΔP-PC + virtual wall + protocol (wall hit or in contact), as configured.
 
     ``pc`` overrides ``config.passivity.enabled``; the energy observer runs either way.
+    ``protocol`` replaces the one ``config.protocol`` names (a bring-up's phases).
     """
 
-    def __init__(self, config: ControlSettings, pc: bool | None = None):
+    def __init__(self, config: ControlSettings, pc: bool | None = None, protocol=None):
         self.config = config
         period = config.period
         self.estimator = make_estimator(config.estimator, period)
         enabled = config.passivity.enabled if pc is None else bool(pc)
         self.pc = make_pc(config.passivity.variant, period, config.passivity.dv, enabled)
         # the wall hit, the in-contact test (preloaded on this wall) or a chirp (no wall)
-        self.protocol = make_protocol(config.protocol, config.wall.stiffness)
+        self.protocol = protocol if protocol is not None else \
+            make_protocol(config.protocol, config.wall.stiffness)
         self.wall = VirtualWall(config.wall.stiffness, config.wall.damping,
                                 self.protocol.wall_position)
         self._m_per_count = 1.0 / config.device.counts_per_m

@@ -127,14 +127,16 @@ def gaussian_kernels(sigma: float, period: float) -> tuple[np.ndarray, ...]:
     return g0, g1, g2, h
 
 
-def _signals(log: Log) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _signals(log: Log, span: tuple[int, int] | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     for name in ("x", "current", "flags"):
         if name not in log:
             raise LogError(f"{log.path}: identification needs the signal {name!r}, which "
                            f"this log lacks")
-    x = np.asarray(log["x"], dtype=float)
-    i = np.asarray(log["current"], dtype=float)
-    flags = np.asarray(log["flags"])
+    part = slice(*span) if span is not None else slice(None)
+    x = np.asarray(log["x"], dtype=float)[part]
+    i = np.asarray(log["current"], dtype=float)[part]
+    flags = np.asarray(log["flags"])[part]
     fault = np.flatnonzero(flags & FAULT)
     end = int(fault[0]) if len(fault) else len(x)
     return x[:end], i[:end], flags[:end]
@@ -152,9 +154,11 @@ def _hac_cov(X: np.ndarray, e: np.ndarray, lags: int) -> np.ndarray:
 
 
 def identify(log: Log, smooth: float = 2e-3, max_delay: int = 20,
-             coulomb: bool = True, min_speed: float = 2e-3) -> Identification:
+             coulomb: bool = True, min_speed: float = 2e-3,
+             span: tuple[int, int] | None = None) -> Identification:
     """Fit M, B, F_c (``coulomb``: False fits M and B only) and the delay to ``log``,
-    leaving out what is within the filter's reach of a speed below ``min_speed`` (m/s)."""
+    leaving out what is within the filter's reach of a speed below ``min_speed`` (m/s).
+    ``span``: the samples [start, stop) to fit to (a bring-up log's chirp), else all."""
     if not smooth > 0.0:
         raise ValueError(f"smooth must be > 0 s, got {smooth!r}")
     if not min_speed >= 0.0:
@@ -173,7 +177,7 @@ def identify(log: Log, smooth: float = 2e-3, max_delay: int = 20,
     if not rate or not kf > 0.0:
         raise LogError(f"{log.path}: no loop rate or force_per_amp in the metadata")
     period = 1.0 / rate
-    x, current, flags = _signals(log)
+    x, current, flags = _signals(log, span)
     g0, g1, g2, h = gaussian_kernels(smooth, period)
     half = len(g0) // 2
     n = len(x) - 2 * half - max_delay
