@@ -42,10 +42,38 @@ def load(config: str | None, overrides: tuple[str, ...]) -> Config:
             fail(f"{config}: no such config file (bundled configs: "
                   f"{', '.join(bundled)})")
     try:
-        return load_config(path, overrides)
+        return load_config(path, expand_overlays(overrides))
     except ConfigError as exc:
         fail(str(exc) + "\nnothing was run")
     raise AssertionError  # unreachable
+
+
+def expand_overlays(overrides: tuple[str, ...]) -> tuple[str, ...]:
+    """``--set FILE.yaml`` (no ``=``: a YAML file of sections, e.g. what ``hapticd tune``
+    writes) as one ``--set section.key=value`` per key of the file, in its order; other
+    overrides as they are."""
+    from hapticd.config import ConfigError
+    from hapticd.schema import yaml_scalar
+    from hapticd.yamlsafe import YamlRefused, load_yaml, read_config_text
+
+    out: list[str] = []
+    for text in overrides:
+        if "=" in text or not text.endswith((".yaml", ".yml")):
+            out.append(text)
+            continue
+        try:
+            data = load_yaml(read_config_text(text))
+        except OSError as exc:
+            raise ConfigError([f"--set {text}: cannot read overlay: "
+                               f"{exc.strerror or exc}"]) from None
+        except YamlRefused as exc:
+            raise ConfigError([f"--set {text}: {exc}"]) from None
+        if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
+            raise ConfigError([f"--set {text}: an overlay is a mapping of sections, each a "
+                               f"mapping of keys (e.g. estimator: {{alpha: 13}})"])
+        out.extend(f"{section}.{key}={yaml_scalar(value)}"
+                   for section, keys in data.items() for key, value in keys.items())
+    return tuple(out)
 
 
 # -- shell completion (see the README): config names, --set keys ----------------------
@@ -106,7 +134,9 @@ CONFIG_ARG = click.argument("config", required=False, metavar="[CONFIG]",
 SET_OPT = click.option("--set", "overrides", multiple=True, metavar="SECTION.KEY=VALUE",
                        shell_complete=complete_set,
                        help="Override a config value (repeatable), e.g. "
-                            "--set estimator.alpha=13.")
+                            "--set estimator.alpha=13; or every key of a YAML overlay "
+                            "of sections, e.g. --set tuned.yaml (what hapticd tune "
+                            "writes).")
 
 
 # -- --json: one JSON document on stdout, for scripts --------------------------------

@@ -23,6 +23,7 @@ from hapticd.cli.identify import IDENTIFY_COMMANDS  # noqa: E402
 from hapticd.cli.logs import LOG_COMMANDS  # noqa: E402
 from hapticd.cli.run import RUN_COMMANDS  # noqa: E402
 from hapticd.cli.sweep import SWEEP_COMMANDS  # noqa: E402
+from hapticd.cli.tune import TUNE_COMMANDS  # noqa: E402
 
 __all__ = ["main"]
 
@@ -40,9 +41,9 @@ def main() -> None:
 # run, config, sim-drive; zwidth (Z-width maps); replay, resim, plot, info, export,
 # recover: the commands that work on logs; identify (a device model from a log); serve,
 # and the clients of a running daemon: session, status, estop, fault, shutdown;
-# estimators, the estimator bench.
+# estimators, the estimator bench; bringup and tune (from a new device to tuned gains).
 for _command in (*RUN_COMMANDS, *SWEEP_COMMANDS, *LOG_COMMANDS, *IDENTIFY_COMMANDS,
-                 *DAEMON_COMMANDS, *ESTIMATOR_COMMANDS):
+                 *DAEMON_COMMANDS, *ESTIMATOR_COMMANDS, *TUNE_COMMANDS):
     main.add_command(_command)
 
 if __name__ == "__main__":

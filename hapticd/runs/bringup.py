@@ -229,8 +229,8 @@ def _run(config, options, phases, pulses, out_dir, stamp, result, progress) -> N
         t += seconds
     protocol = Phases([p for _, p, _ in phases], starts)
     driver_cls = load_driver(config.driver.kind)
-    sign_keys = tuple(k for k in ("encoder_sign", "output_sign")
-                      if k in {f.name for f in dataclasses.fields(driver_cls.Params)})
+    sign_keys = {k: getattr(config.driver.params, k) for k in ("encoder_sign", "output_sign")
+                 if hasattr(config.driver.params, k)}
     driver = driver_cls(config.device, config.driver.params, config.loop.rate_hz)
     controller = WallHitController(config, False, protocol)
     safety = Safety.for_config(config)

@@ -85,22 +85,22 @@ def encoder_finding(counts: np.ndarray, counts_per_m: float, rate_hz: float,
     return Finding("encoder", True, lines, None, figures)
 
 
-def sign_fix(sign_keys: tuple[str, ...], encoder_backwards: bool) -> str:
+def sign_fix(sign_keys: dict[str, int], encoder_backwards: bool) -> str:
     """The key to change when current and encoder disagree, for a driver with these
-    sign keys (``encoder_sign``, ``output_sign``); the encoder when step 1 saw it count
-    backwards, else the output."""
+    sign keys (``encoder_sign``, ``output_sign``: their values now); the encoder when
+    step 1 saw it count backwards, else the output."""
     key = "encoder_sign" if encoder_backwards else "output_sign"
+    if key not in sign_keys:
+        key = "output_sign" if key == "encoder_sign" else "encoder_sign"
     if key in sign_keys:
-        return f"set driver.{key}: -1 (or back to 1 if it is -1) and run the step again"
-    other = "encoder_sign" if key == "output_sign" else "output_sign"
-    if other in sign_keys:
-        return f"set driver.{other}: -1 (or back to 1 if it is -1) and run the step again"
+        return f"set driver.{key}: {-sign_keys[key]} (it is {sign_keys[key]}) and run the " \
+               f"bring-up again"
     return ("this driver has no sign key: reverse the drive's polarity (CiA 402 "
-            "0x607E) or swap the motor leads, and run the step again")
+            "0x607E) or swap the motor leads, and run the bring-up again")
 
 
 def signs_finding(pulses, current: float, counts_per_m: float, noise_counts: float,
-                  sign_keys: tuple[str, ...], encoder_backwards: bool) -> Finding:
+                  sign_keys: dict[str, int], encoder_backwards: bool) -> Finding:
     """Step 2, from the :class:`~hapticd.control.probe.SignPulses` that ran: did a
     positive current move the handle to higher counts, and a negative one to lower?"""
     p = pulses

@@ -1,0 +1,76 @@
+"""``hapticd tune``'s calls and printing (:mod:`hapticd.cli.tune` parses): the planes from
+the options, the search with its progress on stderr, the ranking, the files."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import click
+
+from hapticd.cli.common import emit_json, fail, plain
+
+__all__ = ["run_search", "report"]
+
+
+def run_search(base, protocols, stiffness, damping, coarse, spec, refine, top, require_k,
+               max_rms, workers, scheduler, as_json):
+    """The search as the options ask (the K_e axis probed when not given)."""
+    from hapticd.sweep.search import SearchOptions, linspace, plane, probe_k_range, search
+
+    say = lambda text: click.echo(f"hapticd: {text}", err=True)  # noqa: E731
+    t0 = time.perf_counter()
+    run = {"workers": workers, "scheduler": scheduler}
+    if stiffness is None:
+        k_hi = probe_k_range(base, protocols, **run)
+        stiffness = (k_hi / 21.0, k_hi, 21)
+        say(f"K_e axis: {stiffness[0]:.4g} to {k_hi:.4g} N/m (twice where the config's own "
+            f"gains first go unstable)")
+    if damping is None:
+        b_hi = 2.2 * base.wall.damping if base.wall.damping > 0 else 22.0
+        damping = (0.0, b_hi, 12)
+    k_lo = stiffness[0] if stiffness[0] > 0 else stiffness[1] / (stiffness[2] - 1)
+    try:
+        options = SearchOptions(
+            coarse=plane((k_lo, stiffness[1], coarse[0]), (damping[0], damping[1], coarse[1])),
+            fine=plane(stiffness if stiffness[0] > 0 else (k_lo, *stiffness[1:]), damping),
+            k_line=linspace(stiffness[1] / 40.0, stiffness[1], 40),
+            protocols=protocols, lattice=spec, refine=refine, top=top, require_k=require_k,
+            max_rms=max_rms, **run)
+        result = search(base, options, say)
+    except ValueError as exc:
+        fail(f"{exc}\nnothing was run")
+    except RuntimeError as exc:  # a Dask cluster out of reach
+        fail(str(exc), code=1)
+    result.seconds["total"] = time.perf_counter() - t0
+    return result
+
+
+def report(base, result, out: Path, no_figure: bool, as_json: bool) -> None:
+    from hapticd.sweep.tune_output import ranking_data, ranking_table, tune_figure, \
+        write_overlay
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        overlay = out / "tuned.yaml"
+        words = write_overlay(result, base, overlay)
+        data = ranking_data(result)
+        figure = None if no_figure else tune_figure(result, base, out / "tune.png")
+        data.update(overlay=str(overlay), figure=figure and str(figure))
+        (out / "ranking.json").write_text(json.dumps(plain(data), indent=2) + "\n",
+                                          encoding="utf-8")
+    except OSError as exc:
+        fail(f"{out}: cannot write: {exc.strerror or exc}", code=1)
+    if as_json:
+        emit_json(data)
+        return
+    click.echo(ranking_table(result))
+    points = sum(result.points.values())
+    click.echo(f"{points} points ({', '.join(f'{k} {v}' for k, v in result.points.items())}) "
+               f"in {result.seconds.get('total', 0.0):.1f} s")
+    click.echo(f"winner: {result.winner.candidate.label}")
+    click.echo(f"overlay: {overlay}\nranking: {out / 'ranking.json'}"
+               + (f"\nfigure:  {figure}" if figure else ""))
+    click.echo("use it: hapticd run CONFIG --set " + str(overlay) + "   (or --set "
+               + " --set ".join(words) + ")")
