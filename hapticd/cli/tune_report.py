@@ -17,27 +17,19 @@ __all__ = ["run_search", "report"]
 def run_search(base, protocols, stiffness, damping, coarse, spec, refine, top, require_k,
                max_rms, workers, scheduler, as_json):
     """The search as the options ask (the K_e axis probed when not given)."""
-    from hapticd.sweep.search import SearchOptions, linspace, plane, probe_k_range, search
+    from hapticd.sweep.search import SearchOptions, default_planes, search
 
     say = lambda text: click.echo(f"hapticd: {text}", err=True)  # noqa: E731
     t0 = time.perf_counter()
     run = {"workers": workers, "scheduler": scheduler}
-    if stiffness is None:
-        k_hi = probe_k_range(base, protocols, **run)
-        stiffness = (k_hi / 21.0, k_hi, 21)
-        say(f"K_e axis: {stiffness[0]:.4g} to {k_hi:.4g} N/m (twice where the config's own "
-            f"gains first go unstable)")
-    if damping is None:
-        b_hi = 2.2 * base.wall.damping if base.wall.damping > 0 else 22.0
-        damping = (0.0, b_hi, 12)
-    k_lo = stiffness[0] if stiffness[0] > 0 else stiffness[1] / (stiffness[2] - 1)
     try:
-        options = SearchOptions(
-            coarse=plane((k_lo, stiffness[1], coarse[0]), (damping[0], damping[1], coarse[1])),
-            fine=plane(stiffness if stiffness[0] > 0 else (k_lo, *stiffness[1:]), damping),
-            k_line=linspace(stiffness[1] / 40.0, stiffness[1], 40),
-            protocols=protocols, lattice=spec, refine=refine, top=top, require_k=require_k,
-            max_rms=max_rms, **run)
+        rough, fine, line = default_planes(base, protocols, stiffness, damping, coarse, **run)
+        if stiffness is None:
+            say(f"K_e axis: {fine.ks[0]:.4g} to {fine.ks[-1]:.4g} N/m (twice where the "
+                f"config's own gains first go unstable)")
+        options = SearchOptions(coarse=rough, fine=fine, k_line=line, protocols=protocols,
+                                lattice=spec, refine=refine, top=top, require_k=require_k,
+                                max_rms=max_rms, **run)
         result = search(base, options, say)
     except ValueError as exc:
         fail(f"{exc}\nnothing was run")

@@ -114,7 +114,8 @@ def _plan_phases(config: Config, options: BringupOptions):
                                 options.travel, 0.2, 0.1, max(options.travel / 2, 3.0
                                                             / config.device.counts_per_m),
                                 limits.workspace_min + margin, limits.workspace_max - margin)
-            out.append((step, pulses, pulses.duration))
+            # each stage ends on the first tick past its time: a tick more per stage
+            out.append((step, pulses, pulses.duration + 8.0 / config.loop.rate_hz))
         else:
             chirp = make_protocol(config.protocol)
             out.append((step, Centred(chirp), config.protocol.duration))
@@ -148,6 +149,9 @@ class _Judge:
         self.current.extend(records["current"].tolist())
         n = len(self.counts)
         while self.todo and n >= self.spans[self.todo[0]][1]:
+            if self.todo[0] == "signs" and self.pulses.stage < 6 and \
+                    n < self.spans["signs"][1] + round(0.5 * PAUSE * self.config.loop.rate_hz):
+                break  # the last pulse still running: judge it at the next batch
             step = self.todo.pop(0)
             finding = self._judge(step)
             self.findings.append(finding)

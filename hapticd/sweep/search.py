@@ -32,7 +32,8 @@ from hapticd.sweep.candidates import Candidate, lattice, neighbours
 from hapticd.sweep.runner import run_points
 
 __all__ = ["Plane", "SearchOptions", "Score", "Evaluator", "TuneResult", "search",
-           "plane", "linspace", "k_max", "bench_rms", "probe_k_range"]
+           "plane", "linspace", "k_max", "bench_rms", "probe_k_range", "default_planes",
+           "measure"]
 
 KEYS = ["estimator.kind", "estimator.alpha", "estimator.lambda", "estimator.cutoff_hz",
         "estimator.epsilon", "passivity.dv", "passivity.variant", "protocol.kind",
@@ -190,6 +191,29 @@ def probe_k_range(base: Config, protocols: tuple[str, ...] = ("in_contact",),
     return 2.0 * first
 
 
+def default_planes(base: Config, protocols: tuple[str, ...],
+                   stiffness: tuple[float, float, int] | None = None,
+                   damping: tuple[float, float, int] | None = None,
+                   coarse: tuple[int, int] = (8, 5), line: int = 40, **run: Any
+                   ) -> tuple[Plane, Plane, tuple[float, ...]]:
+    """(coarse plane, fine plane, K_e line) for ``base``: the fine axes ``stiffness`` and
+    ``damping`` = (start, stop, n), by default K_e up to :func:`probe_k_range` (21
+    values, from one step above 0) and B_e from 0 to 2.2 × wall.damping (12 values); the
+    coarse plane spans the same with ``coarse`` = (nk, nb) values; the line has ``line``
+    values of K_e from top / line to the top."""
+    if stiffness is None:
+        k_hi = probe_k_range(base, protocols, **run)
+        stiffness = (k_hi / 21.0, k_hi, 21)
+    if damping is None:
+        damping = (0.0, 2.2 * base.wall.damping if base.wall.damping > 0 else 22.0, 12)
+    k_lo, k_hi, nk = stiffness
+    if k_lo <= 0.0:  # the in-contact test needs a spring: start one step up
+        k_lo = k_hi / nk
+    fine = plane((k_lo, k_hi, nk), damping)
+    rough = plane((k_lo, k_hi, max(coarse[0], 2)), (damping[0], damping[1], max(coarse[1], 2)))
+    return rough, fine, linspace(k_hi / line, k_hi, line)
+
+
 def bench_rms(config: Config, cands: list[Candidate]) -> dict[tuple, float]:
     """(kind, gains) -> the largest RMS velocity error of that estimator over the
     estimator bench's two signals (the wall hit and the chirp) on ``config``'s plant, at
@@ -284,3 +308,12 @@ def _fine(ev: Evaluator, base: Config, cands: list[Candidate], scores: dict,
         s.k_max = k_max({k: line[(k, b_e)] for k in o.k_line})
         row = hit[("wall_hit", base.wall.stiffness, b_e)]
         s.settling = row["settling_time"] if row["stable"] else None
+
+
+def measure(base: Config, cands: list[Candidate], options: SearchOptions) -> list[Score]:
+    """The fine-plane figures of ``cands`` on ``base`` (e.g. the true device a model was
+    fitted to), as the search's last stage computes them for its finalists."""
+    ev = Evaluator(base, options)
+    scores = {c: Score(c) for c in cands}
+    _fine(ev, base, list(scores), scores, options)
+    return [scores[c] for c in cands]
