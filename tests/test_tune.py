@@ -1,0 +1,146 @@
+"""``hapticd tune``: the search over candidates on a device model, its overlay, its
+constraints, and, for three sim devices no other test uses, the way from bring-up to
+tuned gains measured on the true device (small grids here; benchmarks/bench_tune.py has
+the default search's figures)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import yaml
+
+from hapticd.config import config_from_dict, load_config
+from hapticd.runs.bringup import BringupOptions, run_bringup
+from hapticd.sweep.candidates import Candidate, lattice, neighbours, own_candidate
+from hapticd.sweep.search import SearchOptions, default_planes, measure, search
+
+SMALL = {"kinds": ("levant", "hgo", "fdm_lowpass"), "alphas": (30.0, 300.0, 3000.0),
+         "ratios": (0.8,), "epsilons": (5e-4, 2e-3), "cutoffs": (100.0, 400.0),
+         "dvs": (0.1,), "variants": ("paper", "ve")}
+
+
+def test_the_lattice_holds_the_configs_own_gains_first_and_each_candidate_once():
+    cfg = load_config()
+    cands = lattice(cfg, SMALL)
+    assert cands[0] == own_candidate(cfg) == Candidate("levant", (("alpha", 12.0),
+                                                                  ("lambda", 5.0)), 0.1,
+                                                       "paper")
+    assert len(cands) == len(set(cands)) == 1 + (3 + 2 + 2) * 2
+    with pytest.raises(ValueError, match="epsilon"):
+        lattice(cfg, {**SMALL, "epsilons": (5.0,)})  # ε is at most 1 s
+    hgo = next(c for c in cands if c.kind == "hgo")
+    near = neighbours(hgo)  # ε and δv, each times and over √2
+    assert len(near) == 4 and all(n.kind == "hgo" and n.variant == hgo.variant for n in near)
+
+
+def _options(cfg, **kw):
+    rough, fine, line = default_planes(cfg, ("in_contact",), (500.0, 12000.0, 8),
+                                       (0.0, 6.0, 4), (4, 3), line=12)
+    return SearchOptions(coarse=rough, fine=fine, k_line=line, lattice=SMALL, refine=1,
+                         top=2, **kw)
+
+
+DEVICE_A = {"device": {"name": "tune-a", "counts_per_m": 1.0e5},
+            "driver": {"kind": "sim", "mass": 0.15, "damping": 1.0, "coulomb": 0.02,
+                       "delay": 1},
+            "loop": {"rate_hz": 2000.0}, "wall": {"stiffness": 3000.0, "damping": 3.0},
+            "protocol": {"kind": "in_contact", "duration": 0.4}}
+
+
+def test_the_winner_is_at_least_the_configs_own_and_ranks_first():
+    cfg = config_from_dict(DEVICE_A)
+    r = search(cfg, _options(cfg))
+    assert r.own in r.ranking and r.winner.area >= r.own.area
+    assert [s.key for s in r.ranking] == sorted(s.key for s in r.ranking)
+    assert r.points["coarse"] == len(lattice(cfg, SMALL)) * 12
+    assert r.winner.k_max is not None
+
+
+def test_constraints_rule_candidates_out():
+    cfg = config_from_dict(DEVICE_A)
+    r = search(cfg, _options(cfg, require_k=1.0e6, max_rms=1e-9))
+    assert all(s.excluded for s in r.ranking)  # nothing renders 1e6 N/m here
+    assert "RMS velocity error" in r.ranking[0].excluded or "not stable" in r.ranking[0].excluded
+
+
+def test_the_cli_writes_an_overlay_that_set_takes(cli, tmp_path):
+    model = tmp_path / "model.yaml"
+    model.write_text(yaml.safe_dump(DEVICE_A), encoding="utf-8")
+    p = cli("tune", str(model), "--kinds", "levant,hgo", "--alphas", "30,3000", "--ratios",
+            "0.8", "--epsilons", "5e-4", "--dvs", "0.1", "--variants", "paper",
+            "--stiffness", "500:12000:6", "--damping", "0:6:3", "--coarse", "3,2",
+            "--top", "2", "--refine", "1", "--out", str(tmp_path / "t"), cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "Z-width area" in p.stdout and "K_max at B_e" in p.stdout
+    assert "the config's own" in p.stdout
+    ranking = json.loads((tmp_path / "t" / "ranking.json").read_text())
+    winner = ranking["ranking"][0]["overlay"]
+    assert (tmp_path / "t" / "tune.png").stat().st_size > 1000
+    tuned = cli("config", str(model), "--set", str(tmp_path / "t" / "tuned.yaml"),
+                cwd=tmp_path)
+    assert tuned.returncode == 0, tuned.stderr
+    shown = yaml.safe_load(tuned.stdout)
+    assert shown["estimator"]["kind"] == winner["estimator"]["kind"]
+    assert shown["passivity"]["dv"] == winner["passivity"]["dv"]
+
+
+def test_tune_refuses_what_it_cannot_search(cli, tmp_path):
+    p = cli("tune", "can-sim", cwd=tmp_path)
+    assert p.returncode == 2 and "driver.kind" in p.stderr
+    p = cli("tune", "--epsilons", "5", "--kinds", "hgo", "--stiffness", "1000:2000:2",
+            "--damping", "0:1:2", cwd=tmp_path)
+    assert p.returncode == 2 and "epsilon" in p.stderr and "nothing was run" in p.stderr
+
+
+# Three devices: mass, viscous and Coulomb friction, encoder resolution, delay, amplifier
+# bandwidth and rate all differ; a hand moves each for step 1 and lets go.
+HAND = {"hand_mass": 0.2, "hand_damping": 4.0, "hand_stiffness": 400.0,
+        "hand_target": 0.03, "hand_speed": 0.06, "hand_at": 0.6, "hand_hold": 0.3}
+DEVICES = {
+    "light": ({"counts_per_m": 1.0e5, "force_per_amp": 1.0, "current_limit": 10.0},
+              {"mass": 0.15, "damping": 1.0, "coulomb": 0.02, "delay": 1,
+               "amp_bandwidth": 1000.0}, 2000.0),
+    "heavy": ({"counts_per_m": 5.0e5, "force_per_amp": 4.0, "current_limit": 3.0},
+              {"mass": 0.5, "damping": 4.0, "coulomb": 0.1, "stiction": 0.12, "delay": 0,
+               "amp_bandwidth": 500.0}, 2500.0),
+    "laggy": ({"counts_per_m": 2.0e5, "force_per_amp": 2.0, "current_limit": 5.0},
+              {"mass": 0.25, "damping": 2.0, "coulomb": 0.05, "delay": 2,
+               "amp_bandwidth": 3000.0}, 2000.0),
+}
+WALL = {"stiffness": 3000.0, "damping": 3.0}
+SAFETY = {"workspace_min": -0.1, "workspace_max": 0.1, "velocity_limit": 5.0,
+          "max_jump": 0.01}
+
+
+def true_device(name):
+    dev, driver, rate = DEVICES[name]
+    return {"device": {"name": f"tune-{name}", **dev}, "driver": {"kind": "sim", **driver},
+            "safety": SAFETY, "loop": {"rate_hz": rate}}
+
+
+@pytest.mark.parametrize("name", sorted(DEVICES))
+def test_from_bringup_to_tuned_gains_on_the_true_device(name, tmp_path):
+    raw = true_device(name)
+    held = yaml.safe_load(yaml.safe_dump(raw))
+    held["driver"].update(HAND)
+    r = run_bringup(config_from_dict(held), BringupOptions(encoder_time=2.5, chirp_time=5.0),
+                    tmp_path, model_path=tmp_path / "model.yaml")
+    assert r.ok, [f.text() for f in r.findings]
+    control = [f"wall.{k}={v}" for k, v in WALL.items()] + \
+        ["protocol.kind=in_contact", "protocol.duration=0.4"]
+    model = load_config(tmp_path / "model.yaml", control)
+    truth = config_from_dict(raw, f"true {name}", control)
+    options = _options(model)
+    tuned = search(model, options)
+    winner = tuned.winner
+    cands = lattice(truth, SMALL)  # the same candidate set, every one on the true device
+    on_truth = {s.candidate: s for s in measure(truth, cands + [winner.candidate], options)}
+    best = max(s.area for c, s in on_truth.items() if c in cands)
+    paper = on_truth[own_candidate(truth)].area
+    got = on_truth[winner.candidate]
+    assert got.area >= paper, (winner.candidate.label, got.area, paper)
+    assert got.area >= 0.9 * best, (winner.candidate.label, got.area, best)
+    step = options.k_line[1] - options.k_line[0]
+    assert winner.k_max is not None and got.k_max is not None
+    assert abs(winner.k_max - got.k_max) <= 2 * step + 1e-9
