@@ -32,6 +32,7 @@ nav:
       - Interactive sessions: tutorials/interactive.md
       - Live view: tutorials/live-view.md
       - A log in Python: tutorials/analysis.md
+      - From a new device to a tuned session: tutorials/tuning.md
   - Hardware:
       - hardware/index.md
       - Quanser HIL: hardware/quanser.md

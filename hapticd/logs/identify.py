@@ -82,9 +82,11 @@ class Identification:
                      f"(filtered)")
         return "\n".join(lines)
 
-    def fragment(self) -> str:
+    def fragment(self, sections: dict | None = None) -> str:
         """A config of the sim plant with these figures: ``hapticd run`` takes it as it
-        is, or copy its ``driver:`` section into another config."""
+        is, or copy its ``driver:`` section into another config. ``sections``: more
+        config sections to carry (``hapticd bringup``: the device config's wall,
+        estimator, passivity and protocol)."""
         dev = dict(self.device)
         dev["name"] = f"{dev.get('name', 'device')}-model"
         data = {
@@ -96,6 +98,7 @@ class Identification:
         }
         if self.safety:
             data["safety"] = dict(self.safety)
+        data.update(sections or {})
         head = [f"# The device model hapticd identify fitted to {self.source.name}"
                 f" ({utc_iso(time.time_ns())}).",
                 f"# M = {self.mass:.6g} ± {self.mass_se:.2g} kg, B = {self.damping:.6g} ± "

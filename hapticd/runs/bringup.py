@@ -187,6 +187,7 @@ def run_bringup(config: Config, options: BringupOptions, out_dir: str | Path,
     problems = options.problems()
     if problems:
         raise ConfigError(problems)
+    own = config  # the device's config, as given: its control sections go with the model
     if "identify" in options.steps:
         config = _chirp_config(config, options)
     else:
@@ -201,7 +202,9 @@ def run_bringup(config: Config, options: BringupOptions, out_dir: str | Path,
         result.identification = fit
         target = Path(model_path) if model_path else \
             result.log_path.with_name(result.log_path.stem + "-model.yaml")
-        target.write_text(fit.fragment(), encoding="utf-8")
+        carried = {k: v for k, v in own.to_dict().items()
+                   if k in ("estimator", "wall", "passivity", "protocol")}
+        target.write_text(fit.fragment(carried), encoding="utf-8")
         result.model_path = target
         result.findings.append(Finding("identify", True, fit.summary().splitlines()))
         if "result" in options.steps:
