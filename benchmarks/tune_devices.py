@@ -1,0 +1,126 @@
+"""From bring-up to tuned gains on three sim devices, measured on the true device: the full
+check behind tests/test_tune.py's small one (the same devices, the default search).
+
+    python benchmarks/tune_devices.py [--devices light,heavy,laggy] [--small]
+
+For each device (mass, friction, encoder resolution, delay, amplifier bandwidth and rate
+all differ), in this run:
+
+1. ``bringup`` with the sim's hand model for step 1, which lets go after it;
+2. the default ``tune`` search (every kind of the lattice, coarse 8 × 5, refine 2, top 4,
+   fine 21 × 12, a 40-point K_e line) on the fitted model, with the device config's wall;
+3. on the *true* device (the config that produced the log, the hand gone): the fine-plane
+   area and K_max of the tuned gains, of the paper's gains (the config's own: levant
+   α 12, λ 5, δv 0.1), and of every candidate of the lattice (the exhaustive sweep).
+
+Prints, per device: the fitted M, B, F_c, delay; the winner; areas on the true device
+(tuned, paper, exhaustive best and which candidate); tuned/best; K_max predicted and true
+and their difference in K_e-line steps; the points and seconds of each part. The bars of
+the issue: tuned >= paper, tuned >= 90 % of best, |ΔK_max| <= 2 steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+from hapticd.config import config_from_dict, load_config
+from hapticd.runs.bringup import BringupOptions, run_bringup
+from hapticd.sweep.candidates import lattice, own_candidate
+from hapticd.sweep.search import SearchOptions, default_planes, measure, search
+
+HAND = {"hand_mass": 0.2, "hand_damping": 4.0, "hand_stiffness": 400.0,
+        "hand_target": 0.03, "hand_speed": 0.06, "hand_at": 0.6, "hand_hold": 0.3}
+DEVICES = {  # as tests/test_tune.py
+    "light": ({"counts_per_m": 1.0e5, "force_per_amp": 1.0, "current_limit": 10.0},
+              {"mass": 0.15, "damping": 1.0, "coulomb": 0.02, "delay": 1,
+               "amp_bandwidth": 1000.0}, 2000.0),
+    "heavy": ({"counts_per_m": 5.0e5, "force_per_amp": 4.0, "current_limit": 3.0},
+              {"mass": 0.5, "damping": 4.0, "coulomb": 0.1, "stiction": 0.12, "delay": 0,
+               "amp_bandwidth": 500.0}, 2500.0),
+    "laggy": ({"counts_per_m": 2.0e5, "force_per_amp": 2.0, "current_limit": 5.0},
+              {"mass": 0.25, "damping": 2.0, "coulomb": 0.05, "delay": 2,
+               "amp_bandwidth": 3000.0}, 2000.0),
+}
+CONTROL = ["wall.stiffness=3000", "wall.damping=3", "protocol.kind=in_contact",
+           "protocol.duration=0.4"]
+SAFETY = {"workspace_min": -0.1, "workspace_max": 0.1, "velocity_limit": 5.0,
+          "max_jump": 0.01}
+
+
+def true_device(name: str) -> dict:
+    dev, driver, rate = DEVICES[name]
+    return {"device": {"name": f"tune-{name}", **dev}, "driver": {"kind": "sim", **driver},
+            "safety": SAFETY, "loop": {"rate_hz": rate}}
+
+
+def check(name: str, out: Path, small: bool) -> bool:
+    raw = true_device(name)
+    held = yaml.safe_load(yaml.safe_dump(raw))
+    held["driver"].update(HAND)
+    t0 = time.perf_counter()
+    r = run_bringup(config_from_dict(held), BringupOptions(), out,
+                    model_path=out / f"{name}-model.yaml")
+    t_bringup = time.perf_counter() - t0
+    if not r.ok:
+        print(f"{name}: bring-up refused: {[f.text() for f in r.findings]}")
+        return False
+    fit = r.identification
+    model = load_config(r.model_path, CONTROL)
+    truth = config_from_dict(raw, f"true {name}", CONTROL)
+    protocols = ("in_contact",)
+    coarse = (4, 3) if small else (8, 5)
+    rough, fine, line = default_planes(model, protocols, None, None, coarse)
+    spec = {"kinds": ("levant", "hgo"), "alphas": (30.0, 300.0, 3000.0),
+            "ratios": (0.8,), "dvs": (0.1,)} if small else None
+    options = SearchOptions(coarse=rough, fine=fine, k_line=line, lattice=spec)
+    t0 = time.perf_counter()
+    tuned = search(model, options)
+    t_tune = time.perf_counter() - t0
+    winner = tuned.winner
+    cands = lattice(truth, spec)
+    t0 = time.perf_counter()
+    on_truth = {s.candidate: s for s in measure(truth, list(dict.fromkeys(
+        cands + [winner.candidate])), options)}
+    t_truth = time.perf_counter() - t0
+    best = max((on_truth[c] for c in cands), key=lambda s: s.area)
+    paper = on_truth[own_candidate(truth)]
+    got = on_truth[winner.candidate]
+    step = line[1] - line[0]
+    dk = None if winner.k_max is None or got.k_max is None else \
+        (winner.k_max - got.k_max) / step
+    ok = got.area >= paper.area and got.area >= 0.9 * best.area and dk is not None \
+        and abs(dk) <= 2.0
+    print(f"{name}: fitted M {fit.mass:.4g} kg, B {fit.damping:.4g} N·s/m, F_c "
+          f"{fit.coulomb:.3g} N, delay {fit.delay} (true: {raw['driver']})")
+    print(f"  winner on the model: {winner.candidate.label} (area {winner.area:.4g}, K_max "
+          f"{winner.k_max})")
+    print(f"  on the true device: tuned {got.area:.4g}, paper's {paper.area:.4g}, "
+          f"exhaustive best {best.area:.4g} ({best.candidate.label}) over {len(cands)} "
+          f"candidates: tuned/best {got.area / best.area:.3f}")
+    print(f"  K_max predicted {winner.k_max}, true {got.k_max} N/m: "
+          f"{'—' if dk is None else f'{dk:+.1f}'} steps of {step:g} N/m")
+    print(f"  points: tune {sum(tuned.points.values())} ({tuned.points}), true device "
+          f"{len(on_truth) * (len(fine) + len(line) + 1)}; seconds: bring-up "
+          f"{t_bringup:.1f}, tune {t_tune:.1f}, true-device sweep {t_truth:.1f}")
+    print(f"  bars (tuned >= paper, >= 90 % of best, |ΔK_max| <= 2 steps): "
+          f"{'PASS' if ok else 'FAIL'}")
+    return ok
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--devices", default=",".join(DEVICES))
+    ap.add_argument("--small", action="store_true", help="the tests' small lattice")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        results = [check(n, Path(tmp), args.small) for n in args.devices.split(",")]
+    print(f"{sum(results)} of {len(results)} devices pass")
+
+
+if __name__ == "__main__":
+    main()
