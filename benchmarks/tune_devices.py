@@ -1,14 +1,17 @@
 """From bring-up to tuned gains on three sim devices, measured on the true device: the full
 check behind tests/test_tune.py's small one (the same devices, the default search).
 
-    python benchmarks/tune_devices.py [--devices light,heavy,laggy] [--small]
+    python benchmarks/tune_devices.py [--devices light,heavy,laggy] [--lattice small|medium|full]
 
 For each device (mass, friction, encoder resolution, delay, amplifier bandwidth and rate
 all differ), in this run:
 
 1. ``bringup`` with the sim's hand model for step 1, which lets go after it;
-2. the default ``tune`` search (every kind of the lattice, coarse 8 × 5, refine 2, top 4,
-   fine 21 × 12, a 40-point K_e line) on the fitted model, with the device config's wall;
+2. the default ``tune`` search (coarse 8 × 5, refine 2, top 4, fine 21 × 12, a 40-point
+   K_e line) on the fitted model, with the device config's wall, over the lattice
+   ``--lattice``: ``full`` (the default one, 331 candidates), ``medium`` (every kind,
+   fewer gains: 77; the default here, since these models run uncompiled until the
+   compiled engine covers device-model effects) or ``small`` (the tests');
 3. on the *true* device (the config that produced the log, the hand gone): the fine-plane
    area and K_max of the tuned gains, of the paper's gains (the config's own: levant
    α 12, λ 5, δv 0.1), and of every candidate of the lattice (the exhaustive sweep).
@@ -46,8 +49,11 @@ DEVICES = {  # as tests/test_tune.py
               {"mass": 0.25, "damping": 2.0, "coulomb": 0.05, "delay": 2,
                "amp_bandwidth": 3000.0}, 2000.0),
 }
+# the in-contact kick sized to these devices: 0.01 N·s, 20-70 mm/s, many encoder counts
+# (the default 1 mN·s barely moves a 0.5 kg handle through its friction: the handle then
+# rests within a count or two of x_eq, A2 = A1, which the criterion calls growing)
 CONTROL = ["wall.stiffness=3000", "wall.damping=3", "protocol.kind=in_contact",
-           "protocol.duration=0.4"]
+           "protocol.duration=0.4", "protocol.kick=0.01"]
 SAFETY = {"workspace_min": -0.1, "workspace_max": 0.1, "velocity_limit": 5.0,
           "max_jump": 0.01}
 
@@ -58,7 +64,17 @@ def true_device(name: str) -> dict:
             "safety": SAFETY, "loop": {"rate_hz": rate}}
 
 
-def check(name: str, out: Path, small: bool) -> bool:
+LATTICES = {
+    "small": {"kinds": ("levant", "hgo"), "alphas": (30.0, 300.0, 3000.0), "ratios": (0.8,),
+              "dvs": (0.1,)},
+    "medium": {"alphas": (10.0, 100.0, 1000.0), "ratios": (0.4, 1.6),
+               "cutoffs": (100.0, 400.0, 1600.0), "epsilons": (2e-4, 1e-3, 5e-3),
+               "dvs": (0.03, 0.3)},
+    "full": None,
+}
+
+
+def check(name: str, out: Path, small: str) -> bool:
     raw = true_device(name)
     held = yaml.safe_load(yaml.safe_dump(raw))
     held["driver"].update(HAND)
@@ -73,10 +89,9 @@ def check(name: str, out: Path, small: bool) -> bool:
     model = load_config(r.model_path, CONTROL)
     truth = config_from_dict(raw, f"true {name}", CONTROL)
     protocols = ("in_contact",)
-    coarse = (4, 3) if small else (8, 5)
+    coarse = (4, 3) if small == "small" else (8, 5)
     rough, fine, line = default_planes(model, protocols, None, None, coarse)
-    spec = {"kinds": ("levant", "hgo"), "alphas": (30.0, 300.0, 3000.0),
-            "ratios": (0.8,), "dvs": (0.1,)} if small else None
+    spec = LATTICES[small]
     options = SearchOptions(coarse=rough, fine=fine, k_line=line, lattice=spec)
     t0 = time.perf_counter()
     tuned = search(model, options)
@@ -115,10 +130,10 @@ def check(name: str, out: Path, small: bool) -> bool:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--devices", default=",".join(DEVICES))
-    ap.add_argument("--small", action="store_true", help="the tests' small lattice")
+    ap.add_argument("--lattice", choices=tuple(LATTICES), default="medium")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        results = [check(n, Path(tmp), args.small) for n in args.devices.split(",")]
+        results = [check(n, Path(tmp), args.lattice) for n in args.devices.split(",")]
     print(f"{sum(results)} of {len(results)} devices pass")
 
 

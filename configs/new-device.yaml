@@ -41,3 +41,4 @@ wall:
 
 protocol:
   duration: 0.4              # s per run (tune's points too)
+  kick: 0.01                 # N·s: in_contact's kick, ~40 mm/s here, many encoder counts

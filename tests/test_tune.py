@@ -37,8 +37,8 @@ def test_the_lattice_holds_the_configs_own_gains_first_and_each_candidate_once()
 def _options(cfg, **kw):
     rough, fine, line = default_planes(cfg, ("in_contact",), (500.0, 12000.0, 8),
                                        (0.0, 6.0, 4), (4, 3), line=12)
-    return SearchOptions(coarse=rough, fine=fine, k_line=line, lattice=SMALL, refine=1,
-                         top=2, **kw)
+    kw.setdefault("lattice", SMALL)
+    return SearchOptions(coarse=rough, fine=fine, k_line=line, refine=1, top=2, **kw)
 
 
 DEVICE_A = {"device": {"name": "tune-a", "counts_per_m": 1.0e5},
@@ -128,7 +128,7 @@ def test_from_bringup_to_tuned_gains_on_the_true_device(name, tmp_path):
                     tmp_path, model_path=tmp_path / "model.yaml")
     assert r.ok, [f.text() for f in r.findings]
     control = [f"wall.{k}={v}" for k, v in WALL.items()] + \
-        ["protocol.kind=in_contact", "protocol.duration=0.4"]
+        ["protocol.kind=in_contact", "protocol.duration=0.4", "protocol.kick=0.01"]
     model = load_config(tmp_path / "model.yaml", control)
     truth = config_from_dict(raw, f"true {name}", control)
     options = _options(model)
@@ -144,3 +144,16 @@ def test_from_bringup_to_tuned_gains_on_the_true_device(name, tmp_path):
     step = options.k_line[1] - options.k_line[0]
     assert winner.k_max is not None and got.k_max is not None
     assert abs(winner.k_max - got.k_max) <= 2 * step + 1e-9
+
+
+def test_on_a_dask_cluster_the_search_ranks_as_it_does_locally():
+    distributed = pytest.importorskip("dask.distributed")
+    cfg = config_from_dict(DEVICE_A)
+    small = {**SMALL, "kinds": ("levant", "hgo"), "variants": ("paper",)}
+    local = search(cfg, _options(cfg, workers=1, lattice=small))
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        remote = search(cfg, _options(cfg, scheduler=client, lattice=small))
+    assert [(s.candidate, s.area, s.k_max) for s in remote.ranking] == \
+        [(s.candidate, s.area, s.k_max) for s in local.ranking]

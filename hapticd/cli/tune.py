@@ -178,8 +178,8 @@ def _floats(text: str | None, what: str) -> tuple | None:
               help="The Z-width test whose stable area is maximised (both: stable in "
                    "both).")
 @click.option("--stiffness", metavar="START:STOP:N",
-              help="The fine K_e axis (N/m); default: up to twice where the config's own "
-                   "gains first go unstable, 21 values.")
+              help="The fine K_e axis (N/m); default: up to twice the stiffest wall the "
+                   "config's own gains render stably, 21 values.")
 @click.option("--damping", metavar="START:STOP:N",
               help="The fine B_e axis (N·s/m); default 0 to 2.2 × wall.damping, 12 values.")
 @click.option("--coarse", default="8,5", show_default=True, metavar="NK,NB",

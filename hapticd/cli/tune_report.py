@@ -25,8 +25,8 @@ def run_search(base, protocols, stiffness, damping, coarse, spec, refine, top, r
     try:
         rough, fine, line = default_planes(base, protocols, stiffness, damping, coarse, **run)
         if stiffness is None:
-            say(f"K_e axis: {fine.ks[0]:.4g} to {fine.ks[-1]:.4g} N/m (twice where the "
-                f"config's own gains first go unstable)")
+            say(f"K_e axis: {fine.ks[0]:.4g} to {fine.ks[-1]:.4g} N/m (twice the stiffest "
+                f"wall the config's own gains render stably)")
         options = SearchOptions(coarse=rough, fine=fine, k_line=line, protocols=protocols,
                                 lattice=spec, refine=refine, top=top, require_k=require_k,
                                 max_rms=max_rms, **run)

@@ -127,8 +127,10 @@ class _Judge:
     """The sink's consumer: keeps each tick's counts and current, judges each step once
     its samples are in, and stops the run on a refusal."""
 
-    def __init__(self, config, phases, pulses, driver, stop, writer, sign_keys, period_ns):
+    def __init__(self, config, phases, pulses, driver, stop, writer, sign_keys, period_ns,
+                 min_travel):
         self.config, self.driver, self.stop, self.writer = config, driver, stop, writer
+        self._min_travel = min_travel
         self.pulses, self.sign_keys, self.period_ns = pulses, sign_keys, period_ns
         rate = config.loop.rate_hz
         self.spans = {}  # step -> (first tick, end tick)
@@ -245,8 +247,8 @@ def _run(config, options, phases, pulses, out_dir, stamp, result, progress) -> N
                        config.log.flush_interval,
                        state_every=state_every(config.loop.rate_hz, config.log.state_rate))
     clock, stop = _clock(config, driver)
-    judge = _Judge(config, phases, pulses, driver, stop, writer, sign_keys, plan.period_ns)
-    judge._min_travel = options.min_travel
+    judge = _Judge(config, phases, pulses, driver, stop, writer, sign_keys, plan.period_ns,
+                   options.min_travel)
     if progress is not None:
         judge.findings = _Reporting(progress)
     result.log_path = plan.log_path

@@ -167,28 +167,26 @@ class Evaluator:
 
 
 def k_max(stable_by_k: dict[float, bool]) -> float | None:
-    """The stiffest K_e of a line before its first unstable one (None: the first is)."""
-    best = None
-    for k in sorted(stable_by_k):
-        if not stable_by_k[k]:
-            break
-        best = k
-    return best
+    """The stiffest stable K_e of a line (None: none is). The largest, not the last before
+    a first unstable one: a soft wall's oscillation may be slower than the run, which the
+    in-contact criterion then cannot call decaying."""
+    stable = [k for k, ok in stable_by_k.items() if ok]
+    return max(stable) if stable else None
 
 
 def probe_k_range(base: Config, protocols: tuple[str, ...] = ("in_contact",),
                   **run: Any) -> float:
-    """The top of the K_e axis for ``base``: twice the first K_e, of wall.stiffness ×
-    2^-6 … 2^6, at which the config's own gains are unstable, at B_e = 0 or at the
-    config's B_e, whichever goes further (26 points)."""
+    """The top of the K_e axis for ``base``: twice the stiffest K_e, of wall.stiffness ×
+    2^-6 … 2^6, at which the config's own gains are stable, at B_e = 0 or at the config's
+    B_e, whichever goes further (26 points); wall.stiffness if none is."""
     from hapticd.sweep.candidates import own_candidate
 
     ks = tuple(base.wall.stiffness * 2.0 ** i for i in range(-6, 7))
     bs = (0.0, base.wall.damping)
     ev = Evaluator(base, SearchOptions(Plane(ks, bs), Plane(ks, bs), ks, protocols, **run))
     line = ev.maps([own_candidate(base)], Plane(ks, bs), protocols)[0]
-    first = max(next((k for k in ks if not line[(k, b)]), ks[-1]) for b in bs)
-    return 2.0 * first
+    stable = [k for (k, _), ok in line.items() if ok]
+    return 2.0 * max(stable) if stable else base.wall.stiffness
 
 
 def default_planes(base: Config, protocols: tuple[str, ...],
