@@ -19,7 +19,11 @@ speed below ``min_speed``, are left out: where the handle turns or sticks, stati
 holds whatever the motor pushes, not ±F_c, and keeping those samples biases all three
 figures (by ~1 % on B and ~3 % on F_c in ``tests/test_identify.py``'s log).
 The log should excite the device richly: the ``chirp`` protocol (``protocol.kind``) is made
-for it. An amplifier's own lag is not fitted: it shows up as part of the delay.
+for it. An amplifier's own lag shows up as part of the delay: the whole lag, in samples
+and between them, is where a parabola through the residuals at the best delay and its two
+neighbours is least (``lag``); the model written (:meth:`Identification.fragment`) renders
+its whole samples as ``delay`` and the rest, if more than a twentieth of a sample, as a
+first-order amplifier of that time constant (``amp_bandwidth``).
 """
 
 from __future__ import annotations
@@ -63,6 +67,27 @@ class Identification:
     device: dict = field(default_factory=dict)  # the log's device: section
     safety: dict = field(default_factory=dict)
 
+    @property
+    def lag(self) -> float:
+        """The whole lag (samples, fractional): the least of the parabola through the
+        residuals at the best delay and its neighbours (the best delay at either end)."""
+        rss, d = self.rss_by_delay, self.delay
+        if not 0 < d < len(rss) - 1:
+            return float(d)
+        a, b, c = rss[d - 1], rss[d], rss[d + 1]
+        curv = a - 2.0 * b + c
+        return d + 0.5 * (a - c) / curv if curv > 0 else float(d)
+
+    def plant_lag(self) -> tuple[int, float]:
+        """(delay in whole samples, amplifier bandwidth in Hz, 0: none) that render
+        :attr:`lag`: a first-order lag of time constant τ delays slow signals by τ."""
+        lag = self.lag
+        whole = round(lag)
+        if abs(lag - whole) < 0.05:
+            return int(whole), 0.0
+        whole = math.floor(lag)
+        return int(whole), self.rate_hz / (2.0 * math.pi * (lag - whole))
+
     def summary(self) -> str:
         rows = [("M", self.mass, self.mass_se, "kg"),
                 ("B", self.damping, self.damping_se, "N·s/m"),
@@ -76,6 +101,9 @@ class Identification:
         ms = self.delay / self.rate_hz * 1e3
         second = sorted(self.rss_by_delay)[1] / min(self.rss_by_delay) \
             if len(self.rss_by_delay) > 1 else float("nan")
+        delay, bandwidth = self.plant_lag()
+        lines.append(f"  lag {self.lag:.3g} samples: a delay of {delay} and "
+                     + (f"a {bandwidth:.4g} Hz amplifier" if bandwidth else "no amplifier lag"))
         lines.append(f"  delay {self.delay} samples ({ms:g} ms; the next best leaves "
                      f"{second:.3g}× the residual)")
         lines.append(f"  fit: R² {self.r2:.6f}, residual {self.residual_rms:.3g} N rms "
@@ -89,13 +117,16 @@ class Identification:
         estimator, passivity and protocol)."""
         dev = dict(self.device)
         dev["name"] = f"{dev.get('name', 'device')}-model"
+        delay, bandwidth = self.plant_lag()
         data = {
             "device": dev,
             "driver": {"kind": "sim", "mass": _round(self.mass),
                        "damping": _round(max(self.damping, 0.0)),
-                       "coulomb": _round(max(self.coulomb, 0.0)), "delay": self.delay},
+                       "coulomb": _round(max(self.coulomb, 0.0)), "delay": delay},
             "loop": {"rate_hz": self.rate_hz},
         }
+        if bandwidth:
+            data["driver"]["amp_bandwidth"] = _round(bandwidth)
         if self.safety:
             data["safety"] = dict(self.safety)
         data.update(sections or {})
@@ -104,7 +135,9 @@ class Identification:
                 f"# M = {self.mass:.6g} ± {self.mass_se:.2g} kg, B = {self.damping:.6g} ± "
                 f"{self.damping_se:.2g} N·s/m, F_c = {self.coulomb:.6g} ± "
                 f"{self.coulomb_se:.2g} N,",
-                f"# delay {self.delay} samples (an amplifier's lag included). Negative "
+                f"# lag {self.lag:.3g} samples: delay {delay}"
+                + (f" and an amplifier of {bandwidth:.4g} Hz" if bandwidth else "")
+                + ". Negative "
                 f"figures are written as 0.",
                 "# Run it as it is (hapticd run THIS.yaml) or copy driver: into a config."]
         return "\n".join(head) + "\n" + yaml.safe_dump(data, sort_keys=False)
