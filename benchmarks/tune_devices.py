@@ -111,7 +111,8 @@ def check(name: str, out: Path, small: str) -> bool:
     ok = got.area >= paper.area and got.area >= 0.9 * best.area and dk is not None \
         and abs(dk) <= 2.0
     print(f"{name}: fitted M {fit.mass:.4g} kg, B {fit.damping:.4g} N·s/m, F_c "
-          f"{fit.coulomb:.3g} N, delay {fit.delay} (true: {raw['driver']})")
+          f"{fit.coulomb:.3g} N, lag {fit.lag:.3g} samples (delay, amplifier Hz: "
+          f"{fit.plant_lag()[0]}, {fit.plant_lag()[1]:.4g}); true: {raw['driver']}")
     print(f"  winner on the model: {winner.candidate.label} (area {winner.area:.4g}, K_max "
           f"{winner.k_max})")
     print(f"  on the true device: tuned {got.area:.4g}, paper's {paper.area:.4g}, "
