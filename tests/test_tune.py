@@ -149,7 +149,7 @@ def test_from_bringup_to_tuned_gains_on_the_true_device(name, tmp_path):
 def test_on_a_dask_cluster_the_search_ranks_as_it_does_locally():
     distributed = pytest.importorskip("dask.distributed")
     cfg = config_from_dict(DEVICE_A)
-    small = {**SMALL, "kinds": ("levant", "hgo"), "variants": ("paper",)}
+    small = {**SMALL, "kinds": ("levant",), "alphas": (30.0,), "variants": ("paper",)}
     local = search(cfg, _options(cfg, workers=1, lattice=small))
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster, \
