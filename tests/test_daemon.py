@@ -143,7 +143,7 @@ def test_start_stop_status_round_trip_and_the_logs_it_leaves(served):
     assert "state        running" in p.stdout and "E " in p.stdout and "lateness" in p.stdout
     assert d.cli("session", "start").returncode == 1  # one at a time
     p = d.cli("session", "stop")
-    assert p.returncode == 0 and "stopping" in p.stdout
+    assert p.returncode == 0 and " stopped; log: " in p.stdout
     s = last_session(d)
     assert s["state"] == "idle" and s["last_session"]["end"] == "stopped"
     log = read_log(log_path)
@@ -451,7 +451,7 @@ def test_systemd_units_verify(tmp_path):
     unit = (Path(__file__).parents[1] / "systemd" / "hapticd@.service").read_text()
     exe = str(HAPTICD) if HAPTICD.exists() else shutil.which("hapticd") or "/bin/true"
     test_unit = tmp_path / "hapticd@sim.service"
-    test_unit.write_text(unit.replace("/usr/local/bin/hapticd", exe))
+    test_unit.write_text(unit.replace("/opt/hapticd/bin/hapticd", exe))
     p = subprocess.run(["systemd-analyze", "verify", str(test_unit)], capture_output=True,
                        text=True, timeout=60, cwd=tmp_path)
     complaints = [line for line in (p.stdout + p.stderr).splitlines() if "hapticd" in line]
