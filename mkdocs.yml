@@ -67,6 +67,12 @@ nav:
       - Live view: tutorials/live-view.md
       - A log in Python: tutorials/analysis.md
       - From a new device to a tuned session: tutorials/tuning.md
+      - Scenes:
+          - tutorials/scenes/index.md
+          - Walls: tutorials/scenes/walls.md
+          - Springs, dampers and friction: tutorials/scenes/springs.md
+          - Detents, bumps and textures: tutorials/scenes/fields.md
+          - A virtual mass: tutorials/scenes/mass.md
   - Hardware:
       - hardware/index.md
       - Quanser HIL: hardware/quanser.md
@@ -82,12 +88,14 @@ nav:
       - Configuration keys: reference/configuration.md
       - Python API: reference/api.md
       - Logs: reference/logs.md
+      - Storage faults: reference/storage.md
       - How these pages are made: reference/examples.md
       - Output files: reference/outputs.md
   - Method and results:
       - What the method does here: method/results.md
       - Estimators and PC variants: method/estimators.md
       - Device model and identification: method/device-model.md
+      - The paper's hardware result: method/paper-hardware.md
       - Architecture: method/architecture.md
       - Benchmarks: method/benchmarks.md
   - Troubleshooting:

@@ -77,8 +77,14 @@ def log_info(log: Log) -> str:
         gains = (f"α {_f(cfg.get('estimator.alpha'), 'm/s²')}, λ "
                  f"{_f(cfg.get('estimator.lambda'))}, output {cfg.get('estimator.output', '?')}")
     row("estimator", f"{kind}: {gains}" if gains else kind)
-    row("wall", f"K_e {_f(cfg.get('wall.stiffness'), 'N/m')}, B_e "
-                f"{_f(cfg.get('wall.damping'), 'N·s/m')}")
+    if "scene.1.kind" in cfg:  # scene.N.key: one line per object
+        for n in range(1, 1 + sum(k.endswith(".kind") for k in cfg if k.startswith("scene."))):
+            keys = {k.split(".", 2)[2]: v for k, v in cfg.items() if k.startswith(f"scene.{n}.")}
+            row("scene" if n == 1 else "", f"{n} {keys.pop('kind', '?')}: " +
+                ", ".join(f"{k} {v}" for k, v in keys.items()))
+    else:
+        row("wall", f"K_e {_f(cfg.get('wall.stiffness'), 'N/m')}, B_e "
+                    f"{_f(cfg.get('wall.damping'), 'N·s/m')}")
     pc = run.get("pc") or ("on" if cfg.get("passivity.enabled") == "true" else "off")
     row("passivity", f"PC {pc}, δv {_f(cfg.get('passivity.dv'), 'm/s')}, variant "
                      f"{cfg.get('passivity.variant', 'paper')}")
@@ -149,6 +155,13 @@ def log_info(log: Log) -> str:
                                f"growth {f'{float(growth):+.4g} /s' if growth else '—'}, "
                                f"A1 {_f(summ.get('amplitude_first'), 'm')}, "
                                f"A2 {_f(summ.get('amplitude_last'), 'm')}")
+        if summ.get("sustained_hz"):
+            row("sustained", f"oscillation {si(float(summ['sustained_hz']), 'Hz')}, "
+                             f"±{float(summ['sustained_counts']):.3g} counts "
+                             f"({_f(summ.get('sustained_amplitude'), 'm')}), "
+                             f"{100 * float(summ['sustained_share']):.0f} % of contact")
+        elif "sustained_hz" in summ and summ.get("first_contact"):
+            row("sustained", "no oscillation sustained in contact (down to one count)")
         if summ.get("vm_alt_rms"):
             row("PC", f"v_m alternating {si(float(summ['vm_alt_rms']), 'm/s')} RMS, "
                       f"energy the PC injected {_f(summ.get('pc_injected'), 'J')}")
