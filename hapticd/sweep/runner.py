@@ -153,7 +153,9 @@ def _run_dask(base: Config, keys: list[str], points: list[tuple[int, tuple]],
         n = max(1, sum(client.nthreads().values()))
         size = chunk or max(1, min(256, -(-len(points) // (n * 4))))
         chunks = chunked(points, size)
-        base_f = client.scatter(base, broadcast=True)
+        # a key of its own (hash=False): a second sweep of the same base on this client
+        # must not share the first one's, which is being released as it ends
+        base_f = client.scatter(base, broadcast=True, hash=False)
         futures = client.map(run_chunk, [base_f] * len(chunks), [keys] * len(chunks),
                              chunks, [compiled] * len(chunks), pure=False)
         try:
