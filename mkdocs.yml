@@ -66,6 +66,7 @@ nav:
       - Interactive sessions: tutorials/interactive.md
       - Live view: tutorials/live-view.md
       - A log in Python: tutorials/analysis.md
+      - From a new device to a tuned session: tutorials/tuning.md
       - Scenes:
           - tutorials/scenes/index.md
           - Walls: tutorials/scenes/walls.md
