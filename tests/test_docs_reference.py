@@ -40,6 +40,13 @@ def test_every_config_key_is_in_the_reference():
                 for key in section_keys(driver.Params):
                     assert f"| `{key}` |" in drivers[heading], f"driver {kind}: {key}"
             continue
+        if name == "scene":  # a list: each kind of object's keys under its heading
+            kinds = _chapters(chapters[f"`{name}:`"], "###")
+            for kind, params in hook.scene_kinds():
+                heading = next(h for h in kinds if h.startswith(f"`kind: {kind}`"))
+                for key in section_keys(params):
+                    assert f"| `{key}` |" in kinds[heading], f"scene {kind}: {key}"
+            continue
         for key in section_keys(cls):
             assert f"| `{key}` |" in chapters[f"`{name}:`"], f"{name}.{key}"
 

@@ -56,6 +56,33 @@ def render() -> str:
                     out.append(doc + "\n")
                 out.append(table(driver.Params, skip=("kind",)))
             continue
+        if name == "scene":
+            out.append(scene_text())
+            continue
+        doc = _summary(cls)
+        if doc:
+            out.append(doc + "\n")
+        out.append(table(cls))
+    return "\n".join(out)
+
+
+def scene_kinds() -> list[tuple[str, Any]]:
+    """(kind, parameters dataclass) of a scene's objects."""
+    from hapticd.control.scene_params import OBJECT_KINDS
+
+    return list(OBJECT_KINDS.items())
+
+
+def scene_text() -> str:
+    """The scene: a list of objects, each a ``kind`` and that kind's keys."""
+    from hapticd.control.scene_params import MAX_OBJECTS
+
+    out = [f"A list of at most {MAX_OBJECTS} objects instead of the one `wall:`, each a "
+           "mapping with a `kind` and that kind's keys (`--set scene.N.key`, N from 1); "
+           "see [Scenes](../tutorials/scenes/index.md). Empty (the default): the `wall:` "
+           "section's wall.\n"]
+    for kind, cls in scene_kinds():
+        out.append(f"### `kind: {kind}` {{#scene-{kind}}}\n")
         doc = _summary(cls)
         if doc:
             out.append(doc + "\n")

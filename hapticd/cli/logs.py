@@ -41,15 +41,17 @@ def bar(length: int, label: str, threshold: int) -> Iterator:
 
 @contextmanager
 def input_errors() -> Iterator[None]:
-    """LogError, ConfigError and OutputError (an output that may not or could not be
-    written) become 'hapticd: error: ...' and exit status 2."""
+    """LogError, ConfigError, OutputError (an output that may not or could not be
+    written) and StorageError (a log copy or a re-simulated run's log that the disk does
+    not take) become 'hapticd: error: ...' and exit status 2."""
     from hapticd.config import ConfigError
     from hapticd.logs.reader import LogError
+    from hapticd.logs.storage import StorageError
     from hapticd.output import OutputError
 
     try:
         yield
-    except (LogError, ConfigError, OutputError) as exc:
+    except (LogError, ConfigError, OutputError, StorageError) as exc:
         fail(str(exc))
 
 
@@ -259,7 +261,7 @@ def export(log: str, fmt: str, out: str | None, signals: str | None) -> None:
 @click.option("--signals", metavar="NAME,NAME,...",
               help="Panels, top to bottom (default: x,E,contact): any of x, E, dE, v_e, "
                    "v_m, v_c, f_e, f_c, f_h, current, counts, lateness_ns, compute_ns, "
-                   "contact.")
+                   "contact, scene (each scene object's force).")
 @click.option("--time", "time_range", metavar="START:END",
               help="Time range in s, e.g. 0.01:0.2 or 0.5: (default: the whole run).")
 @click.option("--size", metavar="WxH", help="Figure size in inches, e.g. 3.5x2.8 for one "

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-__all__ = ["VirtualWall"]
+__all__ = ["VirtualWall", "WallBehind"]
 
 
 class VirtualWall:
@@ -36,3 +36,27 @@ class VirtualWall:
         with np.errstate(all="ignore"):  # inf and NaN in, as force() takes them
             d = x - self.position
             return np.where(d > 0.0, self.stiffness * d + self.damping * v, 0.0)
+
+
+class WallBehind(VirtualWall):
+    """:class:`VirtualWall` mirrored: solid for ``x < position`` (a wall behind the
+    handle), f_e = K_e (x - x_w) + B_e v there (negative: it pushes towards +x).
+
+    ``side`` (-1) is the side it is solid on; it also keeps the sweep's compiled engine
+    from taking it for a :class:`VirtualWall` (numba's record types are their fields:
+    with the same three, one class's methods would run for both)."""
+
+    def __init__(self, stiffness: float, damping: float, position: float = 0.0):
+        super().__init__(stiffness, damping, position)
+        self.side = -1.0
+
+    def force(self, x: float, v: float) -> float:
+        d = x - self.position
+        if d < 0.0:
+            return self.stiffness * d + self.damping * v
+        return 0.0
+
+    def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        with np.errstate(all="ignore"):
+            d = x - self.position
+            return np.where(d < 0.0, self.stiffness * d + self.damping * v, 0.0)

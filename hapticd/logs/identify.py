@@ -19,7 +19,11 @@ speed below ``min_speed``, are left out: where the handle turns or sticks, stati
 holds whatever the motor pushes, not ±F_c, and keeping those samples biases all three
 figures (by ~1 % on B and ~3 % on F_c in ``tests/test_identify.py``'s log).
 The log should excite the device richly: the ``chirp`` protocol (``protocol.kind``) is made
-for it. An amplifier's own lag is not fitted: it shows up as part of the delay.
+for it. An amplifier's own lag shows up as part of the delay: the whole lag, in samples
+and between them, is where a parabola through the residuals at the best delay and its two
+neighbours is least (``lag``); the model written (:meth:`Identification.fragment`) renders
+its whole samples as ``delay`` and the rest, if more than a twentieth of a sample, as a
+first-order amplifier of that time constant (``amp_bandwidth``).
 """
 
 from __future__ import annotations
@@ -75,6 +79,27 @@ class Identification:
     device: dict = field(default_factory=dict)  # the log's device: section
     safety: dict = field(default_factory=dict)
 
+    @property
+    def lag(self) -> float:
+        """The whole lag (samples, fractional): the least of the parabola through the
+        residuals at the best delay and its neighbours (the best delay at either end)."""
+        rss, d = self.rss_by_delay, self.delay
+        if not 0 < d < len(rss) - 1:
+            return float(d)
+        a, b, c = rss[d - 1], rss[d], rss[d + 1]
+        curv = a - 2.0 * b + c
+        return d + 0.5 * (a - c) / curv if curv > 0 else float(d)
+
+    def plant_lag(self) -> tuple[int, float]:
+        """(delay in whole samples, amplifier bandwidth in Hz, 0: none) that render
+        :attr:`lag`: a first-order lag of time constant τ delays slow signals by τ."""
+        lag = self.lag
+        whole = round(lag)
+        if abs(lag - whole) < 0.05:
+            return int(whole), 0.0
+        whole = math.floor(lag)
+        return int(whole), self.rate_hz / (2.0 * math.pi * (lag - whole))
+
     def summary(self) -> str:
         rows = [("M", self.mass, self.mass_se, "kg"),
                 ("B", self.damping, self.damping_se, "N·s/m"),
@@ -88,6 +113,9 @@ class Identification:
         ms = self.delay / self.rate_hz * 1e3
         second = sorted(self.rss_by_delay)[1] / min(self.rss_by_delay) \
             if len(self.rss_by_delay) > 1 else float("nan")
+        delay, bandwidth = self.plant_lag()
+        lines.append(f"  lag {self.lag:.3g} samples: a delay of {delay} and "
+                     + (f"a {bandwidth:.4g} Hz amplifier" if bandwidth else "no amplifier lag"))
         lines.append(f"  delay {self.delay} samples ({ms:g} ms; the next best leaves "
                      f"{second:.3g}× the residual)")
         rho = self.residual_correlation
@@ -98,26 +126,34 @@ class Identification:
         lines += [f"  POOR FIT: {p}" for p in self.problems]
         return "\n".join(lines)
 
-    def fragment(self) -> str:
+    def fragment(self, sections: dict | None = None) -> str:
         """A config of the sim plant with these figures: ``hapticd run`` takes it as it
-        is, or copy its ``driver:`` section into another config."""
+        is, or copy its ``driver:`` section into another config. ``sections``: more
+        config sections to carry (``hapticd bringup``: the device config's wall,
+        estimator, passivity and protocol)."""
         dev = dict(self.device)
         dev["name"] = f"{dev.get('name', 'device')}-model"
+        delay, bandwidth = self.plant_lag()
         data = {
             "device": dev,
             "driver": {"kind": "sim", "mass": _round(self.mass),
                        "damping": _round(max(self.damping, 0.0)),
-                       "coulomb": _round(max(self.coulomb, 0.0)), "delay": self.delay},
+                       "coulomb": _round(max(self.coulomb, 0.0)), "delay": delay},
             "loop": {"rate_hz": self.rate_hz},
         }
+        if bandwidth:
+            data["driver"]["amp_bandwidth"] = _round(bandwidth)
         if self.safety:
             data["safety"] = dict(self.safety)
+        data.update(sections or {})
         head = [f"# The device model hapticd identify fitted to {self.source.name}"
                 f" ({utc_iso(time.time_ns())}).",
                 f"# M = {self.mass:.6g} ± {self.mass_se:.2g} kg, B = {self.damping:.6g} ± "
                 f"{self.damping_se:.2g} N·s/m, F_c = {self.coulomb:.6g} ± "
                 f"{self.coulomb_se:.2g} N,",
-                f"# delay {self.delay} samples (an amplifier's lag included). Negative "
+                f"# lag {self.lag:.3g} samples: delay {delay}"
+                + (f" and an amplifier of {bandwidth:.4g} Hz" if bandwidth else "")
+                + ". Negative "
                 f"figures are written as 0.",
                 "# Run it as it is (hapticd run THIS.yaml) or copy driver: into a config."]
         head += [f"# POOR FIT, written anyway (--force): {p}" for p in self.problems]
@@ -144,14 +180,16 @@ def gaussian_kernels(sigma: float, period: float) -> tuple[np.ndarray, ...]:
     return g0, g1, g2, h
 
 
-def _signals(log: Log) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _signals(log: Log, span: tuple[int, int] | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     for name in ("x", "current", "flags"):
         if name not in log:
             raise LogError(f"{log.path}: identification needs the signal {name!r}, which "
                            f"this log lacks")
-    x = np.asarray(log["x"], dtype=float)
-    i = np.asarray(log["current"], dtype=float)
-    flags = np.asarray(log["flags"])
+    part = slice(*span) if span is not None else slice(None)
+    x = np.asarray(log["x"], dtype=float)[part]
+    i = np.asarray(log["current"], dtype=float)[part]
+    flags = np.asarray(log["flags"])[part]
     fault = np.flatnonzero(flags & FAULT)
     end = int(fault[0]) if len(fault) else len(x)
     return x[:end], i[:end], flags[:end]
@@ -215,9 +253,11 @@ def _widest(samples: int, max_delay: int, rate: float) -> float:
 
 
 def identify(log: Log, smooth: float = 2e-3, max_delay: int = 20,
-             coulomb: bool = True, min_speed: float = 2e-3) -> Identification:
+             coulomb: bool = True, min_speed: float = 2e-3,
+             span: tuple[int, int] | None = None) -> Identification:
     """Fit M, B, F_c (``coulomb``: False fits M and B only) and the delay to ``log``,
     leaving out what is within the filter's reach of a speed below ``min_speed`` (m/s).
+    ``span``: the samples [start, stop) to fit to (a bring-up log's chirp), else all.
     Settings no fit can use raise LogError with :func:`check_settings`' line, before the
     filter is made; a poor fit is returned with its ``problems`` said."""
     # from the metadata alone: a log of a device whose driver is not installed here
@@ -232,7 +272,7 @@ def identify(log: Log, smooth: float = 2e-3, max_delay: int = 20,
     if not rate or not kf > 0.0:
         raise LogError(f"{log.path}: no loop rate or force_per_amp in the metadata")
     period = 1.0 / rate
-    x, current, flags = _signals(log)
+    x, current, flags = _signals(log, span)
     count = 1.0 / float(flat.get("device.counts_per_m", 1e6))
     try:
         check_settings(smooth, min_speed, max_delay, rate, len(x), count)

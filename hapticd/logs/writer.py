@@ -41,6 +41,8 @@ from hapticd.logs.bulk import add_fixed_messages
 from hapticd.logs.format import (EVENTS_TOPIC, LOG_FORMAT, LOG_SCHEMA, SAMPLE_SCHEMA,
                                  SAMPLE_SCHEMA_DATA, SAMPLES_TOPIC, columns, encode_parts,
                                  event_message)
+from hapticd.logs.scene_topic import MESSAGE_BYTES as SCENE_BYTES
+from hapticd.logs.scene_topic import SCENE_SCHEMA, SCENE_SCHEMA_DATA, SCENE_TOPIC, SceneForces
 from hapticd.logs.storage import StorageError
 from hapticd.logs.state import (MESSAGE_BYTES, STATE_SCHEMA, STATE_SCHEMA_DATA, STATE_TOPIC,
                                 encode_states)
@@ -132,6 +134,7 @@ class LogWriter:
         self._flush_ns = round(self.flush_interval * 1e9)  # log time between flushes
         self._flushed_t_ns = 0  # log time of the last flush
         self._finished = False
+        self._scene = None
 
     def _fail(self, exc: OSError | StorageError) -> None:
         """A write failed: remember it, write nothing more, raise it or hand it on."""
@@ -154,20 +157,23 @@ class LogWriter:
             raise StorageError(self.path, errno.ENOENT, "the log file is gone from its "
                                "directory (removed or moved away while it was written)")
 
-    def start(self, metadata: dict[str, dict[str, str]], start_ns: int | None = None) -> None:
+    def start(self, metadata: dict[str, dict[str, str]], start_ns: int | None = None,
+              scene: Any = None) -> None:
         """Write the header, schemas and metadata (name -> {key: value} strings).
 
-        Metadata ``hapticd`` gets ``log_format`` (:data:`LOG_FORMAT`) unless given."""
+        Metadata ``hapticd`` gets ``log_format`` (:data:`LOG_FORMAT`) unless given.
+        ``scene``: the run's scene, fresh (:func:`~hapticd.control.scene.make_environment`),
+        for ``/hapticd/scene``; None: built from the metadata's config if it has one."""
         metadata = dict(metadata)
         metadata["hapticd"] = {"log_format": LOG_FORMAT, **metadata.get("hapticd", {})}
         self.start_ns = time.time_ns() if start_ns is None else int(start_ns)
         try:
-            self._start(metadata)
+            self._start(metadata, scene)
         except OSError as exc:
             self._fail(exc)
         self._last_flush = time.monotonic()
 
-    def _start(self, metadata: dict[str, dict[str, str]]) -> None:
+    def _start(self, metadata: dict[str, dict[str, str]], scene: Any) -> None:
         w = self._writer
         w.start(profile="", library=f"hapticd {__version__}")
         sid = self._sample_schema_id = w.register_schema(SAMPLE_SCHEMA, "protobuf",
@@ -178,6 +184,13 @@ class LogWriter:
         self._state_id = w.register_channel(
             STATE_TOPIC, "protobuf", w.register_schema(STATE_SCHEMA, "protobuf",
                                                        STATE_SCHEMA_DATA))
+        self._scene = SceneForces(scene, self.state_every) if scene is not None else \
+            SceneForces.for_metadata(metadata, self.state_every)
+        if self._scene is not None:  # a run with a scene: each object's force
+            self._scene_id = w.register_channel(
+                SCENE_TOPIC, "protobuf", w.register_schema(SCENE_SCHEMA, "protobuf",
+                                                           SCENE_SCHEMA_DATA))
+            self.scenes = 0
         for name, data in metadata.items():
             w.add_metadata(name, {str(k): str(v) for k, v in data.items()})
 
@@ -222,6 +235,11 @@ class LogWriter:
             self._sequence += 1
         if channel is None:
             self._add_states(records)
+            if self._scene is not None:  # each scene object's force
+                scene_t, data = self._scene.encode(records)
+                add_fixed_messages(self._writer, self._scene_id, self.start_ns + scene_t,
+                                   data, SCENE_BYTES, self.scenes)
+                self.scenes += len(scene_t)
         self.samples += len(records)
         now = time.monotonic()
         t_end = int(t_ns[-1])

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any, Iterator
 
 from hapticd.config import Config, ConfigError, parse_override
+from hapticd.scene_config import replace_scene_key, scene_wall
 from hapticd.schema import KEY_ALIASES, yaml_scalar
 from hapticd.sweep.validate import MAX_POINTS, Progress, check_size, validate_axes
 
@@ -80,6 +81,15 @@ def parse_axis(text: str) -> tuple[str, list[str]]:
     return key, values
 
 
+def _value(cfg: Config, key: str) -> Any:
+    """The value of ``key`` in ``cfg`` (``scene.N.name``: object N's, from 1)."""
+    section, name = _field(key)
+    if section == "scene":
+        number, name = name.split(".", 1)
+        return getattr(cfg.scene.objects[int(number) - 1], name)
+    return getattr(getattr(cfg, section), name)
+
+
 def _field(key: str) -> tuple[str, str]:
     section, name = key.split(".", 1)
     return section, _FIELDS.get(name, name)
@@ -103,6 +113,10 @@ class Grid:
                 problems.append(f"--axis {key}: given twice")
                 continue
             seen.add(key)
+            if key.startswith("scene.") and key.endswith(".kind"):
+                problems.append(f"--axis {key}: sweep an object's keys, not its kind (a "
+                                f"scene per kind is a config each)")
+                continue
             if key.startswith("driver."):
                 problems.append(f"--axis {key}: the plant is the sweep's fixed part; "
                                 f"sweep the control keys (device, loop, estimator, wall, "
@@ -111,7 +125,7 @@ class Grid:
             todo.append((key, texts))
         if max_points is not None:  # before any validation (None: a grid only sampled)
             check_size([(key, len(texts)) for key, texts in todo], max_points)
-        checked, found = validate_axes(base, todo, progress)
+        checked, found = validate_axes(base, todo, progress, value_of=_value)
         problems += found
         built = [Axis(key, values) for key, values in checked]
         kinds = next((a.values for a in built if a.key == "protocol.kind"),
@@ -166,10 +180,17 @@ def point_config(base: Config, keys: list[str], values: tuple) -> tuple[Config, 
     """``base`` with each ``keys[i]`` set to ``values[i]`` (validated values), and the PC
     switch (``passivity.enabled``)."""
     changes: dict[str, dict[str, Any]] = {}
+    scene = base.scene
     for key, value in zip(keys, values):
         section, name = _field(key)
+        if section == "scene" or (section == "wall" and scene.objects):  # scene_config
+            scene = replace_scene_key(scene, name if section == "scene" else key, value)
+            continue
         changes.setdefault(section, {})[name] = value
     sections = {s: _section(base, s, kw) for s, kw in changes.items()}
+    if scene is not base.scene:
+        sections["scene"] = scene
+        sections["wall"] = scene_wall(scene, base.wall)
     cfg = base.replace(**sections) if sections else base
     return cfg, cfg.passivity.enabled
 

@@ -68,11 +68,14 @@ def _number_field(key: str) -> tuple[Any, type] | None:
     return (f, typ) if typ in (float, int) else None
 
 
-def _full(raw: dict, source: str, key: str, text: str) -> Any:
-    """The value of ``key`` as ``--set key=text`` gives it, or ConfigError."""
-    cfg = config_from_dict(raw, source, [f"{key}={text}"])
+def _value(cfg: Config, key: str) -> Any:
     section, name = _field(key)
     return getattr(getattr(cfg, section), name)
+
+
+def _full(raw: dict, source: str, key: str, text: str, value_of=_value) -> Any:
+    """The value of ``key`` as ``--set key=text`` gives it, or ConfigError."""
+    return value_of(config_from_dict(raw, source, [f"{key}={text}"]), key)
 
 
 def _numbers(key: str, texts: list[str]) -> tuple[np.ndarray, type] | None:
@@ -110,10 +113,12 @@ def _in_range(key: str, values: np.ndarray) -> np.ndarray:
 
 
 def validate_axes(base: Config, axes: list[tuple[str, list[str]]],
-                  progress: Progress | None = None) -> tuple[list[tuple[str, tuple]], list[str]]:
+                  progress: Progress | None = None, value_of: Callable = _value,
+                  ) -> tuple[list[tuple[str, tuple]], list[str]]:
     """Each axis's values as the config's types, and the problems found (``--set``'s
     words, one line each). ``progress(done, total)`` is called as values are validated
-    one by one (names, bools), at most every 0.2 s."""
+    one by one (names, bools), at most every 0.2 s. ``value_of(config, key)``: a key's
+    value in a config (the grid's, which knows scene keys)."""
     raw = base.to_dict()
     source = base.source
     problems: list[str] = []
@@ -130,14 +135,14 @@ def validate_axes(base: Config, axes: list[tuple[str, list[str]]],
             if not ok.all():  # --set's own words for the first few refused
                 for i in np.flatnonzero(~ok)[:3]:
                     try:
-                        _full(raw, source, key, texts[i])
+                        _full(raw, source, key, texts[i], value_of)
                     except ConfigError as exc:
                         problems.extend(str(exc).splitlines())
                 continue
             least, largest = float(values.min()), float(values.max())
             for v in {least, largest}:
                 try:
-                    _full(raw, source, key, repr(typ(v)))
+                    _full(raw, source, key, repr(typ(v)), value_of)
                 except ConfigError as exc:
                     problems.extend(str(exc).splitlines())
             numeric.append((key, least, largest, typ))
@@ -148,7 +153,7 @@ def validate_axes(base: Config, axes: list[tuple[str, list[str]]],
         for text in texts:
             if text not in seen:
                 try:
-                    seen[text] = _full(raw, source, key, text)
+                    seen[text] = _full(raw, source, key, text, value_of)
                 except ConfigError as exc:
                     problems.extend(str(exc).splitlines())
                     seen[text] = None
