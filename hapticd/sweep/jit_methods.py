@@ -55,11 +55,11 @@ def _clone(fn: Any, name: str) -> Any:
 # itself, inlined into the caller as numba types it (its body, its own method calls
 # inlined in turn), so that the tick loop is one function as a C loop would be (measured:
 # ~35 % fewer ns per tick than calling each method); where numba cannot compile the
-# method, a stub that raises OffFastPath. numba looks an attribute up in its templates in
-# the order they were installed, and its record template (the fields) raises for a name
-# it does not know, so one template of ours, installed when the first record is made,
-# answers every method and tuple of every record (_Attributes), from a template per
-# (record type, name) that it makes as it meets them.
+# method, a stub that raises OffFastPath. numba types an attribute of a record with its
+# record template (the fields), which raises for a name it does not know, and which
+# comes before any template installed after numba typed its first function; so that
+# template itself is taught, once, to answer every method and tuple of our records
+# (install), from a template per (record type, name) made as it meets them.
 
 _INSTALLED = False
 _METHODS: dict[tuple, Any] = {}  # (record type, name) -> its method template class
@@ -68,26 +68,25 @@ _LOWERED: set[str] = set()
 
 
 def install() -> None:
-    """Install the template that answers our records' methods and tuples (once)."""
+    """Make numba's record attributes answer our records' methods and tuples (once)."""
     global _INSTALLED
     if _INSTALLED:
         return
     _INSTALLED = True
-    from numba import types
-    from numba.core.typing.templates import AttributeTemplate, infer_getattr
+    from numba.core.typing.arraydecl import RecordAttribute
 
-    class _Attributes(AttributeTemplate):
-        key = types.Record
+    fields = RecordAttribute.generic_resolve
 
-        def generic_resolve(self, typ, attr):
-            if typ not in CLASSES or attr in typ.fields:
-                return None
+    def generic_resolve(self, typ, attr):
+        if typ in CLASSES and attr not in typ.fields:
             if f"{attr}{TUPLE}0" in typ.fields:
                 return _tuple_type(typ, attr)
             template = _method_template(self.context, typ, attr)
-            return None if template is None else template._resolve(typ, attr)
+            if template is not None:
+                return template._resolve(typ, attr)
+        return fields(self, typ, attr)
 
-    infer_getattr(_Attributes)
+    RecordAttribute.generic_resolve = generic_resolve
 
 
 def _method_template(context: Any, rtype: Any, name: str) -> Any:
@@ -211,6 +210,10 @@ def _lower_tuple(name: str) -> None:
         items = [context.get_getattr(typ, f"{name}{TUPLE}{i}")(
             context, builder, typ, value, f"{name}{TUPLE}{i}") for i in range(n)]
         return context.make_tuple(builder, types.UniTuple(types.float64, n), items)
+
+    from numba.core.registry import cpu_target
+
+    cpu_target.target_context.refresh()  # registered while numba types a caller
 
 
 def _symbol(rec: Any, name: str, n: int) -> str:
