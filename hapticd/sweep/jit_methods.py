@@ -54,7 +54,7 @@ def _clone(fn: Any, name: str) -> Any:
 # ``rec.name(...)`` on one of our records is the method ``name`` of the record's class
 # itself, inlined into the caller as numba types it (its body, its own method calls
 # inlined in turn), so that the tick loop is one function as a C loop would be (measured:
-# ~35 % fewer ns per tick than calling each method); where numba cannot compile the
+# 26–30 ns a tick, against ~37 ns calling each method); where numba cannot compile the
 # method, a stub that raises OffFastPath. numba types an attribute of a record with its
 # record template (the fields), which raises for a name it does not know, and which
 # comes before any template installed after numba typed its first function; so that
