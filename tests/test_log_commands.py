@@ -106,7 +106,8 @@ def test_info_describes_the_run(cli, run_logs):
                  "inject_at 0.1, jump_size 0.01, stall_time 0.2, coulomb 0.0, "
                  "stiction 0.0, stiction_band 0.001, amp_bandwidth 0.0, delay 0, noise 0.0, "
                  "noise_seed 0, hand_mass 0.0, hand_damping 0.0, hand_stiffness 0.0, "
-                 "hand_target 0.004, hand_speed 0.02, hand_at 0.2, hand_hold 1.0, encoder_sign 1, output_sign 1)",
+                 "hand_target 0.004, hand_speed 0.02, hand_at 0.2, hand_hold 1.0, "
+                 "encoder_sign 1, output_sign 1)",
                  "loop        10000 Hz, offline, clock virtual",
                  "estimator   levant: α 12 m/s², λ 5, output u1",
                  "wall        K_e 10000 N/m, B_e 10 N·s/m", "passivity   PC on, δv 0.1 m/s",
