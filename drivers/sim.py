@@ -20,13 +20,11 @@ the ZOH above, bit for bit (``read``/``write`` are then the ideal ones, untouche
 * ``delay``: the command reaches the amplifier this many whole samples late (DAQ
   read-to-write latency, transport delay).
 * ``noise``, ``noise_seed``: Gaussian noise of this standard deviation (m) on the position
-  read, before quantisation; the same seed gives the same noise every run. (Box-Muller
-  on L'Ecuyer's combined generator, :meth:`SimDriver._uniform`: integer state, so that
-  the sweep's compiled loop draws the very numbers ``hapticd run`` draws.)
+  read, before quantisation, the same for a seed every run (Box-Muller on L'Ecuyer's
+  generator, :meth:`SimDriver._uniform`: the compiled sweep draws the same numbers).
 
-Every effect is a method of this class in plain floats and ints (the delay line a list
-of floats), so that numba compiles the device model as it compiles the ideal plant
-(:mod:`hapticd.sweep.jit`): a Z-width map of a model runs compiled.
+Every effect is a method of this class in plain floats and ints, so that numba compiles
+the device model as it compiles the ideal plant (:mod:`hapticd.sweep.jit`).
 
 **A hand** (``hand_*``, off by default) holds the handle, for an interactive session
 (``protocol.kind: interactive``) without a person, and for Z-width with a hand coupled
@@ -36,18 +34,15 @@ K_h pulls it towards the hand's set-point x_d (a person's intent)::
     (M + M_h) ẍ = F - (B + B_h) ẋ - K_h (x - x_d) + B_h ẋ_d
 
 solved exactly over each interval with x_d held (:func:`hapticd.drivers.plant.hand_coefficients`).
-The set-point script: x_d = 0 until ``hand_at`` s, then it moves at ``hand_speed``
-(m/s) to ``hand_target`` (m, positive towards the wall), stays there ``hand_hold`` s and
-goes back to 0 at the same speed (the person lets go of the wall). Typical hands (Hogan,
-Kuchenbecker): M_h 0.1-0.5 kg, B_h 1-10 N·s/m, K_h 100-1000 N/m.
+The set-point script: x_d = 0 until ``hand_at`` s, then at ``hand_speed`` (m/s) to
+``hand_target`` (m, towards the wall), there ``hand_hold`` s, and back to 0 at the same
+speed. Typical hands (Hogan, Kuchenbecker): M_h 0.1-0.5 kg, B_h 1-10 N·s/m, K_h 100-1000 N/m.
 
 ``encoder_sign`` and ``output_sign`` (1 or -1, as the quanser and daqmx drivers have
 them) wire the encoder or the motor backwards: a device for ``hapticd bringup`` to find.
-
-For tests of what happens when things go wrong, the plant can inject one fault per run
-(``inject``) at ``inject_at`` seconds: ``encoder_jump`` (the reading jumps by
-``jump_size`` and stays off), ``read_error`` (``read`` raises DriverFault) or ``stall``
-(``read`` blocks for ``stall_time``, as a hung bus would).
+For tests, the plant injects one fault per run (``inject``) at ``inject_at`` s:
+``encoder_jump`` (the reading jumps by ``jump_size`` and stays off), ``read_error``
+(``read`` raises DriverFault) or ``stall`` (``read`` blocks ``stall_time``: a hung bus).
 """
 
 from __future__ import annotations

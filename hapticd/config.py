@@ -1,15 +1,11 @@
 """The YAML config: schema, validation, ``--set`` overrides, the bundled configs.
 
-A config file has one mapping per section; every key is optional and defaults to the
-values below (the paper's simulation). Unknown keys, wrong types and out-of-range values
-are refused with one :class:`ConfigError` naming the file, the key path and what is
-allowed, before anything is opened::
-
-    cfg = load_config("configs/sim.yaml", overrides=["estimator.alpha=13"])
-
-Each section is a frozen dataclass whose fields are declared with
-:func:`hapticd.control.params.spec`; the ``driver:`` section is validated against the ``Params``
-of the driver it names.
+Every key is optional and defaults to the paper's simulation; unknown keys, wrong types
+and out-of-range values are refused with one :class:`ConfigError` naming the file, the key
+path and what is allowed, before anything is opened
+(``load_config("configs/sim.yaml", overrides=["estimator.alpha=13"])``). Each section is a
+frozen dataclass of :func:`hapticd.control.params.spec` fields; ``driver:`` is validated
+against the ``Params`` of the driver it names.
 """
 
 from __future__ import annotations
@@ -72,10 +68,8 @@ class LogSection:
 
 @dataclasses.dataclass(frozen=True)
 class RealtimeSection:
-    """How ``--realtime`` paces the loop and sets up its process (see :mod:`hapticd.realtime.setup`).
-
-    Every set-up step can be turned off; one that fails is a warning, not an error.
-    """
+    """How ``--realtime`` paces the loop and sets up its process (:mod:`hapticd.realtime.setup`).
+    Every set-up step can be turned off; one that fails is a warning, not an error."""
 
     priority: int = spec(50, ge=0, le=99,
                          doc="SCHED_FIFO priority of the real-time process; 0: leave the "
