@@ -1,8 +1,9 @@
 """How to install what an optional feature needs, said so that it works from a clone.
 
-hapticd is installed from a clone (``pip install .``), not from an index, so
-``pip install 'hapticd[live]'`` fails for most users. A hint names the package itself,
-which is on PyPI, and the extra as it is installed from the clone's root.
+hapticd is installed from a clone (``pip install .``), not from an index, so a hint
+that names the extra after the project's name fails for most users. A hint names the
+package itself, which is on PyPI, and the extra as it is installed from the clone's
+root (``'.[live]'``).
 """
 
 from __future__ import annotations

@@ -28,7 +28,9 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from hapticd.config import Config
-from hapticd.sweep.candidates import Candidate, lattice, neighbours
+from hapticd.runs.estimators import chirp_trace, estimate, estimator_error, wall_hit_trace
+from hapticd.sweep.candidates import Candidate, lattice, neighbours, own_candidate
+from hapticd.sweep.engine import numba_available, uncompilable
 from hapticd.sweep.runner import run_points
 
 __all__ = ["Plane", "SearchOptions", "Score", "Evaluator", "TuneResult", "search",
@@ -126,8 +128,6 @@ class Evaluator:
         self.points = 0
         self.compiled = options.compiled
         if self.compiled is None:  # as zwidth: uncompiled where the compiled loop cannot go
-            from hapticd.sweep.engine import numba_available, uncompilable
-
             self.compiled = numba_available() and uncompilable(base) is None
 
     def _values(self, c: Candidate) -> tuple:
@@ -179,7 +179,6 @@ def probe_k_range(base: Config, protocols: tuple[str, ...] = ("in_contact",),
     """The top of the K_e axis for ``base``: twice the stiffest K_e, of wall.stiffness ×
     2^-6 … 2^6, at which the config's own gains are stable, at B_e = 0 or at the config's
     B_e, whichever goes further (26 points); wall.stiffness if none is."""
-    from hapticd.sweep.candidates import own_candidate
 
     ks = tuple(base.wall.stiffness * 2.0 ** i for i in range(-6, 7))
     bs = (0.0, base.wall.damping)
@@ -216,9 +215,6 @@ def bench_rms(config: Config, cands: list[Candidate]) -> dict[tuple, float]:
     """(kind, gains) -> the largest RMS velocity error of that estimator over the
     estimator bench's two signals (the wall hit and the chirp) on ``config``'s plant, at
     its rate and encoder resolution."""
-    from hapticd.runs.estimators import chirp_trace, estimate, estimator_error, \
-        wall_hit_trace
-
     rate, res = config.loop.rate_hz, 1.0 / config.device.counts_per_m
     traces = [wall_hit_trace(config, rate, res), chirp_trace(config, rate, res)]
     out: dict[tuple, float] = {}
