@@ -3,15 +3,15 @@ check behind tests/test_tune.py's small one (the same devices, the default searc
 
     python benchmarks/tune_devices.py [--devices light,heavy,laggy] [--lattice small|medium|full]
 
-For each device (mass, friction, encoder resolution, delay, amplifier bandwidth and rate
-all differ), in this run:
+For each device of ``tests/sim_devices.py`` (mass, friction, encoder resolution, delay,
+amplifier bandwidth and rate all differ), in this run:
 
 1. ``bringup`` with the sim's hand model for step 1, which lets go after it;
 2. the default ``tune`` search (coarse 8 × 5, refine 2, top 4, fine 21 × 12, a 40-point
-   K_e line) on the fitted model, with the device config's wall, over the lattice
-   ``--lattice``: ``full`` (the default one, 331 candidates), ``medium`` (every kind,
-   fewer gains: 77; the default here, since these models run uncompiled until the
-   compiled engine covers device-model effects) or ``small`` (the tests');
+   K_e line) on the fitted model, with the wall and protocol of
+   ``tests/sim_devices.py``'s ``CONTROL``, over the lattice ``--lattice``: ``full`` (the
+   default one, 331 candidates; the default here), ``medium`` (every kind, fewer gains:
+   77) or ``small`` (the tests');
 3. on the *true* device (the config that produced the log, the hand gone): the fine-plane
    area and K_max of the tuned gains, of the paper's gains (the config's own: levant
    α 12, λ 5, δv 0.1), and of every candidate of the lattice (the exhaustive sweep).
@@ -25,44 +25,19 @@ the issue: tuned >= paper, tuned >= 90 % of best, |ΔK_max| <= 2 steps.
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-import yaml
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from hapticd.config import config_from_dict, load_config
-from hapticd.runs.bringup import BringupOptions, run_bringup
-from hapticd.sweep.candidates import lattice, own_candidate
-from hapticd.sweep.search import SearchOptions, default_planes, measure, search
+from sim_devices import CONTROL, DEVICES, held_device, true_device  # noqa: E402
 
-HAND = {"hand_mass": 0.2, "hand_damping": 4.0, "hand_stiffness": 400.0,
-        "hand_target": 0.03, "hand_speed": 0.06, "hand_at": 0.6, "hand_hold": 0.3}
-DEVICES = {  # as tests/test_tune.py
-    "light": ({"counts_per_m": 1.0e5, "force_per_amp": 1.0, "current_limit": 10.0},
-              {"mass": 0.15, "damping": 1.0, "coulomb": 0.02, "delay": 1,
-               "amp_bandwidth": 1000.0}, 2000.0),
-    "heavy": ({"counts_per_m": 5.0e5, "force_per_amp": 4.0, "current_limit": 3.0},
-              {"mass": 0.5, "damping": 4.0, "coulomb": 0.1, "stiction": 0.12, "delay": 0,
-               "amp_bandwidth": 500.0}, 2500.0),
-    "laggy": ({"counts_per_m": 2.0e5, "force_per_amp": 2.0, "current_limit": 5.0},
-              {"mass": 0.25, "damping": 2.0, "coulomb": 0.05, "delay": 2,
-               "amp_bandwidth": 3000.0}, 2000.0),
-}
-# the in-contact kick sized to these devices: 0.01 N·s, 20-70 mm/s, many encoder counts
-# (the default 1 mN·s barely moves a 0.5 kg handle through its friction: the handle then
-# rests within a count or two of x_eq, A2 = A1, which the criterion calls growing)
-CONTROL = ["wall.stiffness=3000", "wall.damping=3", "protocol.kind=in_contact",
-           "protocol.duration=0.4", "protocol.kick=0.01"]
-SAFETY = {"workspace_min": -0.1, "workspace_max": 0.1, "velocity_limit": 5.0,
-          "max_jump": 0.01}
-
-
-def true_device(name: str) -> dict:
-    dev, driver, rate = DEVICES[name]
-    return {"device": {"name": f"tune-{name}", **dev}, "driver": {"kind": "sim", **driver},
-            "safety": SAFETY, "loop": {"rate_hz": rate}}
-
+from hapticd.config import config_from_dict, load_config  # noqa: E402
+from hapticd.runs.bringup import BringupOptions, run_bringup  # noqa: E402
+from hapticd.sweep.candidates import lattice, own_candidate  # noqa: E402
+from hapticd.sweep.search import SearchOptions, default_planes, measure, search  # noqa: E402
 
 LATTICES = {
     "small": {"kinds": ("levant", "hgo"), "alphas": (30.0, 300.0, 3000.0), "ratios": (0.8,),
@@ -76,10 +51,8 @@ LATTICES = {
 
 def check(name: str, out: Path, small: str) -> bool:
     raw = true_device(name)
-    held = yaml.safe_load(yaml.safe_dump(raw))
-    held["driver"].update(HAND)
     t0 = time.perf_counter()
-    r = run_bringup(config_from_dict(held), BringupOptions(), out,
+    r = run_bringup(config_from_dict(held_device(name)), BringupOptions(), out,
                     model_path=out / f"{name}-model.yaml")
     t_bringup = time.perf_counter() - t0
     if not r.ok:
@@ -131,8 +104,9 @@ def check(name: str, out: Path, small: str) -> bool:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--devices", default=",".join(DEVICES))
-    ap.add_argument("--lattice", choices=tuple(LATTICES), default="medium")
+    ap.add_argument("--lattice", choices=tuple(LATTICES), default="full")
     args = ap.parse_args()
+    sys.stdout.reconfigure(line_buffering=True)  # each device's lines as it ends, in a log
     with tempfile.TemporaryDirectory() as tmp:
         results = [check(n, Path(tmp), args.lattice) for n in args.devices.split(",")]
     print(f"{sum(results)} of {len(results)} devices pass")
