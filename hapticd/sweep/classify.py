@@ -6,7 +6,12 @@
   wall and the envelope of its oscillation about x_eq decays: A2 < A1, the largest
   |x - x_eq| over the second half of the run smaller than over the first (envelope
   growth ln(A2/A1)/(duration/2) < 0). A slowly decaying point counts as stable, a slowly
-  growing one as unstable, whatever the run's length.
+  growing one as unstable, whatever the run's length. **Equal** amplitudes (A2 = A1,
+  growth exactly 0, which the encoder's counts make common) are not growth: with no
+  oscillation about x_eq (no ``oscillation_hz``, no ``sustained_hz``) the handle is **at
+  rest** in contact, e.g. held by friction a few counts off x_eq after the kick, which is
+  stable; with one it is a **sustained oscillation** (a limit cycle, marginal), which is
+  not (as a sustained oscillation is not settled in the wall hit).
 * ``wall_hit`` (the paper's experiment): **stable** when the handle settles in contact
   within the run (in contact and within ``protocol.settle_band`` of x_eq from some tick to
   the end). This is a finite-time criterion: a point that would settle after the run, or
@@ -48,7 +53,9 @@ CRITERIA = {
     "fault": "a fault (safety limit) ends the run: unstable",
     "in_contact": "stable iff no contact exit and the envelope decays: "
                   "A2 < A1 (envelope_growth < 0), A = max |x - x_eq| in contact over the "
-                  "first/second half of the run",
+                  "first/second half of the run; A2 = A1 is at rest (stable) with no "
+                  "oscillation about x_eq (oscillation_hz and sustained_hz empty), a "
+                  "sustained oscillation (unstable) with one",
     "wall_hit": "stable iff the handle settles in contact within the run "
                 "(settling_time defined, no sustained oscillation): a finite-time criterion",
     "paper": "column paper: the point looks like the paper's Figs. 6-7 for its PC "
@@ -73,10 +80,17 @@ def classify(protocol: str, metrics: WallHitMetrics, fault: str | None) -> tuple
     if protocol == "in_contact":
         if metrics.contact_exits:
             return False, "left the wall"
-        g = metrics.envelope_growth
-        if g is None:
+        a1, a2 = metrics.amplitude_first, metrics.amplitude_last
+        if a1 is None or a2 is None:
             return False, "no contact"
-        return (True, "envelope decays") if g < 0 else (False, "envelope grows")
+        if a2 < a1:
+            return True, "envelope decays"
+        if a2 > a1:
+            return False, "envelope grows"
+        # A2 = A1 (growth 0, or both 0: no growth figure): marginal, not growth
+        if metrics.oscillation_hz is None and metrics.sustained_hz is None:
+            return True, "at rest"
+        return False, "sustained oscillation"
     if metrics.first_contact is None:
         return False, "no contact"
     if metrics.settling_time is not None:
