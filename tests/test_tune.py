@@ -9,11 +9,13 @@ import json
 
 import pytest
 import yaml
+from sim_devices import CONTROL, DEVICES, held_device, true_device
 
 from hapticd.config import config_from_dict, load_config
 from hapticd.runs.bringup import BringupOptions, run_bringup
 from hapticd.sweep.candidates import Candidate, lattice, neighbours, own_candidate
-from hapticd.sweep.search import SearchOptions, default_planes, measure, search
+from hapticd.sweep.search import HIT_DURATION, SearchOptions, default_planes, hit_config, \
+    measure, search
 
 SMALL = {"kinds": ("levant", "hgo", "fdm_lowpass"), "alphas": (30.0, 300.0, 3000.0),
          "ratios": (0.8,), "epsilons": (5e-4, 2e-3), "cutoffs": (100.0, 400.0),
@@ -55,6 +57,23 @@ def test_the_winner_is_at_least_the_configs_own_and_ranks_first():
     assert [s.key for s in r.ranking] == sorted(s.key for s in r.ranking)
     assert r.points["coarse"] == len(lattice(cfg, SMALL)) * 12
     assert r.winner.k_max is not None
+    # the ranking's wall hit at the config's wall (3 kN/m, 3 N·s/m): a light handle
+    # bounces for ~0.5 s, longer than the in-contact test's 0.4 s runs; it runs 2 s
+    assert r.options.hit_duration == HIT_DURATION == 2.0
+    for s in r.ranking:
+        assert s.settling is not None and 0.0 < s.settling < 2.0, (s.candidate, s.settle_why)
+        assert s.settle_why == "settled"
+
+
+def test_the_rankings_wall_hit_settles_a_handle_that_friction_holds_off_x_eq():
+    # 0.12 N of stiction holds the heavy handle up to 40 µm off x_eq at 3 kN/m, beyond
+    # the 20 µm band: the wall hit's band is widened by F_s/K_e, so it settles
+    cfg = config_from_dict(true_device("heavy"), "heavy", CONTROL)
+    hit = hit_config(cfg)
+    assert hit.protocol.duration == 2.0 and hit.protocol.kind == cfg.protocol.kind
+    assert hit.protocol.settle_band == pytest.approx(2e-5 + 0.12 / 3000.0)
+    own, = measure(cfg, [own_candidate(cfg)], _options(cfg))
+    assert own.settling is not None and 0.0 < own.settling < 2.0, own.settle_why
 
 
 def test_constraints_rule_candidates_out():
@@ -74,8 +93,11 @@ def test_the_cli_writes_an_overlay_that_set_takes(cli, tmp_path):
     assert p.returncode == 0, p.stderr
     assert "Z-width area" in p.stdout and "K_max at B_e" in p.stdout
     assert "the config's own" in p.stdout
+    assert " ms " in p.stdout  # the wall hit's settling time, not "—"
     ranking = json.loads((tmp_path / "t" / "ranking.json").read_text())
     winner = ranking["ranking"][0]["overlay"]
+    assert all((r["settling_time"] is None) == (r["wall_hit"] != "settled")
+               for r in ranking["ranking"])
     assert (tmp_path / "t" / "tune.png").stat().st_size > 1000
     tuned = cli("config", str(model), "--set", str(tmp_path / "t" / "tuned.yaml"),
                 cwd=tmp_path)
@@ -93,44 +115,14 @@ def test_tune_refuses_what_it_cannot_search(cli, tmp_path):
     assert p.returncode == 2 and "epsilon" in p.stderr and "nothing was run" in p.stderr
 
 
-# Three devices: mass, viscous and Coulomb friction, encoder resolution, delay, amplifier
-# bandwidth and rate all differ; a hand moves each for step 1 and lets go.
-HAND = {"hand_mass": 0.2, "hand_damping": 4.0, "hand_stiffness": 400.0,
-        "hand_target": 0.03, "hand_speed": 0.06, "hand_at": 0.6, "hand_hold": 0.3}
-DEVICES = {
-    "light": ({"counts_per_m": 1.0e5, "force_per_amp": 1.0, "current_limit": 10.0},
-              {"mass": 0.15, "damping": 1.0, "coulomb": 0.02, "delay": 1,
-               "amp_bandwidth": 1000.0}, 2000.0),
-    "heavy": ({"counts_per_m": 5.0e5, "force_per_amp": 4.0, "current_limit": 3.0},
-              {"mass": 0.5, "damping": 4.0, "coulomb": 0.1, "stiction": 0.12, "delay": 0,
-               "amp_bandwidth": 500.0}, 2500.0),
-    "laggy": ({"counts_per_m": 2.0e5, "force_per_amp": 2.0, "current_limit": 5.0},
-              {"mass": 0.25, "damping": 2.0, "coulomb": 0.05, "delay": 2,
-               "amp_bandwidth": 3000.0}, 2000.0),
-}
-WALL = {"stiffness": 3000.0, "damping": 3.0}
-SAFETY = {"workspace_min": -0.1, "workspace_max": 0.1, "velocity_limit": 5.0,
-          "max_jump": 0.01}
-
-
-def true_device(name):
-    dev, driver, rate = DEVICES[name]
-    return {"device": {"name": f"tune-{name}", **dev}, "driver": {"kind": "sim", **driver},
-            "safety": SAFETY, "loop": {"rate_hz": rate}}
-
-
 @pytest.mark.parametrize("name", sorted(DEVICES))
 def test_from_bringup_to_tuned_gains_on_the_true_device(name, tmp_path):
-    raw = true_device(name)
-    held = yaml.safe_load(yaml.safe_dump(raw))
-    held["driver"].update(HAND)
-    r = run_bringup(config_from_dict(held), BringupOptions(encoder_time=2.5, chirp_time=5.0),
-                    tmp_path, model_path=tmp_path / "model.yaml")
+    r = run_bringup(config_from_dict(held_device(name)),
+                    BringupOptions(encoder_time=2.5, chirp_time=5.0), tmp_path,
+                    model_path=tmp_path / "model.yaml")
     assert r.ok, [f.text() for f in r.findings]
-    control = [f"wall.{k}={v}" for k, v in WALL.items()] + \
-        ["protocol.kind=in_contact", "protocol.duration=0.4", "protocol.kick=0.01"]
-    model = load_config(tmp_path / "model.yaml", control)
-    truth = config_from_dict(raw, f"true {name}", control)
+    model = load_config(tmp_path / "model.yaml", CONTROL)
+    truth = config_from_dict(true_device(name), f"true {name}", CONTROL)
     options = _options(model)
     tuned = search(model, options)
     winner = tuned.winner

@@ -203,6 +203,10 @@ def _floats(text: str | None, what: str) -> tuple | None:
                                   "estimator bench's signals is at most this.")
 @click.option("--duration", type=click.FloatRange(min=0.0, min_open=True), metavar="S",
               help="Length of each run (sets protocol.duration).")
+@click.option("--hit-duration", type=click.FloatRange(min=0.0, max=60.0, min_open=True),
+              default=2.0, show_default=True, metavar="S",
+              help="The ranking's wall hit at the config's wall runs at least this long "
+                   "(its settling time).")
 @click.option("--out", type=click.Path(file_okay=False), default="tune", show_default=True,
               metavar="DIR", help="Directory for tuned.yaml, ranking.json and tune.png.")
 @click.option("--workers", type=click.IntRange(min=1), metavar="N",
@@ -213,7 +217,7 @@ def _floats(text: str | None, what: str) -> tuple | None:
 @JSON_OPT
 def tune(config, overrides, protocol, stiffness, damping, coarse, kinds, alphas, ratios,
          cutoffs, epsilons, dvs, variants, refine, top, require_k, max_rms_error, duration,
-         out, workers, scheduler, no_figure, as_json) -> None:
+         hit_duration, out, workers, scheduler, no_figure, as_json) -> None:
     """Search estimator, gains, δv and PC variant for the widest stable K_e–B_e region.
 
     On a device model (the MODEL.yaml of hapticd bringup or identify, or any sim
@@ -244,7 +248,8 @@ def tune(config, overrides, protocol, stiffness, damping, coarse, kinds, alphas,
     protocols = ("in_contact", "wall_hit") if protocol == "both" else (protocol,)
     result = run_search(base, protocols, _range(stiffness, "stiffness"),
                         _range(damping, "damping"), (max(nk, 2), max(nb, 2)), spec, refine,
-                        top, require_k, max_rms_error, workers, scheduler, as_json)
+                        top, require_k, max_rms_error, workers, scheduler, as_json,
+                        hit_duration=hit_duration)
     report(base, result, Path(out), no_figure, as_json)
 
 

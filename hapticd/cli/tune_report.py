@@ -15,7 +15,7 @@ __all__ = ["run_search", "report"]
 
 
 def run_search(base, protocols, stiffness, damping, coarse, spec, refine, top, require_k,
-               max_rms, workers, scheduler, as_json):
+               max_rms, workers, scheduler, as_json, hit_duration=2.0):
     """The search as the options ask (the K_e axis probed when not given)."""
     from hapticd.sweep.search import SearchOptions, default_planes, search
 
@@ -29,7 +29,7 @@ def run_search(base, protocols, stiffness, damping, coarse, spec, refine, top, r
                 f"wall the config's own gains render stably)")
         options = SearchOptions(coarse=rough, fine=fine, k_line=line, protocols=protocols,
                                 lattice=spec, refine=refine, top=top, require_k=require_k,
-                                max_rms=max_rms, **run)
+                                max_rms=max_rms, hit_duration=hit_duration, **run)
         result = search(base, options, say)
     except ValueError as exc:
         fail(f"{exc}\nnothing was run")

@@ -10,8 +10,9 @@ The method, and its cost in points (one point = one run of the configured protoc
 2. **Refine**: the ``refine`` best (2) each with its neighbours half a lattice step away
    in every gain and δv (up to 2·(gains + 1) each), on the coarse plane.
 3. **Fine**: the ``top`` best so far (4) and the config's own candidate on the fine plane
-   (NK × NB, 21 × 12 by default), the line of K_e at the config's B_e (K_max, 41 points),
-   and one wall hit at the config's wall (its settling time).
+   (NK × NB, 21 × 12 by default), the line of K_e at the config's B_e (K_max, 40 points),
+   and one wall hit at the config's wall (its settling time: at least ``hit_duration``,
+   2 s, long, settled within the band widened by friction, :func:`hit_config`).
 
 The ranking is by the fine area (stable points × ΔK_e·ΔB_e), then K_max, then settling
 time. With the defaults (L = 331 on a levant config, P = 1) that is ~13,200 coarse,
@@ -23,6 +24,7 @@ below every candidate they allow.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -35,7 +37,7 @@ from hapticd.sweep.runner import run_points
 
 __all__ = ["Plane", "SearchOptions", "Score", "Evaluator", "TuneResult", "search",
            "plane", "linspace", "k_max", "bench_rms", "probe_k_range", "default_planes",
-           "measure"]
+           "measure", "hit_config", "HIT_DURATION"]
 
 KEYS = ["estimator.kind", "estimator.alpha", "estimator.lambda", "estimator.cutoff_hz",
         "estimator.epsilon", "passivity.dv", "passivity.variant", "protocol.kind",
@@ -86,6 +88,10 @@ class SearchOptions:
     scheduler: Any = None
     chunk: int | None = None
     compiled: bool | None = None
+    hit_duration: float = 2.0  # s, at least: the settling wall hit (hit_config)
+
+
+HIT_DURATION = SearchOptions.hit_duration
 
 
 @dataclass
@@ -96,6 +102,7 @@ class Score:
     stable: dict = field(default_factory=dict)  # (K, B) -> stable, fine plane
     k_max: float | None = None  # N/m at the config's B_e
     settling: float | None = None  # s, a wall hit at the config's wall
+    settle_why: str = ""  # the wall hit's classification (why settling is None)
     rms: float | None = None  # m/s, the estimator bench's worst signal
     excluded: str = ""  # why a constraint rules it out
 
@@ -137,9 +144,10 @@ class Evaluator:
                 gains.get("cutoff_hz", e.cutoff_hz), gains.get("epsilon", e.epsilon),
                 c.dv, c.variant)
 
-    def rows(self, cands: list[Candidate], protocols: tuple[str, ...], ks, bs
-             ) -> list[dict[tuple, dict]]:
-        """Per candidate: (protocol, K, B) -> the point's row."""
+    def rows(self, cands: list[Candidate], protocols: tuple[str, ...], ks, bs,
+             base: Config | None = None) -> list[dict[tuple, dict]]:
+        """Per candidate: (protocol, K, B) -> the point's row (on ``base``, by default the
+        evaluator's)."""
         points, where = [], []
         for ci, c in enumerate(cands):
             values = self._values(c)
@@ -150,7 +158,7 @@ class Evaluator:
                         points.append((len(points), (*values, p, float(k), float(b))))
         out: list[dict[tuple, dict]] = [{} for _ in cands]
         o = self.options
-        for chunk in run_points(self.base, KEYS, points, workers=o.workers,
+        for chunk in run_points(base or self.base, KEYS, points, workers=o.workers,
                                 scheduler=o.scheduler, chunk=o.chunk, compiled=self.compiled):
             for row in chunk:
                 ci, at = where[row["point"]]
@@ -289,19 +297,35 @@ def _coarse(ev: Evaluator, cands: list[Candidate], scores: dict, o: SearchOption
                                      f"B_e {b_e:g} N·s/m"
 
 
+def hit_config(base: Config, duration: float = HIT_DURATION) -> Config:
+    """``base`` for the ranking's wall hit (at its wall.stiffness and wall.damping): at
+    least ``duration`` s long, since the in-contact test's short runs end before a light
+    handle's bounces do, and settled within ``protocol.settle_band`` + F_s/K_e of x_eq,
+    F_s the sim plant's static friction (max of coulomb and stiction), since friction may
+    hold a handle at rest anywhere within F_s/K_e of x_eq (a 0.12 N stiction at 3 kN/m:
+    40 µm, twice the default band)."""
+    p = base.driver.params
+    f_s = max(getattr(p, "coulomb", 0.0), getattr(p, "stiction", 0.0))
+    k_e = base.wall.stiffness
+    band = base.protocol.settle_band + (f_s / k_e if k_e > 0.0 else 0.0)
+    return base.replace(protocol=dataclasses.replace(
+        base.protocol, duration=max(base.protocol.duration, duration), settle_band=band))
+
+
 def _fine(ev: Evaluator, base: Config, cands: list[Candidate], scores: dict,
           o: SearchOptions) -> None:
     maps = ev.maps(cands, o.fine, o.protocols)
-    b_e = base.wall.damping
+    b_e, k_e = base.wall.damping, base.wall.stiffness
     lines = ev.maps(cands, Plane(o.k_line, (b_e,)), o.protocols)
-    hits = ev.rows(cands, ("wall_hit",), (base.wall.stiffness,), (b_e,))
+    hits = ev.rows(cands, ("wall_hit",), (k_e,), (b_e,), hit_config(base, o.hit_duration))
     for c, m, line, hit in zip(cands, maps, lines, hits):
         s = scores[c]
         s.stable = m
         s.area = sum(m.values()) * o.fine.cell
         s.k_max = k_max({k: line[(k, b_e)] for k in o.k_line})
-        row = hit[("wall_hit", base.wall.stiffness, b_e)]
+        row = hit[("wall_hit", k_e, b_e)]
         s.settling = row["settling_time"] if row["stable"] else None
+        s.settle_why = row["why"]
 
 
 def measure(base: Config, cands: list[Candidate], options: SearchOptions) -> list[Score]:

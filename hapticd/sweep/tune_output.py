@@ -19,6 +19,13 @@ def _fmt(v: float | None, unit: str, form: str = ".4g") -> str:
     return "—" if v is None else f"{v:{form}} {unit}"
 
 
+def _settling(s: Score) -> str:
+    """The wall hit's settling time, or why there is none (not settled, a fault, ...)."""
+    if s.settling is not None:
+        return f"{s.settling * 1e3:.3g} ms"
+    return s.settle_why or "—"
+
+
 def ranking_table(result: TuneResult) -> str:
     head = ("rank", "candidate", "Z-width area", "K_max at B_e", "wall-hit settling", "note")
     rows = []
@@ -26,7 +33,7 @@ def ranking_table(result: TuneResult) -> str:
         note = s.excluded or ("the config's own" if s is result.own else "")
         rows.append((str(n), s.candidate.label, _fmt(s.area, "N²·s/m²"),
                      _fmt(s.k_max, "N/m", "g"),
-                     _fmt(None if s.settling is None else s.settling * 1e3, "ms", ".3g"),
+                     _settling(s),
                      note))
     widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(head)]
     fmt = "  ".join(f"{{:<{w}}}" for w in widths)
@@ -36,7 +43,8 @@ def ranking_table(result: TuneResult) -> str:
 def _score(s: Score) -> dict[str, Any]:
     return {"candidate": s.candidate.label, "overlay": s.candidate.overlay(),
             "area": s.area, "coarse_area": s.coarse_area, "k_max": s.k_max,
-            "settling_time": s.settling, "rms": s.rms, "excluded": s.excluded or None}
+            "settling_time": s.settling, "wall_hit": s.settle_why or None, "rms": s.rms,
+            "excluded": s.excluded or None}
 
 
 def ranking_data(result: TuneResult) -> dict[str, Any]:
