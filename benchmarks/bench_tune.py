@@ -14,8 +14,9 @@ Prints, all measured in this run, each command a fresh process (start-up include
   ratio of its time to the baseline's time for as many points (the search's own cost
   over a sweep of its points: ~1 means the search adds nothing);
 * unless ``--skip-model``: the default search on a fitted model (`hapticd bringup
-  new-device`, then `tune` on its MODEL.yaml: friction and delay on, so the engine runs
-  uncompiled today): wall time and points/s, no bar.
+  new-device`, then `tune` on its MODEL.yaml: friction, amplifier lag and delay on,
+  compiled): wall time and points/s, twice: the first run compiles the loop for the
+  model's shape unless numba's cache has it already, the second finds it cached; no bar.
 """
 
 from __future__ import annotations
@@ -77,10 +78,11 @@ def main() -> None:
               f"points; bar <= 60 s: {'PASS' if t <= 60.0 else 'FAIL'}")
         if not args.skip_model:
             hapticd("bringup", "new-device", "--out", "logs", "-o", "model.yaml", cwd=cwd)
-            t, points = tune("model.yaml", cwd / "model", cwd)
-            print(f"tune on the fitted new-device model (friction, delay; 2 kHz, 0.4 s "
-                  f"points; uncompiled today): {t:.1f} s for {points} points "
-                  f"({points / t:.0f} points/s)")
+            for run in ("first run", "second run"):
+                t, points = tune("model.yaml", cwd / "model", cwd)
+                print(f"tune on the fitted new-device model (friction, amplifier, delay; "
+                      f"2 kHz, 0.4 s points), {run}: {t:.1f} s for {points} points "
+                      f"({points / t:.0f} points/s)")
 
 
 if __name__ == "__main__":
