@@ -10,7 +10,9 @@ The rules (see docs/reference/outputs.md):
   and renamed into place: a reader never sees half a file; a failure, SIGINT or SIGTERM
   (which the CLI turns into an exception) removes the temporary file;
 * the file's mode is the umask's (``0666 & ~umask``), as ``open()`` would create it;
-* a failed write is :class:`OutputError`, one line naming the path and the cause.
+* a failed write is :class:`OutputError`, one line naming the path and the cause;
+* a stream whose reader closed it (``-o - | head``) is no failure: ``BrokenPipeError``
+  goes up to the CLI, which leaves quietly with status 141 (:func:`reader_gone`).
 
 Outputs derived from a log (replay, resim, recover) default to ``derived/`` beside the log
 (:func:`derived_path`), so that ``hapticd plot hapticd-logs/*.mcap`` sees run logs only.
@@ -20,16 +22,19 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import stat
+import sys
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable, Iterable, Iterator
+from typing import Callable, Iterable, Iterator, NoReturn
 
-__all__ = ["OutputError", "STDOUT", "DERIVED_DIR", "check_target", "write_output",
-           "output_dir", "derived_path", "file_mode"]
+__all__ = ["OutputError", "STDOUT", "DERIVED_DIR", "READER_GONE", "check_target",
+           "write_output", "output_dir", "derived_path", "file_mode", "reader_gone"]
 
 STDOUT = "-"
+READER_GONE = 128 + signal.SIGPIPE  # 141: the exit status when a stream's reader left
 DERIVED_DIR = "derived"
 _KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISCHR, "a character device"),
           (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"),
@@ -125,7 +130,10 @@ def write_output(path: str | Path, write: Callable[[str], None],
     path = check_target(path, inputs, stream, make_parent)
     try:
         if _in_place(path):
-            write("/dev/stdout" if str(path) == STDOUT else str(path))
+            try:
+                write("/dev/stdout" if str(path) == STDOUT else str(path))
+            except BrokenPipeError:
+                raise  # the reader went away (`| head`): not a failure, see reader_gone
             return path
         if make_parent:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -139,9 +147,25 @@ def write_output(path: str | Path, write: Callable[[str], None],
             if os.path.lexists(tmp):
                 os.remove(tmp)
             raise
+    except BrokenPipeError:
+        raise
     except OSError as exc:
         raise OutputError(f"{path}: cannot write: {exc.strerror or exc}") from None
     return path
+
+
+def reader_gone() -> NoReturn:
+    """The reader of a stream (standard output, a FIFO) closed it before the end, as
+    ``| head`` does: what it did not read is not wanted. Leave quietly, as coreutils do:
+    no message, exit status :data:`READER_GONE` (128 + SIGPIPE, what a shell shows for
+    ``yes | head``). Standard output goes to /dev/null first, so that Python's flush at
+    exit finds no broken pipe either."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+    sys.exit(READER_GONE)
 
 
 @contextmanager

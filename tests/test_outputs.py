@@ -88,6 +88,35 @@ def test_export_to_standard_output(logs):
     assert "cannot go to standard output" in line
 
 
+def hapticd_cmd() -> list[str]:
+    return [str(HAPTICD)] if HAPTICD.exists() else ["python", "-m", "hapticd"]
+
+
+@pytest.mark.parametrize("fmt", ["csv", "npz"])
+def test_a_reader_that_closes_the_stream_early_ends_export_quietly_with_141(logs, fmt):
+    """`hapticd export LOG -o - | head`: the reader leaving is no error. As coreutils
+    (`yes | head`): no message, status 141 (128 + SIGPIPE); before, "Broken pipe", 2."""
+    p = subprocess.Popen([*hapticd_cmd(), "export", str(logs[0]), "--format", fmt, "-o", "-"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert len(p.stdout.read(100)) == 100  # the log is ~0.5 MB: more than a pipe holds
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait(60) == 141, err
+    assert err == "", err  # neither "Broken pipe" nor "Exception ignored ..."
+
+
+def test_a_fifo_s_reader_that_leaves_early_ends_export_quietly_with_141(logs, tmp_path):
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    p = subprocess.Popen([*hapticd_cmd(), "export", str(logs[0]), "--format", "csv",
+                          "-o", str(fifo)], stderr=subprocess.PIPE)
+    with open(fifo, "rb") as f:
+        assert f.read(100).startswith(b"tick,")
+    err = p.stderr.read().decode()
+    assert p.wait(60) == 141, err
+    assert err == "" and stat.S_ISFIFO(os.lstat(fifo).st_mode)
+
+
 @pytest.mark.parametrize("name", ["replay", "resim", "plot", "identify", "export csv"])
 def test_a_directory_as_target_is_one_line(logs, tmp_path, name):
     (tmp_path / "d").mkdir()

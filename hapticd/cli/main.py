@@ -26,6 +26,7 @@ from hapticd.cli.logs import LOG_COMMANDS  # noqa: E402
 from hapticd.cli.run import RUN_COMMANDS  # noqa: E402
 from hapticd.cli.sweep import SWEEP_COMMANDS  # noqa: E402
 from hapticd.cli.tune import TUNE_COMMANDS  # noqa: E402
+from hapticd.output import reader_gone  # noqa: E402
 
 __all__ = ["main"]
 
@@ -34,7 +35,14 @@ class Hapticd(click.Group):
     """The command group, with one style for every error: a usage error (a bad option
     or value, which click finds) is ``hapticd: error: ...`` like hapticd's own, exit
     status 2; an interrupted command exits 128 + the signal (130 for SIGINT, 143 for
-    SIGTERM), never 1 ("ended in a fault")."""
+    SIGTERM), never 1 ("ended in a fault"); a closed pipe from the reader of the output
+    (``| head``) exits quietly, 141 (128 + SIGPIPE), as coreutils do."""
+
+    def invoke(self, ctx: click.Context):  # type: ignore[override]
+        try:  # here, not in main(): click's main turns EPIPE into exit status 1
+            return super().invoke(ctx)
+        except BrokenPipeError:  # the reader of our output went away (`| head`): quiet
+            reader_gone()
 
     def main(self, *args, **kwargs):  # type: ignore[override]
         from hapticd.cli.common import fail, interrupt_on_sigterm, interrupted_by
