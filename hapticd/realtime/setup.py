@@ -225,6 +225,13 @@ def setup_realtime(priority: int = 50, mlock: bool = True, cpu: int | None = Non
     return s
 
 
+class _Timespec(ctypes.Structure):
+    """``struct timespec``, defined once: ``ctypes.POINTER`` keeps every class it is
+    given for the life of the process, so a class per session was a leak (issue 22)."""
+
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+
 def make_sleep_until(kind: str) -> Callable[[int], None]:
     """A function sleeping until an absolute CLOCK_MONOTONIC time in ns.
 
@@ -242,13 +249,10 @@ def make_sleep_until(kind: str) -> Callable[[int], None]:
     if kind != "clock_nanosleep":
         raise ValueError(f"unknown sleep {kind!r}; allowed: clock_nanosleep, time_sleep")
 
-    class Timespec(ctypes.Structure):
-        _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
-
     f = _lib().clock_nanosleep
-    f.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(Timespec), ctypes.c_void_p]
+    f.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespec), ctypes.c_void_p]
     f.restype = ctypes.c_int
-    ts = Timespec()
+    ts = _Timespec()
     ref = ctypes.pointer(ts)
 
     def sleep_until(t_ns: int) -> None:
