@@ -92,6 +92,8 @@ class Session:
                 ended["metrics"] = {k: v for k, v in result.metrics.as_strings().items()}
         if out.failure:
             ended["failure"] = out.failure
+        # the driver as the loop left it: "open" is safe (zero current, amplifier off)
+        ended["driver_state"] = (out.rt_report or {}).get("driver_state")
         return ended
 
 
