@@ -31,6 +31,7 @@ flushed chunk (``log.flush_interval``) and ``hapticd recover`` finishes it.
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import time
@@ -49,6 +50,7 @@ from hapticd.daemon.sdnotify import notify, watchdog_interval
 from hapticd.daemon.session import SESSION_SECTIONS, Latched, Session
 from hapticd.logs.storage import StorageError, check_log_dir
 from hapticd.plan import UNTIL_STOPPED, plan_log_bytes
+from hapticd.realtime import memtrace
 from hapticd.realtime.child import describe_exit
 from hapticd.realtime.setup import plan_cpus
 from hapticd.realtime.device_link import (START_TIMEOUT, STOP_GRACE, DeviceProcess,
@@ -97,6 +99,7 @@ class Daemon(Requests):
 
     # -- start and stop ----------------------------------------------------------------
     def serve(self) -> int:
+        memtrace.start("daemon")  # a debugging hook, off unless HAPTICD_TRACEMALLOC is set
         try:
             self.lock.acquire()
         except LockError as exc:
@@ -251,10 +254,17 @@ class Daemon(Requests):
                 self.fault = Latched(latched, self.fault.time_utc, s.id)  # with its tick
             self._latch(latched, s.id)
         ended = s.ended()
+        # the end-metadata callback holds the session (a cycle): dropped, the session's
+        # objects go with their last reference, not at a rare full collection (issue 22)
+        s.run.end_metadata = None
         self.last_session = ended
         if self.state == "running":
             self.state = "faulted" if self.fault else "idle"
         self.say(f"session {s.id} ended: {ended['end']}; log {s.log_path}")
+        del s
+        gc.collect()  # between sessions, as the device process does: its garbage and the
+        #               free lists go now (the loop runs in the device process, not here)
+        memtrace.session_ended()
 
     def _finish_session_blocking(self) -> None:
         """At shutdown: follow the session to its end (bounded)."""

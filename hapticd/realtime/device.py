@@ -46,6 +46,7 @@ from hapticd.config import Config
 from hapticd.control.controller import make_controller
 from hapticd.control.fault import Fault
 from hapticd.control.safety import Safety
+from hapticd.realtime import memtrace
 from hapticd.realtime.clock import RUN, STOP
 from hapticd.realtime.loop import LoopResult, run_loop
 from hapticd.realtime.ring import Ring
@@ -71,6 +72,7 @@ class SessionJob:
 def device_main(job: DeviceJob, conn) -> None:
     """Entry point of the device process."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    memtrace.start("device")  # a debugging hook, off unless HAPTICD_TRACEMALLOC is set
     config = job.config
     rt = config.realtime
     state: dict[str, Any] = {"control": None, "quit": False}  # shared with on_term
@@ -97,6 +99,7 @@ def device_main(job: DeviceJob, conn) -> None:
             kind = msg[0]
             if kind == "session":
                 _session(msg[1], driver, safety, conn, state)
+                memtrace.session_ended()
             elif kind == "estop":
                 safety.latch(Fault("estop", f"e-stop: {msg[1]}"))
                 driver.safe()
