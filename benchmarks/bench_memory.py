@@ -1,7 +1,20 @@
-"""Memory over a long session: RSS of every hapticd process, sampled, as growth per hour.
+"""Memory over a long session: RSS of every hapticd process, sampled, as growth per hour;
+or over many short sessions, back to back: growth per session.
 
     python benchmarks/bench_memory.py [--minutes 10] [--rate 10000] [--every 5]
         [--warmup 30] [--set SECTION.KEY=VALUE ...] [--logs DIR]
+    python benchmarks/bench_memory.py --sessions 200 [--session-seconds 0.05]
+        [--tracemalloc] [--rate 10000] [--set ...]
+
+``--sessions N``: N sessions of ``--session-seconds`` one after the other, each started
+and awaited over the control socket as the CLI does (``hapticd.daemon.client.call``), its
+log removed after it. After each, the RSS of the supervisor and of the device process;
+printed: RSS after session 1, N/2 and N, and a line fitted over the second half, in KB
+per session, against the bar of at most 1 KB per session (1000 sessions: under 1 MB).
+``--tracemalloc`` also runs the daemon with ``HAPTICD_TRACEMALLOC`` (see
+:mod:`hapticd.realtime.memtrace`) and prints the Python memory each process holds at
+sessions 1, N/2 and N, and its growth per session over the second half; RSS is then
+inflated by the tracing itself.
 
 Starts ``hapticd serve`` on the sim driver (its own socket and log directory in a temp
 dir), starts one session of ``--minutes`` at ``--rate`` Hz and samples the resident set
@@ -31,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 BAR_MB_PER_H = 2.0
+BAR_KB_PER_SESSION = 1.0
 GENTLE = ["realtime.wait=sleep", "realtime.priority=0", "realtime.overrun_lateness_ms=0",
           "realtime.overrun_late_ticks=0", "realtime.affinity=false",
           "safety.workspace_min=-1000", "safety.workspace_max=1000",
@@ -56,10 +70,95 @@ def children(pid: int) -> list[int]:
         return []
 
 
+_EXE = Path(sys.executable).with_name("hapticd")
+CMD = [str(_EXE)] if _EXE.exists() else [sys.executable, "-m", "hapticd"]
+
+
 def hapticd(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
-    exe = Path(sys.executable).with_name("hapticd")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "hapticd"]
-    return subprocess.run(cmd + list(args), capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(CMD + list(args), capture_output=True, text=True, timeout=timeout)
+
+
+def sessions(a: argparse.Namespace) -> int:
+    """``--sessions N``: back-to-back sessions, RSS (and traced memory) per session."""
+    from hapticd.daemon.client import call
+    from hapticd.realtime import memtrace
+
+    tmp = tempfile.TemporaryDirectory(prefix="hapticd-mem-")
+    sock = Path(tmp.name) / "mem.sock"
+    logs = Path(a.logs or Path(tmp.name) / "logs")
+    traces = Path(tmp.name) / "traces"
+    env = dict(os.environ)
+    if a.tracemalloc:
+        env.update({memtrace.ENV_DIR: str(traces),
+                    memtrace.ENV_EVERY: str(max(a.sessions // 2, 1))})
+    sets = [f"loop.rate_hz={a.rate:g}", f"log.dir={logs}", "live.enabled=false", *GENTLE,
+            *a.overrides]
+    err = open(Path(tmp.name) / "serve.err", "w")
+    serve = subprocess.Popen([*CMD, "serve", "--socket", str(sock),
+                              *[x for s in sets for x in ("--set", s)]], env=env,
+                             stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+    rss: dict[str, list[int]] = {"supervisor": [], "device": []}
+    t0 = time.monotonic()
+    try:
+        give_up = time.monotonic() + 60
+        while True:
+            try:
+                device = call(sock, "status")["device_process"]
+                break
+            except Exception:
+                if serve.poll() is not None or time.monotonic() > give_up:
+                    print(open(err.name).read(), file=sys.stderr)
+                    return 1
+                time.sleep(0.2)
+        for i in range(a.sessions):
+            call(sock, "session.start", {"duration": a.session_seconds, "pc": "on"})
+            while True:
+                s = call(sock, "status")
+                if s["session"] is None and s["state"] != "running":
+                    break
+                time.sleep(0.02)
+            if s["state"] != "idle":
+                print(f"session {i + 1} left the daemon {s['state']}: {s.get('fault')}",
+                      file=sys.stderr)
+                return 1
+            for f in logs.glob("*.mcap"):
+                f.unlink()
+            for name, pid in (("supervisor", serve.pid), ("device", device)):
+                rss[name].append(rss_kb(pid) or 0)
+    finally:
+        serve.send_signal(signal.SIGTERM)
+        try:
+            serve.wait(60)
+        except subprocess.TimeoutExpired:
+            os.killpg(serve.pid, signal.SIGKILL)
+        err.close()
+    n, half = a.sessions, a.sessions // 2
+    print(f"{n} sessions of {a.session_seconds:g} s at {a.rate:g} Hz, back to back, in "
+          f"{time.monotonic() - t0:.0f} s; RSS after each; growth fitted over sessions "
+          f"{half + 1}-{n}")
+    print(f"{'process':<12}{'after 1':>11}{f'after {half}':>12}{f'after {n}':>12}"
+          f"{'growth':>16}  bar <= {BAR_KB_PER_SESSION:g} KB/session")
+    worst = 0.0
+    for name, kb in rss.items():
+        x = np.arange(half, n)
+        slope = float(np.polyfit(x, np.array(kb[half:], float), 1)[0]) if n - half >= 3 \
+            else float("nan")
+        worst = max(worst, slope)
+        print(f"{name:<12}{kb[0] / 1024:>8.2f} MB{kb[half - 1] / 1024:>9.2f} MB"
+              f"{kb[-1] / 1024:>9.2f} MB{slope:>+9.2f} KB/ses.  "
+              f"{'met' if slope <= BAR_KB_PER_SESSION else 'NOT MET'}")
+    if a.tracemalloc:
+        print("Python memory held (tracemalloc), after session:")
+        for role in ("daemon", "device"):
+            snaps = memtrace.snapshots(traces, role)
+            held = {k: memtrace.traced_bytes(p) for k, p in snaps.items()}
+            marks = "  ".join(f"{k}: {v / 1024:.1f} KB" for k, v in held.items())
+            late = [k for k in held if k >= half]
+            per = (held[late[-1]] - held[late[0]]) / max(late[-1] - late[0], 1) \
+                if len(late) >= 2 else float("nan")
+            print(f"  {role:<8}{marks}   {per:+.0f} B/session over the second half")
+    print(f"worst RSS growth {worst:+.2f} KB/session ({worst:+.0f} KB over 1000 sessions)")
+    return 0
 
 
 def main() -> int:
@@ -71,7 +170,15 @@ def main() -> int:
     ap.add_argument("--set", dest="overrides", action="append", default=[],
                     metavar="SECTION.KEY=VALUE")
     ap.add_argument("--logs", help="log directory (default: a temp dir, removed)")
+    ap.add_argument("--sessions", type=int, default=0,
+                    help="N back-to-back sessions instead of one long one")
+    ap.add_argument("--session-seconds", type=float, default=0.05,
+                    help="length of each of --sessions (default 0.05 s)")
+    ap.add_argument("--tracemalloc", action="store_true",
+                    help="with --sessions: the Python memory each process holds, too")
     a = ap.parse_args()
+    if a.sessions:
+        return sessions(a)
 
     tmp = tempfile.TemporaryDirectory(prefix="hapticd-mem-")
     sock = Path(tmp.name) / "mem.sock"
