@@ -11,7 +11,7 @@ The rules (see docs/reference/outputs.md):
   (which the CLI turns into an exception) removes the temporary file;
 * the file's mode is the umask's (``0666 & ~umask``), as ``open()`` would create it;
 * a failed write is :class:`OutputError`, one line naming the path and the cause;
-* a stream whose reader closed it (``-o - | head``) is no failure: ``BrokenPipeError``
+* a stream whose reader closed it (``-o - | head``) is no failure: :class:`ReaderGone`
   goes up to the CLI, which leaves quietly with status 141 (:func:`reader_gone`).
 
 Outputs derived from a log (replay, resim, recover) default to ``derived/`` beside the log
@@ -21,6 +21,7 @@ Outputs derived from a log (replay, resim, recover) default to ``derived/`` besi
 from __future__ import annotations
 
 import os
+import select
 import shutil
 import signal
 import stat
@@ -31,7 +32,8 @@ from pathlib import Path
 from typing import Callable, Iterable, Iterator, NoReturn
 
 __all__ = ["OutputError", "STDOUT", "DERIVED_DIR", "READER_GONE", "check_target",
-           "write_output", "output_dir", "derived_path", "file_mode", "reader_gone"]
+           "write_output", "output_dir", "derived_path", "file_mode", "ReaderGone",
+           "reader_gone", "stdout_closed"]
 
 STDOUT = "-"
 READER_GONE = 128 + signal.SIGPIPE  # 141: the exit status when a stream's reader left
@@ -132,8 +134,8 @@ def write_output(path: str | Path, write: Callable[[str], None],
         if _in_place(path):
             try:
                 write("/dev/stdout" if str(path) == STDOUT else str(path))
-            except BrokenPipeError:
-                raise  # the reader went away (`| head`): not a failure, see reader_gone
+            except BrokenPipeError:  # the reader went away (`| head`): not a failure
+                raise ReaderGone(f"{path}: the reader closed the stream") from None
             return path
         if make_parent:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -147,11 +149,26 @@ def write_output(path: str | Path, write: Callable[[str], None],
             if os.path.lexists(tmp):
                 os.remove(tmp)
             raise
-    except BrokenPipeError:
+    except ReaderGone:
         raise
     except OSError as exc:
         raise OutputError(f"{path}: cannot write: {exc.strerror or exc}") from None
     return path
+
+
+class ReaderGone(BrokenPipeError):
+    """The reader of a stream written in place (``-``, a FIFO) closed it: not a failure
+    (the CLI leaves quietly, :func:`reader_gone`)."""
+
+
+def stdout_closed() -> bool:
+    """Standard output is a pipe or FIFO whose reader has closed it (poll: POLLERR)."""
+    try:
+        poll = select.poll()
+        poll.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & select.POLLERR for _, events in poll.poll(0))
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def reader_gone() -> NoReturn:

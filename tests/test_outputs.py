@@ -105,6 +105,14 @@ def test_a_reader_that_closes_the_stream_early_ends_export_quietly_with_141(logs
     assert err == "", err  # neither "Broken pipe" nor "Exception ignored ..."
 
 
+def test_any_command_whose_standard_output_is_closed_ends_quietly_with_141():
+    p = subprocess.Popen([*hapticd_cmd(), "config"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE)
+    p.stdout.close()  # the reader gone before the first line (before: exit 1)
+    err = p.stderr.read().decode()
+    assert p.wait(60) == 141 and err == "", err
+
+
 def test_a_fifo_s_reader_that_leaves_early_ends_export_quietly_with_141(logs, tmp_path):
     fifo = tmp_path / "pipe"
     os.mkfifo(fifo)

@@ -26,7 +26,7 @@ from hapticd.cli.logs import LOG_COMMANDS  # noqa: E402
 from hapticd.cli.run import RUN_COMMANDS  # noqa: E402
 from hapticd.cli.sweep import SWEEP_COMMANDS  # noqa: E402
 from hapticd.cli.tune import TUNE_COMMANDS  # noqa: E402
-from hapticd.output import reader_gone  # noqa: E402
+from hapticd.output import ReaderGone, reader_gone, stdout_closed  # noqa: E402
 
 __all__ = ["main"]
 
@@ -41,8 +41,10 @@ class Hapticd(click.Group):
     def invoke(self, ctx: click.Context):  # type: ignore[override]
         try:  # here, not in main(): click's main turns EPIPE into exit status 1
             return super().invoke(ctx)
-        except BrokenPipeError:  # the reader of our output went away (`| head`): quiet
-            reader_gone()
+        except BrokenPipeError as exc:  # the reader of our output left (`| head`): quiet
+            if isinstance(exc, ReaderGone) or stdout_closed():
+                reader_gone()
+            raise  # another pipe (a daemon's socket): not the reader's doing
 
     def main(self, *args, **kwargs):  # type: ignore[override]
         from hapticd.cli.common import fail, interrupt_on_sigterm, interrupted_by
