@@ -2,7 +2,7 @@
 round trip to hapticd's firmware on simavr over a pty, and the lateness of a 1 kHz
 session through it beside the sim driver's host-clock loop, in the same run.
 
-    python benchmarks/bench_serial.py [--exchanges 500] [--seconds 2]
+    python benchmarks/bench_serial.py [--exchanges 500] [--seconds 2] [--decode-only]
 
 Needs the firmware toolchain and simavr (tests/serial_board.py builds them into a
 temporary directory). Printed:
@@ -10,6 +10,11 @@ temporary directory). Printed:
 * **Protocol**: bytes of a CMD and a STATE on the wire, the loop rates they allow at a
   few baud rates (full duplex: one frame each way a tick; round trip: both frames back
   to back in one tick), computed from the frame bytes.
+* **Decoding a STATE** (no board needed), the tick's share of the host side: the
+  fields read in place through the decoder's int32/int16 memoryviews, against
+  ``struct.unpack_from`` (a 7-tuple a frame: the decoder before, still its path on a
+  big-endian host), in the same run; the field reads alone, then a whole 15-byte frame
+  through ``Decoder.feed`` (COBS, CRC, fields), best of ``--repeats``.
 * **Round trip** over the pty, host-paced (a CMD, then its STATE): median, p99, max and
   the jitter (p99 − median) in wall time, with the board's pace against the wall clock
   (simavr here runs slower than real time when the host is loaded: the board's share
@@ -34,6 +39,7 @@ import sys
 import tempfile
 import threading
 import time
+import timeit
 import tty
 from pathlib import Path
 
@@ -61,6 +67,71 @@ def protocol() -> None:
         print(f"  {baud:>8} bit/s: CMD {r['cmd_bytes']} B, STATE {r['state_bytes']} B: "
               f"{r['full_duplex_hz']:7.0f} Hz full duplex, {r['round_trip_hz']:7.0f} Hz "
               f"with both frames in one tick")
+
+
+def state_frame(position: int = -123456, duty: int = -17) -> bytearray:
+    payload = bytearray(wire._STATE.pack(wire.STATE, 7, 3, wire.ST_SESSION, 0, position,
+                                         duty))
+    payload += wire._CRC.pack(wire.crc16(payload))
+    out = bytearray(wire.WIRE_MAX)
+    return out[:wire.cobs_encode(payload, len(payload), out)]
+
+
+def decode(repeats: int) -> None:
+    """A STATE decoded in place against struct.unpack_from, in the same run."""
+    n = 200_000
+    dec = wire.Decoder()
+    frame = state_frame()
+    dec.feed(frame, len(frame))
+    out, pos, duty = dec._payload, dec._position, dec._duty
+    unpack = wire._STATE.unpack_from
+
+    def fields_struct() -> None:
+        (_, seq, dec.ack, dec.status, dec.bad_frames, dec.position,
+         dec.duty) = unpack(out, 0)
+
+    def fields_in_place() -> None:
+        seq = out[1]  # noqa: F841 (as the decoder reads it)
+        dec.ack = out[2]
+        dec.status = out[3]
+        dec.bad_frames = out[4]
+        dec.position = pos[0]
+        dec.duty = duty[0]
+
+    def best(old, new, setup_old=None, setup_new=None) -> tuple[float, float]:
+        """Best ns a call of each, the two timed in turn (a host whose load moves
+        slows both alike)."""
+        t = {old: [], new: []}
+        for _ in range(repeats):
+            for f, setup in ((old, setup_old), (new, setup_new)):
+                if setup:
+                    setup()
+                t[f].append(timeit.timeit(f, number=n) / n * 1e9)
+        return min(t[old]), min(t[new])
+
+    print(f"\ndecoding a STATE, best of {repeats} x {n}, timed in turn (ns each; in place: "
+          f"the driver's path on this {sys.byteorder}-endian host)")
+    a, b = best(fields_struct, fields_in_place)
+    print(f"  the fields alone:  struct.unpack_from {a:6.1f} ns, in place {b:6.1f} ns: "
+          f"{a / b:.2f}x")
+    feed = dec.feed
+    size = len(frame)
+
+    def whole_struct() -> None:
+        feed(frame, size)
+
+    def whole_in_place() -> None:
+        feed(frame, size)
+
+    def path(native: bool):
+        return lambda: setattr(wire, "_NATIVE_STATE", native)
+
+    native = wire._NATIVE_STATE
+    a, b = best(whole_struct, whole_in_place, path(False), path(native))
+    wire._NATIVE_STATE = native
+    assert dec.position == -123456 and dec.duty == -17 and dec.errors == 0
+    print(f"  a whole frame fed: struct.unpack_from {a:6.1f} ns, in place {b:6.1f} ns: "
+          f"{a / b:.2f}x")
 
 
 def pty_echo(n: int) -> list[float]:
@@ -134,8 +205,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--exchanges", type=int, default=500)
     parser.add_argument("--seconds", type=float, default=2.0)
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--decode-only", action="store_true",
+                        help="the protocol and decoding figures only (no board)")
     args = parser.parse_args()
     protocol()
+    decode(args.repeats)
+    if args.decode_only:
+        return
     missing = toolchain_missing()
     if missing:
         print(f"round trip and sessions: not measured ({missing})")

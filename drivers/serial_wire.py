@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import binascii
 import struct
+import sys
 from dataclasses import dataclass
 
 __all__ = ["PROTOCOL_VERSION", "Ident", "Encoder", "Decoder", "frame_bytes", "crc16",
@@ -57,6 +58,12 @@ _HELLO = struct.Struct("<BBBHH")  # type, seq, version, watchdog, period
 _CMD = struct.Struct("<BBBh")  # type, seq, flags, duty
 _CRC = struct.Struct("<H")
 _STATE = struct.Struct("<BBBBBih")  # type, seq, ack, status, bad, position, duty
+_STATE_POSITION, _STATE_DUTY = 5, 9  # the i32 and i16 fields' offsets in a STATE payload
+# A STATE's fields are read through memoryviews cast to the native int32/int16 (an index
+# of one makes the field's int and nothing else: no tuple, no bytes); that is the wire's
+# little-endian order only on a little-endian host with a 4-byte int and 2-byte short.
+_NATIVE_STATE = (sys.byteorder == "little" and struct.calcsize("i") == 4
+                 and struct.calcsize("h") == 2)
 _BOOT = struct.Struct("<BBBB")  # type, seq, version, cause
 _IDENT = struct.Struct(f"<BBBBBB{BOARD_NAME_LEN}sBIHHIH")
 
@@ -165,7 +172,10 @@ class Decoder:
         self._n = 0
         self._overflow = False
         self._payload = bytearray(WIRE_MAX)
-        self._state_view = memoryview(self._payload)[:2 + STATE_LEN]
+        payload = memoryview(self._payload)
+        self._state_view = payload[:2 + STATE_LEN]
+        self._position = payload[_STATE_POSITION:_STATE_POSITION + 4].cast("i")
+        self._duty = payload[_STATE_DUTY:_STATE_DUTY + 2].cast("h")
         self.ack = self.status = self.bad_frames = self.position = self.duty = 0
         self.states = self.boots = self.errors = self.seq_gaps = 0
         self.boot_cause = -1
@@ -228,8 +238,16 @@ class Decoder:
             if crc16(self._state_view) != crc:
                 self.errors += 1
                 return
-            (_, seq, self.ack, self.status, self.bad_frames, self.position,
-             self.duty) = _STATE.unpack_from(out, 0)
+            if _NATIVE_STATE:  # the tick path: each field read in place
+                seq = out[1]
+                self.ack = out[2]
+                self.status = out[3]
+                self.bad_frames = out[4]
+                self.position = self._position[0]
+                self.duty = self._duty[0]
+            else:
+                (_, seq, self.ack, self.status, self.bad_frames, self.position,
+                 self.duty) = _STATE.unpack_from(out, 0)
             self.states += 1
             self._count_gap(seq)
             return

@@ -2,6 +2,7 @@
 survive garbage, and the driver's rate check follows from the frame sizes."""
 
 import re
+import sys
 from pathlib import Path
 
 import pytest
@@ -68,6 +69,48 @@ def test_after_any_garbage_the_next_frame_after_a_delimiter_is_whole(junk, posit
     _feed(dec, junk + b"\x00" + _state_frame(ack=ack, position=position))
     assert dec.position == position and dec.ack == ack
     assert dec.states >= 1
+
+
+@pytest.mark.parametrize("in_place", [True, False], ids=["in place", "struct"])
+@given(seq=st.integers(0, 255), ack=st.integers(0, 255), status=st.integers(0, 255),
+       bad=st.integers(0, 255), position=st.integers(-2**31, 2**31 - 1),
+       duty=st.integers(-2**15, 2**15 - 1))
+def test_every_field_of_a_state_decodes_as_sent_either_way(in_place, seq, ack, status, bad,
+                                                            position, duty):
+    """The in-place reads (this little-endian host's path) and the struct path (a
+    big-endian host's) give the fields the frame carries, extremes included."""
+    if in_place and not wire._NATIVE_STATE:
+        pytest.skip("a big-endian host decodes with struct")
+    dec = wire.Decoder()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(wire, "_NATIVE_STATE", in_place)
+        _feed(dec, _state_frame(seq, ack, status, bad, position, duty))
+    assert (dec.states, dec.errors, dec.ack, dec.status, dec.bad_frames, dec.position,
+            dec.duty, dec._last_seq) == (1, 0, ack, status, bad, position, duty, seq)
+
+
+def test_decoding_a_state_calls_nothing_but_the_crc():
+    """The tick's decode unpacks no tuple (struct.unpack_from made one a frame): the
+    only C functions a STATE frame's decoding calls are the CRC and len()."""
+    if not wire._NATIVE_STATE:
+        pytest.skip("a big-endian host decodes with struct")
+    dec = wire.Decoder()
+    frame = bytearray(_state_frame())
+    n = len(frame)
+    dec.feed(frame, n)
+    called = []
+
+    def profile(frame_, event, arg):
+        if event == "c_call":
+            called.append(getattr(arg, "__qualname__", repr(arg)))
+
+    sys.setprofile(profile)
+    try:
+        dec.feed(frame, n)
+    finally:
+        sys.setprofile(None)
+    assert dec.states == 2 and dec.position == -123456
+    assert set(called) - {"setprofile", "len"} == {"crc_hqx"}, called
 
 
 def test_a_corrupted_frame_is_one_error_and_the_stream_goes_on():

@@ -7,6 +7,7 @@ from hapticd.logs.reader import read_log
 from hapticd.control.metrics import wall_hit_metrics
 from hapticd.control.record import CONTACT, PC_ON
 from hapticd.runs.offline import run_wall_hit
+from hapticd.runs.report import speed_text
 from hapticd.plan import config_settle_position as settle_position
 
 
@@ -65,3 +66,9 @@ def test_logs_hold_every_tick_and_say_how_they_were_made(runs):
         assert float(log.summary["contact_exits"]) == metrics.contact_exits
         kinds = [e["kind"] for e in log.events]
         assert kinds[0] == "start" and kinds[-1] == "stop"
+
+
+@pytest.mark.parametrize("speed, text", [(15.2, "15x"), (9.6, "10x"), (1.0, "1x"),
+                                         (0.22, "0.22x"), (0.04, "0.04x")])
+def test_a_run_slower_than_real_time_says_how_much_not_0x(speed, text):
+    assert speed_text(speed) == text

@@ -58,6 +58,12 @@ def sustained_text(m: WallHitMetrics) -> str:
             f"({si(m.sustained_amplitude, 'm')}), {100 * m.sustained_share:.0f} % of contact")
 
 
+def speed_text(speed: float) -> str:
+    """Simulated seconds per wall second as ``15x``, ``1x`` or ``0.22x`` (a run slower
+    than real time, a board's or a loaded host's, is not ``0x``)."""
+    return f"{speed:.0f}x" if speed >= 9.5 else f"{speed:.2g}x"
+
+
 def format_table(rows: list[tuple[str, list[str]]]) -> str:
     """Rows of (label, cells) as aligned columns: the labels, then a column per cell."""
     width = max(len(label) for label, _ in rows)
@@ -80,7 +86,7 @@ def summary_table(reports: list[RunReport]) -> str:
         rows += [(label, [f[i][1] for f in figures])
                  for i, (label, _) in enumerate(figures[0])]
     row("ticks simulated", lambda r: f"{r.ticks} ({r.metrics.duration:g} s)")
-    row("wall time", lambda r: f"{r.wall_time:.3f} s ({r.speed:.0f}x real time)")
+    row("wall time", lambda r: f"{r.wall_time:.3f} s ({speed_text(r.speed)} real time)")
     row("fault", lambda r: r.fault or "none")
     if any(getattr(r, "stopped", None) for r in reports):
         row("stopped", lambda r: getattr(r, "stopped", None) or "no")
