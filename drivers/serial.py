@@ -136,6 +136,7 @@ class SerialDriver(Driver):
         self._missed = 0
         self._primed = False
         self.stats = dict.fromkeys(("late_states", "missed", "max_lag"), 0)
+        self._reported = False  # the session's link figures logged (once, by safe())
 
     def resource(self) -> str:
         """The port, its symlinks resolved (one process drives a board at a time)."""
@@ -215,6 +216,7 @@ class SerialDriver(Driver):
         self._missed = -1  # the first tick reads the primed sample
         self._primed = self._board  # board pacing: tick 0 reads enable()'s sample
         self.stats = dict.fromkeys(self.stats, 0)
+        self._reported = False
 
     def _safe(self) -> None:
         """A CMD with the motor off, confirmed by its STATE if the board answers soon;
@@ -229,11 +231,14 @@ class SerialDriver(Driver):
                         "the motor %g s after the last command", self._who, exc,
                         self.params.watchdog)
         s = self.stats
-        if s["missed"] or s["late_states"]:
-            log.warning("%s: %d tick(s) without a new STATE, %d STATE(s) a tick or more "
-                        "late (lag up to %d commands), %d framing error(s) here",
-                        self._who, s["missed"], s["late_states"], s["max_lag"],
-                        self._dec.errors)
+        if (s["missed"] or s["late_states"]) and not self._reported:
+            self._reported = True  # safe() repeats (fault, end of run, close): say it once
+            late = (f"{s['late_states']} STATE(s) read a tick or more after the board "
+                    f"sent them (the host behind the board's clock)" if self._board else
+                    f"{s['late_states']} STATE(s) answering an older command (lag up to "
+                    f"{s['max_lag']} commands)")
+            log.warning("%s: this session: %d tick(s) without a new STATE, %s, %d framing "
+                        "error(s) here", self._who, s["missed"], late, self._dec.errors)
 
     def _close(self) -> None:
         port, self.port, self._fd = self.port, None, -1

@@ -19,9 +19,8 @@ from typing import Any, Iterable
 import yaml
 
 from hapticd.control.params import (Device, EstimatorSection, LoopSection, PassivitySection,
-                                    ProtocolSection, WallSection, spec)
+                                    ProtocolSection, SafetySection, WallSection, spec)
 from hapticd.control.protocol import protocol_problems
-from hapticd.control.safety import SafetySection
 from hapticd.control.scene_params import SceneSection
 from hapticd.drivers.base import DriverError, load_driver
 from hapticd.scene_config import build_scene, copy_scene, scene_flat, scene_list, scene_override

@@ -129,7 +129,8 @@ def test_lateness_over_the_limit_trips_the_overrun_policy():
     fake = FakeTime()
     fake.stalls[7] = 300_000
     clk = clock(fake, overrun_ns=200_000)
-    with pytest.raises(Overrun, match=r"tick 7 started 0\.3\d* ms late \(overrun limit 0\.2 ms\)"):
+    with pytest.raises(Overrun, match=r"tick 7 started 0\.3\d* ms late \(overrun limit 0\.2 ms, "
+                       r"realtime\.overrun_lateness_ms\)"):
         handed_out(clk, 20)
 
 

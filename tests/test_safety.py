@@ -1,5 +1,8 @@
 """The safety layer: each limit trips, zero current in the same tick, latched until cleared."""
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -123,3 +126,14 @@ def test_a_breach_zeroes_the_current_in_the_same_tick_and_is_recorded():
     assert len(writes) == 3000  # tick 3000 wrote nothing...
     assert driver.log[writes[-1] + 1] == ("safe", None)  # ...the next call was safe()
     assert driver.state == "open" and driver._current == 0.0
+
+
+def test_reading_a_config_imports_neither_numpy_nor_the_safety_layer():
+    """The safety: section sits with the other sections (hapticd.control.params), so the
+    daemon's clients that validate a --set (session start) read a config without numpy,
+    and the safety layer imports numpy at its top."""
+    code = ("import sys, hapticd.config as c; c.load_config(overrides=['safety.max_jump=0.01']);"
+            "print(sorted(m for m in ('numpy', 'hapticd.control.safety') if m in sys.modules))")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == "[]"

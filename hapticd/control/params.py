@@ -16,7 +16,7 @@ from typing import Any, Protocol
 from hapticd.control.kinds import ESTIMATOR_KINDS, PC_VARIANTS  # noqa: F401
 
 __all__ = ["ESTIMATOR_KINDS", "PC_VARIANTS", "spec", "Device", "LoopSection", "EstimatorSection", "WallSection",
-           "PassivitySection", "ProtocolSection", "ControlSettings"]
+           "PassivitySection", "ProtocolSection", "SafetySection", "ControlSettings"]
 
 
 def spec(default: Any, *, unit: str = "", doc: str = "", gt: float | None = None,
@@ -76,6 +76,33 @@ class EstimatorSection:
                             doc="fdm_lowpass: cut-off of the first-order low-pass")
     epsilon: float = spec(5.0e-4, unit="s", gt=0.0, le=1.0,
                           doc="hgo: Khalil's ε; both observer poles at -1/ε")
+
+
+@dataclasses.dataclass(frozen=True)
+class SafetySection:
+    """The ``safety:`` config section: the device's limits.
+
+    The ranges are wide enough to open the limits for a simulation (bench_realtime.py) yet
+    finite: ±1000 m × 1e10 counts/m stays far inside the int64 encoder counts."""
+
+    workspace_min: float = spec(-0.05, unit="m", ge=-1000.0, le=1000.0, doc="lowest position allowed, from the "
+                                                     "start position (x = 0)")
+    workspace_max: float = spec(0.10, unit="m", ge=-1000.0, le=1000.0, doc="highest position allowed")
+    velocity_limit: float = spec(2.0, unit="m/s", gt=0.0, le=1.0e6,
+                                 doc="fastest handle motion allowed (from encoder counts)")
+    max_jump: float = spec(0.002, unit="m", gt=0.0, le=1000.0,
+                           doc="an encoder change larger than this in one tick is a fault")
+    interactive_force_limit: float = spec(5.0, unit="N", gt=0.0, le=1000.0,
+                                          doc="interactive sessions: largest force rendered "
+                                              "(the device's own limit applies if lower)")
+
+    def problems(self) -> list[tuple[str, str]]:
+        """(key, why) for limits that contradict each other."""
+        out = []
+        if not self.workspace_min < 0.0 < self.workspace_max:
+            out.append(("workspace_min", f"the workspace [{self.workspace_min:g}, "
+                        f"{self.workspace_max:g}] m must contain the start position 0"))
+        return out
 
 
 @dataclasses.dataclass(frozen=True)

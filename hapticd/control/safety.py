@@ -20,42 +20,19 @@ an open-loop replay of recorded counts.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Any
 
+import numpy as np
+
+from hapticd.control.arrays import clip
 from hapticd.control.fault import Fault, FaultError
 from hapticd.control.flags import CURRENT_SATURATED
-from hapticd.control.params import Device, spec
+# the safety: section is declared with the other sections (params imports no numpy, so a
+# config is read without it); it is this layer's input, and importable from here too
+from hapticd.control.params import Device, SafetySection
 
 __all__ = ["Safety", "SafetySection", "Fault", "SafetyFault"]
-
-
-@dataclasses.dataclass(frozen=True)
-class SafetySection:
-    """The ``safety:`` config section: the device's limits.
-
-    The ranges are wide enough to open the limits for a simulation (bench_realtime.py) yet
-    finite: ±1000 m × 1e10 counts/m stays far inside the int64 encoder counts."""
-
-    workspace_min: float = spec(-0.05, unit="m", ge=-1000.0, le=1000.0, doc="lowest position allowed, from the "
-                                                     "start position (x = 0)")
-    workspace_max: float = spec(0.10, unit="m", ge=-1000.0, le=1000.0, doc="highest position allowed")
-    velocity_limit: float = spec(2.0, unit="m/s", gt=0.0, le=1.0e6,
-                                 doc="fastest handle motion allowed (from encoder counts)")
-    max_jump: float = spec(0.002, unit="m", gt=0.0, le=1000.0,
-                           doc="an encoder change larger than this in one tick is a fault")
-    interactive_force_limit: float = spec(5.0, unit="N", gt=0.0, le=1000.0,
-                                          doc="interactive sessions: largest force rendered "
-                                              "(the device's own limit applies if lower)")
-
-    def problems(self) -> list[tuple[str, str]]:
-        """(key, why) for limits that contradict each other."""
-        out = []
-        if not self.workspace_min < 0.0 < self.workspace_max:
-            out.append(("workspace_min", f"the workspace [{self.workspace_min:g}, "
-                        f"{self.workspace_max:g}] m must contain the start position 0"))
-        return out
 
 
 class SafetyFault(FaultError):
@@ -159,7 +136,6 @@ class Safety:
         The ticks up to the first one that fails the fast-path test are done in numpy;
         that one goes through :meth:`limit` itself, which says what broke (and raises) or
         lets it pass; then the rest in numpy again."""
-        import numpy as np  # here, not at the top: light commands import this module
         counts = np.asarray(counts, np.int64)
         t_ns = np.asarray(t_ns, np.int64)
         current = np.asarray(current, np.float64)
@@ -191,8 +167,6 @@ class Safety:
     def clip(self, current):
         """The current clipping of :meth:`limit` alone, over an array: ``(currents,
         flags)``; ``flags`` are CURRENT_SATURATED where the request was clipped."""
-        import numpy as np  # as in batch
-        from hapticd.control.arrays import clip  # numpy at its top
         limit = self.current_limit
         out, saturated = clip(np.asarray(current, np.float64), -limit, limit)
         flags = np.multiply(saturated, np.uint32(CURRENT_SATURATED), dtype=np.uint32)

@@ -210,10 +210,12 @@ class RealtimeClock(_Policed):
                     self.max_late_run = run
                 if lateness > overrun_ns:
                     raise Overrun(f"tick {k} started {lateness / 1e6:.3f} ms late (overrun "
-                                  f"limit {overrun_ns / 1e6:g} ms)", k, lateness)
+                                  f"limit {overrun_ns / 1e6:g} ms, "
+                                  f"realtime.overrun_lateness_ms)", k, lateness)
                 if run >= overrun_ticks:
                     raise Overrun(f"tick {k} makes {run} ticks in a row late or after "
-                                  f"missed periods (overrun limit {overrun_ticks}; it started "
+                                  f"missed periods (overrun limit {overrun_ticks}, "
+                                  f"realtime.overrun_late_ticks; it started "
                                   f"{lateness / 1e6:.3f} ms late)", k, lateness)
                 self.lateness_ns = lateness
                 self.ticks_run += 1
@@ -226,7 +228,8 @@ class RealtimeClock(_Policed):
                     if over > overrun_ns:  # a tick that stalled counts like a late wake-up
                         raise Overrun(f"tick {k - 1} overran: tick {k} could start only "
                                       f"{over / 1e6:.3f} ms after its deadline (overrun "
-                                      f"limit {overrun_ns / 1e6:g} ms)", k, over)
+                                      f"limit {overrun_ns / 1e6:g} ms, "
+                                      f"realtime.overrun_lateness_ms)", k, over)
                     skip_to = min((t - t0) // period + 1, n_ticks)  # none past the end
                     self.missed += skip_to - k
                     k = skip_to
@@ -312,11 +315,13 @@ class BoardClock(_Policed):
                 self._run = 0
             if lateness > overrun_ns:
                 raise Overrun(f"tick {k} read its sample {lateness / 1e6:.3f} ms after the "
-                              f"board took it (overrun limit {overrun_ns / 1e6:g} ms)",
+                              f"board took it (overrun limit {overrun_ns / 1e6:g} ms, "
+                              f"realtime.overrun_lateness_ms)",
                               k, lateness)
             if self._run >= overrun_ticks:
                 raise Overrun(f"tick {k} makes {self._run} ticks in a row late (overrun "
-                              f"limit {overrun_ticks}; it read its sample "
+                              f"limit {overrun_ticks}, realtime.overrun_late_ticks; it read "
+                              f"its sample "
                               f"{lateness / 1e6:.3f} ms after the board took it)", k, lateness)
             return counts
 
