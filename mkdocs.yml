@@ -79,6 +79,7 @@ nav:
       - NI-DAQmx: hardware/nidaqmx.md
       - CAN amplifier: hardware/can.md
       - CAN drive simulator: hardware/can-sim.md
+      - Simulated device: hardware/sim.md
       - Serial boards (Hapkit): hardware/serial.md
       - Running as a service: hardware/service.md
       - Real time: hardware/realtime.md

@@ -233,8 +233,8 @@ class SerialDriver(Driver):
         s = self.stats
         if (s["missed"] or s["late_states"]) and not self._reported:
             self._reported = True  # safe() repeats (fault, end of run, close): say it once
-            late = (f"{s['late_states']} STATE(s) read a tick or more after the board "
-                    f"sent them (the host behind the board's clock)" if self._board else
+            late = (f"{s['late_states']} STATE(s) read with more of the board's "
+                    f"bytes already waiting (a tick or more late)" if self._board else
                     f"{s['late_states']} STATE(s) answering an older command (lag up to "
                     f"{s['max_lag']} commands)")
             log.warning("%s: this session: %d tick(s) without a new STATE, %s, %d framing "
