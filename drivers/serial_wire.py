@@ -1,5 +1,6 @@
 """The hapticd board protocol, version 1, host side: frames encoded into and decoded
-from fixed buffers (nothing allocated per frame on the tick path).
+from fixed buffers (no buffer, bytes or tuple made per frame on the tick path: a STATE's
+fields are read in place, its position and duty through int32/int16 memoryviews).
 
 The board's side is ``firmware/hapticd_board/protocol.h``, the one definition the
 firmware builds from; every constant here mirrors one there (a test compares them).
