@@ -144,3 +144,26 @@ def test_the_envelope_keeps_every_extreme():
     assert len(yy) < 3000
     assert yy.max() == 5.0 and yy.min() == y.min()
     assert np.all(np.diff(tt) >= 0)
+
+
+def test_a_scene_without_a_wall_is_not_drawn_as_a_wall_hit(cli, tmp_path):
+    """An interactive scene (a bump and a valley, no wall): its title says so, f_e is the
+    rendered force, no wall line, and each object's colour is none of the runs'."""
+    p = cli("run", "hapkit-bump-valley", "--pc", "on", "--duration", "0.3", "--out",
+            str(tmp_path), cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    log = read_log(next(tmp_path.glob("*-pc-on.mcap")))
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hapticd.logs.plot import _figure
+    fig = _figure(plt, [log], ["x", "f_e", "scene"], None, (9.0, 7.5), None)
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert fig._suptitle.get_text().startswith("Interactive session on sim")
+    assert not any(text.startswith("wall x_w") for text in legend), legend
+    assert fig.axes[1].get_ylabel() == "rendered force f_e (N)"
+    run_colour = fig.axes[0].lines[0].get_color()
+    assert {line.get_color() for line in fig.axes[2].lines}.isdisjoint({run_colour})
+    assert len(fig.axes[2].lines) == 2
+    plt.close(fig)

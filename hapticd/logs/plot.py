@@ -45,6 +45,10 @@ PANELS = {
     "contact": ("in contact", 1.0),
     "scene": ("scene object forces (N)", 1.0),  # /hapticd/scene, one line per object
 }
+# The figure's title, by the runs' protocol.kind.
+_PROTOCOL_TITLES = {"wall_hit": "Wall hit", "in_contact": "In-contact test", "chirp": "Chirp",
+                    "interactive": "Interactive session"}
+
 DEFAULT_PANELS = ("x", "E", "contact")
 # (config key, name, unit, the estimator kinds it belongs to; None: every run)
 _GAINS = (("estimator.kind", "estimator", "", None),
@@ -200,6 +204,7 @@ def _figure(plt, logs, panels, title, size, time_range):
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     handles: list = []  # (handle, label) for the one legend
     walls, ends, fault_notes, first_contact = set(), [], [], False
+    scenes = any(scene_labels(_config(log)) for log in logs)  # f_e: the objects' sum
     for i, log in enumerate(logs):
         color = colors[i % len(colors)]
         label = run_label(log, logs)
@@ -243,7 +248,8 @@ def _figure(plt, logs, panels, title, size, time_range):
             fault_notes.append(f"fault, {label}, at {t[k]:.4g} s"
                                + (f": {reasons[0]}" if reasons else ""))
         try:
-            walls.add(float(_config(log)["protocol.start_distance"]))
+            if _has_wall_ahead(_config(log)):
+                walls.add(float(_config(log)["protocol.start_distance"]))
         except (KeyError, ValueError):
             pass
     if "x" in axes:
@@ -264,7 +270,8 @@ def _figure(plt, logs, panels, title, size, time_range):
             ax.set_ylabel("in contact", fontsize="small")
             ax.grid(True, axis="x", alpha=0.3)
         else:
-            ax.set_ylabel(PANELS[name][0])
+            ax.set_ylabel("rendered force f_e (N)" if name == "f_e" and scenes
+                          else PANELS[name][0])
             ax.grid(True, alpha=0.3)
             if name == "E":
                 ax.axhline(0.0, color="0.6", lw=0.8)
@@ -279,8 +286,11 @@ def _figure(plt, logs, panels, title, size, time_range):
         bottom.set_xlim(left=lo)
     if title is None:
         devices = sorted({log.run.get("device", "?") for log in logs})
-        shown = ", ".join(PANELS[p][0].split(" (")[0] for p in panels if p != "contact")
-        title = f"Wall hit on {', '.join(devices)}: {shown}"
+        shown = ", ".join(("rendered force f_e" if p == "f_e" and scenes
+                           else PANELS[p][0].split(" (")[0]) for p in panels if p != "contact")
+        runs = " / ".join(dict.fromkeys(
+            _PROTOCOL_TITLES.get(log.run.get("protocol", "wall_hit"), "Run") for log in logs))
+        title = f"{runs} on {', '.join(devices)}: {shown}"
     chars = int(size[0] * 13 * 10 / plt.rcParams["font.size"])  # of small text, across
     fig.suptitle(textwrap.fill(title, int(chars * 0.8)), fontsize="medium")
     gains = gains_line(logs)
@@ -293,6 +303,16 @@ def _figure(plt, logs, panels, title, size, time_range):
     fig.legend([h for h, _ in handles], labels, loc="outside lower center", ncols=ncols,
                fontsize="small", frameon=False)
     return fig
+
+
+def _has_wall_ahead(flat: dict[str, str]) -> bool:
+    """The log's run rendered a wall at x_w = protocol.start_distance: the ``wall:``
+    section, or a scene with a wall ahead (a chirp renders none)."""
+    if flat.get("protocol.kind") == "chirp":
+        return False
+    kinds = [label.split(" ", 1)[1] for label in scene_labels(flat)]
+    return not kinds or any(kind == "wall" and flat.get(f"scene.{n}.side", "ahead") == "ahead"
+                            for n, kind in enumerate(kinds, 1))
 
 
 def _scene_lines(ax, log: Log, time_range, run: int, runs: int, handles: list) -> None:
@@ -309,7 +329,7 @@ def _scene_lines(ax, log: Log, time_range, run: int, runs: int, handles: list) -
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for n, label in enumerate(scene_labels(_config(log)), 1):
         (line,) = ax.plot(*envelope(cols["t"][win], cols[f"f_{n}"][win]), lw=0.9, ls=style,
-                          color=colors[(n - 1) % len(colors)])
+                          color=colors[(runs + n - 1) % len(colors)])  # not a run's colour
         text = f"scene {label}" + (f", {run_label(log)}" if runs > 1 else "")
         if text not in (lbl for _, lbl in handles):
             handles.append((line, text))
