@@ -163,6 +163,7 @@ def test_a_scene_without_a_wall_is_not_drawn_as_a_wall_hit(cli, tmp_path):
     assert fig._suptitle.get_text().startswith("Interactive session on sim")
     assert not any(text.startswith("wall x_w") for text in legend), legend
     assert fig.axes[1].get_ylabel() == "rendered force f_e (N)"
+    assert "f_h" not in fig.axes[0].get_title()  # the hand pushes, not the protocol
     run_colour = fig.axes[0].lines[0].get_color()
     assert {line.get_color() for line in fig.axes[2].lines}.isdisjoint({run_colour})
     assert len(fig.axes[2].lines) == 2

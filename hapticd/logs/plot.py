@@ -120,10 +120,13 @@ def gains_line(logs: Sequence[Log]) -> str:
     """The settings every run shares, in words: 'estimator levant, α 12 m/s², ...'."""
     parts = []
     kinds = {_config(log).get("estimator.kind", "levant") for log in logs}
+    pushed = all(_config(log).get("protocol.kind") != "interactive" for log in logs)
     for key, name, unit, only in _GAINS:
         values = {_config(log).get(key) for log in logs}
         if len(values) != 1 or None in values or (only and not kinds <= set(only)):
             continue  # differs between runs (see the labels), or not this estimator's
+        if key == "protocol.force" and not pushed:
+            continue  # an interactive session's protocol pushes with nothing (f_h = 0)
         value = values.pop()
         parts.append(f"{name} {_number(value)} {unit}".rstrip())
     return ", ".join(parts)
