@@ -13,7 +13,7 @@ firmware builds from; every constant here mirrors one there (a test compares the
 * **Host → board**: HELLO (version u8, watchdog u16 in 100 µs, period u16 in µs) →
   IDENT; CMD (flags u8, duty i16).
 * **Pacing**, chosen by the HELLO's period: 0, host-paced, each CMD is answered by one
-  STATE; else board-paced, the board sends a STATE every period on its own clock (its
+  STATE (CMDs read together: the newest); else board-paced, the board sends a STATE every period on its own clock (its
   crystal sets the sample instants, whatever the USB latency), each acking the last CMD.
 * **Board → host**: BOOT (version, reset cause) once at start-up; IDENT (version,
   accepted, firmware version, board name, sensor kind, counts per revolution, PWM

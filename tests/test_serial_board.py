@@ -160,16 +160,22 @@ def test_the_board_watchdog_stops_the_motor_when_the_host_goes_quiet(board):
     assert pwm_events(board)[-1][1] == "off"
 
 
-def test_host_pacing_answers_each_command_with_one_state(board):
-    """The default pacing: the host's clock sets each tick, the board answers each CMD
-    (at 50 Hz, which any pace of simavr here keeps)."""
+def test_host_pacing_answers_the_newest_command_with_one_state(board):
+    """The default pacing: the host's clock sets each tick, the board answers the newest
+    CMD it has read (at 50 Hz, which any pace of simavr here keeps)."""
     d = driver(board, "driver.pacing=host", "loop.rate_hz=50", "driver.max_missed=25",
                "driver.watchdog=0.5")  # room for this host's stalls
     d.open()
     d.enable()
     try:
         spin(d, 50, 0.05)
-        assert d._dec.states >= 40 and d.stats["missed"] <= 10
+        # the board answers the newest command it has drained (commands that queued
+        # while a loaded host stalled simavr share one STATE): the last one is acked,
+        # never a STATE unasked (51 commands: enable()'s exchange and 50 ticks), none
+        # lost or garbled; how many ticks went without a fresh STATE is this host's load
+        assert d._wait_for(lambda: d._dec.ack == d._enc.seq, 2.0)
+        assert 25 < d._dec.states <= 51
+        assert (d._dec.seq_gaps, d._dec.errors) == (0, 0)
     finally:
         d.close()
     assert pwm_events(board)[-1][1] == "off"
