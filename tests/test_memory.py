@@ -37,7 +37,7 @@ def test_a_session_s_sleep_leaves_nothing_behind():
     finally:
         tracemalloc.stop()
     assert grown < 300 * 100, f"{grown / 300:.0f} B per sleep made"  # before: ~5.5 KB
-    assert len(ctypes._pointer_type_cache) < 1000  # one entry per class, not per session
+    assert len(getattr(ctypes, "_pointer_type_cache", {})) < 1000  # per class, not per call
 
 
 def one_session(sock) -> None:
