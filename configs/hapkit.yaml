@@ -44,8 +44,9 @@ loop:
 
 estimator:
   kind: levant
-  alpha: 13000.0             # m/s², α: the paper's hardware value, ASSUMED for a Hapkit
-  lambda: 50.0               # λ: likewise
+  alpha: 12.0                # m/s², α: the paper's simulation value, ASSUMED for a Hapkit
+  lambda: 5.0                # λ: likewise. (Its hardware 13000, 50 chatter by α·T at 1 kHz:
+                             # E -477 J on a simulated paddle.) Tune them: hapticd tune
   output: u1
 
 wall:

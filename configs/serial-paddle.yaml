@@ -36,8 +36,8 @@ loop:
 
 estimator:
   kind: levant
-  alpha: 13000.0             # m/s², α (the paper's hardware value)
-  lambda: 50.0               # λ
+  alpha: 12.0                # m/s², α (the paper's simulation value; its hardware
+  lambda: 5.0                # λ    13000, 50 chatter at 1 kHz). Tune them: hapticd tune
   output: u1
 
 wall:

@@ -17,10 +17,15 @@ BUS = ["--set", "driver.interface=udp_multicast", "--set", "driver.channel=239.7
 # The master's overrun policy off, as in the daemon tests: this shared VM stalls a
 # SCHED_FIFO process for 50 ms and more now and then, which is not the CAN link's doing.
 NO_OVERRUN = ["--set", "realtime.overrun_lateness_ms=0", "--set", "realtime.overrun_late_ticks=0"]
+# Likewise the drive's silence: a drive process starved for 3 ms by the VM's other work is
+# not a silent drive (a loaded run saw "no TPDO 0x181 for 4 cycles"), so the drive runs SCHED_FIFO, as
+# in test_can_multicast, and the master waits 20 cycles, not the config's 3.
+PATIENT = ["--set", "driver.silent_cycles=20"]
 
 
 def in_ns(ns: str, *cmd: str, **kw) -> subprocess.Popen:
-    return subprocess.Popen(["ip", "netns", "exec", ns, *cmd], stdout=subprocess.PIPE,
+    return subprocess.Popen(["ip", "netns", "exec", ns, "chrt", "-f", "20", *cmd],
+                            stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=dict(os.environ), **kw)
 
 
@@ -33,7 +38,7 @@ def test_the_documented_can_amp_trial_runs_through(netns, tmp_path):  # noqa: F8
         for attempt in range(2):  # the second run meets the plant the first one left
             out = tmp_path / f"logs{attempt}"
             master = in_ns(netns, str(HAPTICD), "run", "can-amp", "--realtime", *BUS,
-                           *NO_OVERRUN, "--out", str(out), cwd=tmp_path)
+                           *NO_OVERRUN, *PATIENT, "--out", str(out), cwd=tmp_path)
             stdout, stderr = master.communicate(timeout=120)
             assert master.returncode == 0, stdout + stderr
             (fault,) = [line for line in stdout.splitlines() if line.startswith("fault ")]
