@@ -216,3 +216,33 @@ def test_every_law_has_a_record_layout_of_its_own():
             layout = tuple((k, type(v)) for k, v in vars(obj).items())
             assert layouts.setdefault(layout, type(obj)) is type(obj), kind
     assert len(layouts) == 9
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data(), ticks=st.lists(st.tuples(position, velocity), max_size=80))
+def test_the_inlined_scene_is_the_scene_bit_for_bit(data, ticks):
+    """The scene the controller gets (its objects' methods inlined, their constants
+    unpacked from one tuple) against the written-out calls: every force, every state."""
+    from hapticd.control.scene_inline import inlined
+
+    n = data.draw(st.integers(2, 8))
+    params = [data.draw(st.one_of(*OBJECTS.values())) for _ in range(n)]
+    plain = SCENES[n]([make_object(p, ORIGIN, T) for p in params])
+    fast = inlined(SCENES[n]([make_object(p, ORIGIN, T) for p in params]))
+    assert type(fast) is not SCENES[n] and isinstance(fast, SCENES[n])  # it inlined
+    assert bits([fast.force(a, b) for a, b in ticks]) == bits([plain.force(a, b)
+                                                               for a, b in ticks])
+    assert [state(o) for o in fast.objects()] == [state(o) for o in plain.objects()]
+    fresh = SCENES[n]([make_object(p, ORIGIN, T) for p in params])
+    fast.reset()  # the batch form of the inlined scene: its objects', from their state
+    x = np.array([a for a, _ in ticks], np.float64)
+    v = np.array([b for _, b in ticks], np.float64)
+    assert bits(fast.batch(x, v)) == bits([fresh.force(a, b) for a, b in ticks])
+
+def test_the_controller_gets_the_inlined_scene():
+    from hapticd.config import load_config
+    from hapticd.control.controller import make_controller
+
+    env = make_controller(load_config(None, ["scene.1.kind=wall", "scene.2.kind=mass",
+                                             "scene.3.kind=texture"])).wall
+    assert type(env).__name__ == "Scene3Inlined" and len(env._c) == 3 + 8 + 3

@@ -170,9 +170,9 @@ class VirtualMass:
         phi = expm(a * period)
         # Φ's first two rows: y' = y + Φ02 (x - y) + Φ01 ẏ + Φ03 v and ẏ' = Φ11 ẏ +
         # Φ12 (x - y) + Φ13 v (the system depends on x - y only: Φ00 = 1 - Φ02 and
-        # Φ10 = -Φ12); one tuple, one load per tick
-        self._phi = (phi[0, 2], phi[0, 1], phi[0, 3], phi[1, 1], phi[1, 2], phi[1, 3])
-        self._phi = tuple(map(float, self._phi))
+        # Φ10 = -Φ12); plain float attributes, which a scene's inlined force reads as locals
+        self.c_yr, self.c_yw, self.c_yv = float(phi[0, 2]), float(phi[0, 1]), float(phi[0, 3])
+        self.c_ww, self.c_wr, self.c_wv = float(phi[1, 1]), float(phi[1, 2]), float(phi[1, 3])
         self.reset()
 
     def reset(self) -> None:
@@ -183,9 +183,8 @@ class VirtualMass:
     def force(self, x: float, v: float) -> float:
         y, w = self.y, self.w
         r = x - y
-        c_yr, c_yw, c_yv, c_ww, c_wr, c_wv = self._phi
-        self.y = y + c_yr * r + c_yw * w + c_yv * v
-        self.w = c_ww * w + c_wr * r + c_wv * v
+        self.y = y + self.c_yr * r + self.c_yw * w + self.c_yv * v
+        self.w = self.c_ww * w + self.c_wr * r + self.c_wv * v
         return self.stiffness * r + self.damping * (v - w)
 
     def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:

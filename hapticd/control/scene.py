@@ -7,9 +7,10 @@ one energy (eq. 8-13 do not care what the environment is). A scene of n objects 
 left to right, written out (no loop, no list: a tick allocates nothing, and numba
 compiles it as it compiles the wall); ``batch`` adds the objects' batch forms in the
 same order, so the two agree to the bit. ``forces`` gives each object's column (the
-log's ``/hapticd/scene``). (Inlining the objects' methods into one ``force``, made from
-their source, was tried and measured: no faster in CPython 3.11, whose calls are cheap;
-the written-out calls stayed.)
+log's ``/hapticd/scene``). :func:`make_environment` gives the scene whose ``force`` has
+the objects' methods inlined and their constants in locals
+(:mod:`hapticd.control.scene_inline`: the same operations in the same order, no call
+per object, no attribute load per constant), its batch form and state the scene's own.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 
 from hapticd.control.objects import (Bump, Damper, Detents, Friction, Spring, Texture,
                                      VirtualMass)
+from hapticd.control.scene_inline import inlined
 from hapticd.control.scene_params import (MAX_OBJECTS, BumpObject, DamperObject,
                                           DetentObject, FrictionObject, MassObject,
                                           SceneSection, SpringObject, TextureObject,
@@ -165,4 +167,4 @@ def make_environment(config, wall_position: float, period: float):
     x_wall = objects[first].position if first is not None else math.inf
     if len(objects) == 1:
         return objects[0], x_wall
-    return SCENES[len(objects)](objects, x_wall), x_wall
+    return inlined(SCENES[len(objects)](objects, x_wall)), x_wall

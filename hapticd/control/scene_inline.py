@@ -1,0 +1,187 @@
+"""A scene's ``force`` with its objects' ``force`` methods inlined and their constants in
+locals: one function, no call per object and no attribute load per constant.
+
+In CPython a call, or an attribute load, costs about what one float operation does, and
+a five-object scene's force is some thirty of them, so that is where its time went. The
+function is made from the objects' own methods, not written again (each law is coded
+once, in :mod:`hapticd.control.objects`): each method's source is parsed (:mod:`ast`);
+``self.name`` that the method only reads (a constant: K, the position, the mass's step
+coefficients) becomes the local ``_K_name``, all of them unpacked at the top from one
+float tuple ``self._c`` that the scene builds once; ``self.name`` that the method
+assigns (a state: the virtual mass's y and ẏ) stays an attribute of ``_oK = self.oK``,
+so the object keeps its state for its batch form, reset and the log; each ``return E``
+becomes ``_fK = E`` (the rest of the method in the branch that does not return); the
+bodies follow one another, then ``return _f0 + _f1 + …``: the same operations in the
+same order as :class:`~hapticd.control.scene.Scene`'s written-out ``force``, so the two
+agree bit for bit (tests/test_scene_laws.py).
+
+The result is a subclass of the scene's class per sequence of object kinds, with only
+``force`` replaced: its batch form and state are the scene's, and the sweep's compiled
+engine compiles the generated method as any other (``_c`` is a float tuple, a record's
+fields), once per sequence of kinds, whatever the values. A method this cannot inline
+(not ``force(self, x, v)``, a constant that is not a float, a name two modules mean
+differently) leaves the scene as it is.
+"""
+
+from __future__ import annotations
+
+import ast
+import inspect
+import textwrap
+from typing import Any
+
+__all__ = ["inlined"]
+
+# (scene class, object classes) -> (generated class, each object's constants) or None
+_CLASSES: dict[tuple, tuple[type, tuple] | None] = {}
+
+
+def inlined(scene: Any) -> Any:
+    """``scene`` as an instance of its inlined class (the same objects), or ``scene``."""
+    objects = scene.objects()
+    key = (type(scene), tuple(type(o) for o in objects))
+    if key not in _CLASSES:
+        _CLASSES[key] = _make_class(*key)
+    made = _CLASSES[key]
+    if made is None:
+        return scene
+    cls, constants = made
+    values = tuple(getattr(o, name) for o, names in zip(objects, constants) for name in names)
+    if not all(type(value) is float for value in values):
+        return scene
+    out = object.__new__(cls)
+    vars(out).update(vars(scene))
+    out._c = values
+    return out
+
+
+class _Rename(ast.NodeTransformer):
+    """Object ``k``'s method in the scene's: ``self.c`` (read only) -> ``_k_c``,
+    ``self.s`` (assigned) -> ``_ok.s``, a local ``name`` -> ``_k_name``."""
+
+    def __init__(self, k: int, local: set[str], state: set[str]):
+        self.k, self.local, self.state = k, local, state
+        self.constants: list[str] = []  # in the order first read
+
+    def visit_Attribute(self, node: ast.Attribute) -> ast.AST:
+        if isinstance(node.value, ast.Name) and node.value.id == "self":
+            if node.attr in self.state:
+                return ast.copy_location(ast.Attribute(ast.Name(f"_o{self.k}", ast.Load()),
+                                                       node.attr, node.ctx), node)
+            if node.attr not in self.constants:
+                self.constants.append(node.attr)
+            return ast.copy_location(ast.Name(f"_{self.k}_{node.attr}", ast.Load()), node)
+        return self.generic_visit(node)
+
+    def visit_Name(self, node: ast.Name) -> ast.AST:
+        if node.id == "self":
+            raise ValueError("self used other than as self.name")
+        if node.id in self.local:
+            return ast.copy_location(ast.Name(f"_{self.k}_{node.id}", node.ctx), node)
+        return node
+
+
+def _returns(stmts: list[ast.stmt]) -> bool:
+    """The block always returns."""
+    if not stmts:
+        return False
+    last = stmts[-1]
+    if isinstance(last, ast.Return):
+        return True
+    return isinstance(last, ast.If) and _returns(last.body) and _returns(last.orelse)
+
+
+def _lower(stmts: list[ast.stmt], target: str) -> list[ast.stmt]:
+    """The block with each ``return E`` as ``target = E``, what follows a branch that
+    returns moved into the other branch."""
+    out: list[ast.stmt] = []
+    for i, st in enumerate(stmts):
+        if isinstance(st, ast.Return):
+            value = st.value if st.value is not None else ast.Constant(None)
+            out.append(ast.Assign([ast.Name(target, ast.Store())], value))
+            return out
+        if isinstance(st, ast.If) and (_returns(st.body) or _returns(st.orelse)):
+            rest = stmts[i + 1:]
+            body = st.body if _returns(st.body) else st.body + rest
+            orelse = st.orelse if _returns(st.orelse) else st.orelse + rest
+            out.append(ast.If(st.test, _lower(body, target), _lower(orelse, target) or
+                              [ast.Pass()]))
+            return out
+        if isinstance(st, ast.If):
+            out.append(ast.If(st.test, _lower(st.body, target),
+                              _lower(st.orelse, target)))
+            continue
+        if any(isinstance(n, ast.Return) for n in ast.walk(st)):
+            raise ValueError("a return inside a loop or a with")
+        out.append(st)
+    return out
+
+
+def _body(fn: Any, k: int) -> tuple[list[ast.stmt], list[str], dict[str, Any]]:
+    """Object ``k``'s ``force`` as statements of the scene's, its constants (the
+    attributes it reads and never assigns) and the globals it reads."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(fn)))
+    func = tree.body[0]
+    if not isinstance(func, ast.FunctionDef) or \
+            [a.arg for a in func.args.args] != ["self", "x", "v"]:
+        raise ValueError(f"{fn.__qualname__} is not force(self, x, v)")
+    local = {n.id for n in ast.walk(func) if isinstance(n, ast.Name)
+             and isinstance(n.ctx, ast.Store)}
+    if local & {"x", "v", "self"}:
+        raise ValueError(f"{fn.__qualname__} assigns to its arguments")
+    state = {n.attr for n in ast.walk(func) if isinstance(n, ast.Attribute)
+             and isinstance(n.ctx, ast.Store)}
+    used = {n.id for n in ast.walk(func) if isinstance(n, ast.Name)} - local - \
+        {"x", "v", "self"}
+    body = func.body
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+        body = body[1:]  # the docstring
+    rename = _Rename(k, local, state)
+    body = [rename.visit(st) for st in body]
+    if state:  # _oK = self.oK, once, before its body
+        body.insert(0, ast.Assign([ast.Name(f"_o{k}", ast.Store())],
+                                  ast.Attribute(ast.Name("self", ast.Load()), f"o{k}",
+                                                ast.Load())))
+    return _lower(body, f"_f{k}"), rename.constants, \
+        {name: fn.__globals__[name] for name in used if name in fn.__globals__}
+
+
+def _make_class(scene_cls: type, kinds: tuple[type, ...]) -> tuple[type, tuple] | None:
+    try:
+        stmts: list[ast.stmt] = []
+        names: dict[str, Any] = {}
+        constants: list[tuple[str, ...]] = []
+        for k, cls in enumerate(kinds):
+            body, consts, used = _body(cls.force, k)
+            for name, value in used.items():
+                if names.setdefault(name, value) is not value:
+                    raise ValueError(f"{name} means two things")
+            stmts += body
+            constants.append(tuple(consts))
+        locals_ = [ast.Name(f"_{k}_{c}", ast.Store()) for k, cs in enumerate(constants)
+                   for c in cs]
+        if locals_:  # (_0_position, _0_stiffness, ...) = self._c: one load, one unpack
+            stmts.insert(0, ast.Assign([ast.Tuple(locals_, ast.Store())],
+                                       ast.Attribute(ast.Name("self", ast.Load()), "_c",
+                                                     ast.Load())))
+        total: ast.expr = ast.Name("_f0", ast.Load())
+        for k in range(1, len(kinds)):  # ((f0 + f1) + f2) + ...: Scene.force's order
+            total = ast.BinOp(total, ast.Add(), ast.Name(f"_f{k}", ast.Load()))
+        args = ast.arguments(posonlyargs=[], args=[ast.arg("self"), ast.arg("x"),
+                                                   ast.arg("v")],
+                             kwonlyargs=[], kw_defaults=[], defaults=[])
+        func = ast.FunctionDef("force", args, stmts + [ast.Return(total)], [], None)
+        module = ast.fix_missing_locations(ast.Module([func], []))
+        label = "+".join(c.__name__ for c in kinds)
+        code = compile(module, f"<scene {label}>", "exec")
+    except (OSError, TypeError, ValueError, SyntaxError):
+        return None
+    namespace: dict[str, Any] = dict(names)
+    exec(code, namespace)
+    force = namespace["force"]
+    force.__qualname__ = f"{scene_cls.__name__}Inlined.force"
+    force.__module__ = scene_cls.__module__
+    force.__doc__ = f"The forces of {label}, inlined (scene_inline)."
+    cls = type(f"{scene_cls.__name__}Inlined", (scene_cls,),
+               {"force": force, "__module__": scene_cls.__module__, "kinds": label})
+    return cls, tuple(constants)
