@@ -1,6 +1,6 @@
 """The scene pages' figures: each object family's force against position (and speed).
 
-    python docs/figures/scene_laws.py        # from the repository root
+    python docs/figures/scene_laws.py [walls springs fields mass pc]   # from the repository root
 
 Writes, next to this script (committed, so that `mkdocs build` needs nothing run first):
 
@@ -10,7 +10,8 @@ Writes, next to this script (committed, so that `mkdocs build` needs nothing run
 * scene-mass.png: a virtual mass, the force as the handle moves to and fro (a loop:
   the mass lags), and against time;
 * scene-pc.png: the observer's E in the docs' active scene under the sim driver's hand,
-  PC off and on (the test in tests/test_scene.py).
+  PC off and on (variants paper and ve), and v_c tick by tick in the wall (the tests in
+  tests/test_scene.py and tests/test_scene_pc.py).
 
 Every curve is the objects' own per-sample ``force`` (hapticd.control.objects), built
 from the scene's parameters as the controller builds them.
@@ -143,22 +144,32 @@ def pc():
     sys.path.insert(0, str(HERE.parent.parent / "tests"))
     from test_scene import ACTIVE, HAND
 
-    cfg = load_config(None, [*HAND, *ACTIVE, "passivity.variant=ve"])
-    fig, ax = axes(1, "wall + texture + detents, Levant, the sim hand")
+    fig, (a, b) = axes(2, "wall + texture + detents, Levant at the paper's gains, the sim hand")
+    runs = [("PC off", False, []), ("PC on, paper (eq. 10), δv 0.1 m/s", True, []),
+            ("PC on, paper, δv 0.01 m/s", True, ["passivity.dv=0.01"]),
+            ("PC on, variant ve", True, ["passivity.variant=ve"])]
     with tempfile.TemporaryDirectory() as out:
-        for on in (False, True):
-            log = read_log(run_wall_hit(cfg, on, out, stamp=str(on)).log_path)
-            ax[0].plot(np.asarray(log["t"]), np.asarray(log["E"]) * 1e3,
-                       label=f"PC {'on (variant ve)' if on else 'off'}")
-    ax[0].set_xlabel("t (s)")
-    ax[0].set_ylabel("observer's E (mJ)")
-    ax[0].legend(fontsize="small")
+        for i, (label, on, sets) in enumerate(runs):
+            cfg = load_config(None, [*HAND, *ACTIVE, "passivity.variant=paper", *sets])
+            log = read_log(run_wall_hit(cfg, on, out, stamp=str(i)).log_path)
+            t, v_m, v_e = (np.asarray(log[n]) for n in ("t", "v_m", "v_e"))
+            a.plot(t, np.asarray(log["E"]) * 1e3, color=f"C{i}", label=label)
+            if on and not sets or "ve" in label:  # in the wall, 8 ms of v_m - v_e
+                k = np.searchsorted(t, 0.9)
+                b.plot((t[k:k + 80] - t[k]) * 1e3, (v_m - v_e)[k:k + 80] * 1e3,
+                       ".-", ms=3, color=f"C{i}", label=label)
+    a.set_xlabel("t (s)")
+    a.set_ylabel("observer's E (mJ)")
+    a.legend(fontsize="small")
+    b.set_title("in the wall at t = 0.9 s: v_c = v_m − v_e, tick by tick", fontsize="small")
+    b.set_xlabel("t − 0.9 s (ms)")
+    b.set_ylabel("v_c (mm/s)")
+    b.legend(fontsize="small")
     save(fig, "scene-pc.png")
 
 
 if __name__ == "__main__":
-    walls()
-    springs()
-    fields()
-    mass()
-    pc()
+    import sys
+
+    for name in sys.argv[1:] or ["walls", "springs", "fields", "mass", "pc"]:
+        globals()[name]()

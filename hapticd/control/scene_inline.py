@@ -49,8 +49,9 @@ def inlined(scene: Any) -> Any:
     values = tuple(getattr(o, name) for o, names in zip(objects, constants) for name in names)
     if not all(type(value) is float for value in values):
         return scene
-    out = object.__new__(cls)
-    vars(out).update(vars(scene))
+    # built by __init__ as the scene was (not its __dict__ copied: CPython specializes
+    # the attribute loads of an instance whose attributes its __init__ set)
+    out = cls(objects, scene.position)
     out._c = values
     return out
 
