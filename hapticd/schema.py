@@ -62,6 +62,9 @@ def _describe(f: dataclasses.Field, typ: type) -> str:
     m = f.metadata
     if m.get("choices"):
         return "one of " + ", ".join(repr(c) for c in m["choices"])
+    if _is_numbers(typ):  # a scene's profile: its length, then each item's range
+        lo, hi = m.get("length") or (1, MAX_NUMBERS)
+        return f"a list of {lo} to {hi} numbers, each " + _describe(f, float)[len("a number "):]
     parts = [{float: "a number", int: "an integer", bool: "true or false",
               str: "a string"}.get(typ, "a list of names" if _is_names(typ) else str(typ))]
     if m.get("pattern"):
@@ -81,6 +84,37 @@ def _num(x: float) -> str:
 
 def _is_names(typ: Any) -> bool:
     return typing.get_origin(typ) is tuple and typing.get_args(typ) == (str, ...)
+
+
+MAX_NUMBERS = 256  # items of a list of numbers without a length of its own
+
+
+def _is_numbers(typ: Any) -> bool:
+    return typing.get_origin(typ) is tuple and typing.get_args(typ) == (float, ...)
+
+
+def _coerce_numbers(value: Any, f: dataclasses.Field, allowed: str) -> tuple[float, ...]:
+    """A list of numbers (a scene's profile) as a float tuple, its length and each item
+    checked; the refusal names the item (from 1)."""
+    lo, hi = f.metadata.get("length") or (1, MAX_NUMBERS)
+    if not isinstance(value, (list, tuple)) or not lo <= len(value) <= hi:
+        what = f"{len(value)} item{'s' * (len(value) != 1)}" \
+            if isinstance(value, (list, tuple)) else show(value)
+        raise ValueError(f"must be {allowed}, e.g. [0, 0.5, 0, -0.5], got {what}")
+    out = []
+    m = f.metadata
+    each = _describe(f, float)  # what one item may be
+    for n, item in enumerate(value, 1):
+        try:
+            number = _coerce_number(item, float, each)
+        except ValueError as exc:
+            raise ValueError(f"item {n}: {exc}") from None
+        if (m.get("gt") is not None and not number > m["gt"]) or \
+                (m.get("ge") is not None and not number >= m["ge"]) or \
+                (m.get("le") is not None and not number <= m["le"]):
+            raise ValueError(f"item {n}: {_refused(each, number)}")
+        out.append(number)
+    return tuple(out)
 
 
 def _number(value: Any) -> int | float | None:
@@ -140,6 +174,8 @@ def _coerce_number(value: Any, typ: type, allowed: str) -> int | float:
 def _coerce(value: Any, f: dataclasses.Field, typ: type) -> Any:
     """The value as the field's type, or raise ValueError saying what is allowed."""
     allowed = _describe(f, typ)
+    if _is_numbers(typ):
+        return _coerce_numbers(value, f, allowed)
     if typ is float or typ is int:
         value = _coerce_number(value, typ, allowed)
     elif typ is bool:

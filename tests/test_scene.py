@@ -67,6 +67,17 @@ def test_a_scene_reads_from_yaml_and_round_trips_through_set():
     ({}, ["scene.2.kind=wall"], "the scene has 0 objects: scene.1.kind adds one"),
     ({}, ["scene.0.kind=wall"], "objects are numbered 1 to 8"),
     ({}, ["scene.1=3"], "scene keys are scene.N.key"),
+    ({"scene": [{"kind": "profile", "forces": [1]}]}, ["protocol.kind=interactive"],
+     "s.yaml: scene.1.forces: must be a list of 2 to 64 numbers, each >= -1000 and <= 1000 "
+     "(N), e.g. [0, 0.5, 0, -0.5], got 1 item"),
+    ({"scene": [{"kind": "profile", "forces": [0, 0.5, "x"]}]}, ["protocol.kind=interactive"],
+     "s.yaml: scene.1.forces: item 3: must be a number >= -1000 and <= 1000 (N), got 'x'"),
+    ({"scene": [{"kind": "profile", "forces": [0, 2000]}]}, ["protocol.kind=interactive"],
+     "scene.1.forces: item 2: must be a number >= -1000 and <= 1000 (N), got 2000"),
+    ({"scene": [{"kind": "profile", "forces": {"a": 1}}]}, ["protocol.kind=interactive"],
+     "scene.1.forces: must be a list of 2 to 64 numbers"),
+    ({}, ["protocol.kind=interactive", "scene.1.kind=profile", "scene.1.forces=[0, nan]"],
+     "--set scene.1.forces=[0, nan]: scene.1.forces: item 2: must be a number"),
 ])
 def test_a_bad_scene_is_one_clear_line(raw, sets, message):
     with pytest.raises(ConfigError) as info:
@@ -183,11 +194,12 @@ def test_a_sweep_reaches_into_the_scene_compiled_as_not():
     assert "--set scene.2.amplitude=0.9" in grid.set_line((0.9, 2.0))
     behind = load_config(None, ["protocol.duration=0.05", "scene.1.kind=wall",
                                 "scene.2.kind=wall", "scene.2.side=behind",
-                                "scene.2.position=-0.001", "scene.2.stiffness=100"])
+                                "scene.2.position=-0.001", "scene.2.stiffness=100",
+                                "scene.3.kind=profile", "scene.3.forces=[0, 0.4, -0.3]"])
     from hapticd.sweep.engine import Engine
 
     engine = Engine(True)
-    for cfg in [*cfgs[::3], behind]:  # the handle starts inside the wall behind
+    for cfg in [*cfgs[::3], behind]:  # the handle starts inside the wall behind; a profile
         compiled = engine._run(cfg, True, True)  # the compiled loop only, no fallback
         plain = run_point(cfg, True, compiled=False)
         assert compiled.fault is None and repr(compiled.metrics) == repr(plain.metrics)
@@ -281,3 +293,15 @@ def test_a_sweep_refuses_a_kind_axis_and_names_a_missing_kind():
         Grid(base, None, (), [parse_axis("scene.2.kind=texture,spring")])
     with pytest.raises(ConfigError, match=r"scene.6: no kind \(scene.6.kind: one of"):
         Grid(base, None, (), [parse_axis("scene.6.amplitude=1,2")])
+
+
+def test_a_profile_reads_from_yaml_and_round_trips_through_set():
+    raw = {"scene": [{"kind": "profile", "wavelength": 0.003, "forces": [0, "1e-1", -0.25, 1]}]}
+    cfg = config_from_dict(raw, "s.yaml", ["protocol.kind=interactive"])
+    assert cfg.scene.objects[0].forces == (0.0, 0.1, -0.25, 1.0)
+    flat = cfg.flat()
+    assert flat["scene.1.forces"] == "[0.0, 0.1, -0.25, 1.0]"
+    again = config_from_dict({}, "log", [f"{k}={v}" for k, v in flat.items()])
+    assert again.scene == cfg.scene
+    c = make_controller(cfg)
+    assert c.wall.force(c.wall.position + 0.00075, 0.0) == pytest.approx(0.1)

@@ -10,12 +10,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hapticd.control.objects import (Bump, Damper, Detents, Friction, Spring, Texture,
-                                     VirtualMass, expm)
+from hapticd.control.objects import (Bump, Damper, Detents, Friction, Profile, Spring,
+                                     Texture, VirtualMass, expm)
 from hapticd.control.scene import SCENES, Scene, make_object
 from hapticd.control.scene_params import (BumpObject, DamperObject, DetentObject,
-                                          FrictionObject, MassObject, SpringObject,
-                                          TextureObject, WallObject)
+                                          FrictionObject, MassObject, ProfileObject,
+                                          SpringObject, TextureObject, WallObject)
 from hapticd.control.wall import VirtualWall, WallBehind
 
 T = 1e-4
@@ -107,6 +107,27 @@ def test_a_texture_is_a_spatial_sinusoid():
     assert np.allclose(per_sample(tex), expect, rtol=1e-9, atol=1e-12)
 
 
+def test_a_profile_texture_interpolates_its_points_over_each_period():
+    forces = (0.0, 0.6, -0.2, 0.3, -0.5)
+    prof = make_object(ProfileObject(position=-1e-3, wavelength=2e-3, forces=forces),
+                       ORIGIN, T)
+    assert type(prof) is Profile
+    # the formula: F at n evenly spaced points of each period, linear between, repeating
+    period = np.append(forces, forces[0])
+    grid = np.linspace(0.0, 2e-3, len(forces) + 1)
+    expect = np.interp((X - (ORIGIN - 1e-3)) % 2e-3, grid, period)
+    assert np.allclose(per_sample(prof), expect, rtol=1e-9, atol=1e-12)
+    # at the points themselves, each period: F_i (to the last bits of the remainder)
+    for k in (-3, 0, 2):
+        for i, f in enumerate(forces):
+            x = ORIGIN - 1e-3 + k * 2e-3 + i * 2e-3 / len(forces)
+            assert prof.force(x, 0.0) == pytest.approx(f, abs=1e-9)
+    # just below a period's end rounds to n: F_n = F_0, no index past the table
+    assert prof.force(np.nextafter(ORIGIN - 1e-3, -1.0), 0.0) == pytest.approx(forces[0])
+    with pytest.raises(ValueError):
+        prof.batch(np.array([np.inf]), np.zeros(1))
+
+
 def test_the_virtual_mass_steps_exactly():
     p = MassObject(position=0.0, mass=0.2, stiffness=500.0, damping=0.0, friction=0.0)
     m = make_object(p, ORIGIN, T)
@@ -152,6 +173,9 @@ OBJECTS = {
                       force=st.floats(-5, 5)),
     "texture": st.builds(TextureObject, position=st.floats(-3e-3, 3e-3),
                          wavelength=st.floats(1e-4, 5e-3), amplitude=st.floats(0, 5)),
+    "profile": st.builds(ProfileObject, position=st.floats(-3e-3, 3e-3),
+                         wavelength=st.floats(1e-4, 5e-3),
+                         forces=st.lists(st.floats(-5, 5), min_size=2, max_size=64).map(tuple)),
     "mass": st.builds(MassObject, position=st.floats(-3e-3, 3e-3), mass=st.floats(0.01, 2),
                       stiffness=st.floats(0, 2e4), damping=st.floats(0, 50),
                       friction=st.floats(0, 10)),
@@ -215,24 +239,30 @@ def test_every_law_has_a_record_layout_of_its_own():
             obj = make_object(params, 0.0, T)
             layout = tuple((k, type(v)) for k, v in vars(obj).items())
             assert layouts.setdefault(layout, type(obj)) is type(obj), kind
-    assert len(layouts) == 9
+    assert len(layouts) == 10
 
 
 @settings(max_examples=60, deadline=None)
 @given(data=st.data(), ticks=st.lists(st.tuples(position, velocity), max_size=80))
 def test_the_inlined_scene_is_the_scene_bit_for_bit(data, ticks):
     """The scene the controller gets (its objects' methods inlined, their constants
-    unpacked from one tuple) against the written-out calls: every force, every state."""
+    literals; the class's form unpacks them from one tuple) against the written-out
+    calls: every force, every state."""
     from hapticd.control.scene_inline import inlined
 
     n = data.draw(st.integers(2, 8))
     params = [data.draw(st.one_of(*OBJECTS.values())) for _ in range(n)]
     plain = SCENES[n]([make_object(p, ORIGIN, T) for p in params])
     fast = inlined(SCENES[n]([make_object(p, ORIGIN, T) for p in params]))
-    assert type(fast) is not SCENES[n] and isinstance(fast, SCENES[n])  # it inlined
-    assert bits([fast.force(a, b) for a, b in ticks]) == bits([plain.force(a, b)
-                                                               for a, b in ticks])
+    if not any(type(p) is ProfileObject for p in params):  # a profile's table: not inlined
+        assert type(fast) is not SCENES[n] and isinstance(fast, SCENES[n])
+    expect = bits([plain.force(a, b) for a, b in ticks])
+    assert bits([fast.force(a, b) for a, b in ticks]) == expect  # the literal form
     assert [state(o) for o in fast.objects()] == [state(o) for o in plain.objects()]
+    # the class's form (constants from self._c: what the sweep's engine compiles)
+    other = inlined(SCENES[n]([make_object(p, ORIGIN, T) for p in params]))
+    assert bits([type(other).force(other, a, b) for a, b in ticks]) == expect
+    assert [state(o) for o in other.objects()] == [state(o) for o in plain.objects()]
     fresh = SCENES[n]([make_object(p, ORIGIN, T) for p in params])
     fast.reset()  # the batch form of the inlined scene: its objects', from their state
     x = np.array([a for a, _ in ticks], np.float64)
@@ -246,3 +276,4 @@ def test_the_controller_gets_the_inlined_scene():
     env = make_controller(load_config(None, ["scene.1.kind=wall", "scene.2.kind=mass",
                                              "scene.3.kind=texture"])).wall
     assert type(env).__name__ == "Scene3Inlined" and len(env._c) == 3 + 8 + 3
+    assert env.force.__compiled_as__ is type(env).force  # the sweep compiles the class's

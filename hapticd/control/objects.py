@@ -21,7 +21,7 @@ import numpy as np
 
 from hapticd.control.arrays import clip
 
-__all__ = ["Spring", "Damper", "Friction", "Detents", "Bump", "Texture",
+__all__ = ["Spring", "Damper", "Friction", "Detents", "Bump", "Texture", "Profile",
            "VirtualMass", "expm"]
 
 
@@ -128,6 +128,35 @@ class Texture:
 
     def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         return self.amplitude * _libm(math.sin, self.wavenumber * (x - self.position))
+
+
+class Profile:
+    """f_e = F_i + (u - i) D_i, u = ((x - p) mod λ) n / λ, i = ⌊u⌋ (n - 1 where u rounds
+    to n), D_i = F_{i+1} - F_i (F_n = F_0): the profile's forces, linear between points.
+    The remainder is Python's float ``%`` (numpy's remainder), as the detents'."""
+
+    def __init__(self, p, origin: float = 0.0):
+        self.position, self.wavelength = p.position + origin, p.wavelength
+        f = tuple(map(float, p.forces))
+        self.scale = len(f) / p.wavelength  # points per metre
+        self.last = len(f) - 1
+        self.points = f
+        self.slopes = tuple(b - a for a, b in zip(f, f[1:] + f[:1]))
+
+    def force(self, x: float, v: float) -> float:
+        u = (x - self.position) % self.wavelength * self.scale
+        i = int(u)
+        if i > self.last:
+            i = self.last
+        return self.points[i] + (u - i) * self.slopes[i]
+
+    def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        with np.errstate(all="ignore"):
+            u = np.remainder(x - self.position, self.wavelength) * self.scale
+        if not np.isfinite(u).all():  # as int(u) refuses them
+            raise ValueError("a profile's position must be finite")
+        i = np.minimum(u.astype(np.int64), self.last)
+        return np.asarray(self.points)[i] + (u - i) * np.asarray(self.slopes)[i]
 
 
 def expm(a: np.ndarray) -> np.ndarray:

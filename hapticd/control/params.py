@@ -21,16 +21,18 @@ __all__ = ["ESTIMATOR_KINDS", "PC_VARIANTS", "spec", "Device", "LoopSection", "E
 
 def spec(default: Any, *, unit: str = "", doc: str = "", gt: float | None = None,
          ge: float | None = None, le: float | None = None,
-         choices: tuple | None = None, pattern: tuple[str, str] | None = None) -> Any:
+         choices: tuple | None = None, pattern: tuple[str, str] | None = None,
+         length: tuple[int, int] | None = None) -> Any:
     """Declare a config key: its default, unit, one-line doc and allowed values.
 
     ``gt``/``ge``/``le`` bound numbers (every number has a finite range: a lower bound and
     ``le``), ``choices`` lists the allowed values, ``pattern`` is (regex, what it allows
-    in words) for a string. Used for the fields of a driver's ``Params`` and of every
+    in words) for a string, ``length`` (fewest, most) the items of a list of numbers
+    (each item then bound by ``gt``/``ge``/``le``). Used for the fields of a driver's ``Params`` and of every
     section of the hapticd config.
     """
     meta = {"unit": unit, "doc": doc, "gt": gt, "ge": ge, "le": le, "choices": choices,
-            "pattern": pattern}
+            "pattern": pattern, "length": length}
     if isinstance(default, (list, dict)):
         return dataclasses.field(default_factory=lambda: type(default)(default),
                                  metadata=meta)

@@ -19,20 +19,21 @@ import math
 
 import numpy as np
 
-from hapticd.control.objects import (Bump, Damper, Detents, Friction, Spring, Texture,
-                                     VirtualMass)
+from hapticd.control.objects import (Bump, Damper, Detents, Friction, Profile, Spring,
+                                     Texture, VirtualMass)
 from hapticd.control.scene_inline import inlined
 from hapticd.control.scene_params import (MAX_OBJECTS, BumpObject, DamperObject,
                                           DetentObject, FrictionObject, MassObject,
-                                          SceneSection, SpringObject, TextureObject,
-                                          WallObject)
+                                          ProfileObject, SceneSection, SpringObject,
+                                          TextureObject, WallObject)
 from hapticd.control.wall import VirtualWall, WallBehind
 
 __all__ = ["Scene", "SCENES", "make_object", "make_environment", "scene_objects"]
 
 # the parameters of a kind -> its force law (a wall and a mass: make_object)
 _LAWS = {SpringObject: Spring, DamperObject: Damper, FrictionObject: Friction,
-         DetentObject: Detents, BumpObject: Bump, TextureObject: Texture}
+         DetentObject: Detents, BumpObject: Bump, TextureObject: Texture,
+         ProfileObject: Profile}
 
 
 def make_object(params, origin: float, period: float):

@@ -1,39 +1,52 @@
-"""A scene's ``force`` with its objects' ``force`` methods inlined and their constants in
-locals: one function, no call per object and no attribute load per constant.
+"""A scene's ``force`` with its objects' ``force`` methods inlined and their constants
+folded: one function, no call per object, no attribute load per constant.
 
 In CPython a call, or an attribute load, costs about what one float operation does, and
 a five-object scene's force is some thirty of them, so that is where its time went. The
 function is made from the objects' own methods, not written again (each law is coded
 once, in :mod:`hapticd.control.objects`): each method's source is parsed (:mod:`ast`);
 ``self.name`` that the method only reads (a constant: K, the position, the mass's step
-coefficients) becomes the local ``_K_name``, all of them unpacked at the top from one
-float tuple ``self._c`` that the scene builds once; ``self.name`` that the method
-assigns (a state: the virtual mass's y and ẏ) stays an attribute of ``_oK = self.oK``,
-so the object keeps its state for its batch form, reset and the log; each ``return E``
-becomes ``_fK = E`` (the rest of the method in the branch that does not return); the
-bodies follow one another, then ``return _f0 + _f1 + …``: the same operations in the
-same order as :class:`~hapticd.control.scene.Scene`'s written-out ``force``, so the two
-agree bit for bit (tests/test_scene_laws.py).
+coefficients) becomes the local ``_K_name``; ``self.name`` that it assigns (a state: the
+virtual mass's y and ẏ) stays an attribute of ``_oK``, the object itself, so the object
+keeps its state for its batch form, reset and the log; each ``return E`` becomes
+``_fK = E`` (the rest of the method in the branch that does not return); the bodies
+follow one another, then ``return _f0 + _f1 + …``: the same operations in the same
+order as :class:`~hapticd.control.scene.Scene`'s written-out ``force``, so the two agree
+bit for bit (tests/test_scene_laws.py).
 
-The result is a subclass of the scene's class per sequence of object kinds, with only
-``force`` replaced: its batch form and state are the scene's, and the sweep's compiled
-engine compiles the generated method as any other (``_c`` is a float tuple, a record's
-fields), once per sequence of kinds, whatever the values. A method this cannot inline
-(not ``force(self, x, v)``, a constant that is not a float, a name two modules mean
-differently) leaves the scene as it is.
+Two forms come of it. The **class's** (one generated subclass of the scene's class per
+sequence of object kinds) reads ``_oK = self.oK`` and unpacks the constants from one
+float tuple ``self._c``: that is what the sweep's compiled engine compiles, once per
+sequence of kinds whatever the values (``_c`` is a float tuple, a record's fields). The
+**instance's** ``force``, which the Python tick calls, has each constant as a literal
+and each ``_oK`` a closure variable (made when the scene is built, ~1 ms), marked
+``__compiled_as__`` the class's so that the engine compiles that one instead. A method
+this cannot inline (not ``force(self, x, v)``, a constant that is not a float — a
+profile's table —, a name two modules mean differently) leaves the scene as it is.
 """
 
 from __future__ import annotations
 
 import ast
+import copy
 import inspect
 import textwrap
 from typing import Any
 
 __all__ = ["inlined"]
 
-# (scene class, object classes) -> (generated class, each object's constants) or None
-_CLASSES: dict[tuple, tuple[type, tuple] | None] = {}
+# (scene class, object classes) -> (generated class, its parts for the literal form)
+_CLASSES: dict[tuple, tuple[type, "_Parts"] | None] = {}
+
+
+class _Parts:
+    """What the literal form of a generated class's ``force`` is made from: the body
+    (the constants still names), each object's constants, the globals the laws read and
+    the objects that keep a state (their ``_oK``)."""
+
+    def __init__(self, body, constants, names, stateful, label):
+        self.body, self.constants, self.names = body, constants, names
+        self.stateful, self.label = stateful, label
 
 
 def inlined(scene: Any) -> Any:
@@ -45,15 +58,50 @@ def inlined(scene: Any) -> Any:
     made = _CLASSES[key]
     if made is None:
         return scene
-    cls, constants = made
-    values = tuple(getattr(o, name) for o, names in zip(objects, constants) for name in names)
+    cls, parts = made
+    values = tuple(getattr(o, name) for o, names in zip(objects, parts.constants)
+                   for name in names)
     if not all(type(value) is float for value in values):
         return scene
     # built by __init__ as the scene was (not its __dict__ copied: CPython specializes
     # the attribute loads of an instance whose attributes its __init__ set)
     out = cls(objects, scene.position)
     out._c = values
+    out.force = _literal(cls, parts, values, objects)
     return out
+
+
+def _literal(cls: type, parts: "_Parts", values: tuple, objects: list) -> Any:
+    """``cls.force`` for these values: each constant a literal (a LOAD_CONST where the
+    class's reads ``self._c`` once and unpacks it), each object with a state a closure
+    variable; the same operations in the same order, so bit for bit the class's. Marked
+    ``__compiled_as__``: the sweep's compiled engine compiles the class's (whose record
+    is the same for every value) instead of this one for each."""
+    literal = dict(zip([f"_{k}_{c}" for k, cs in enumerate(parts.constants) for c in cs],
+                       values))
+
+    class _Fold(ast.NodeTransformer):
+        def visit_Name(self, node: ast.Name) -> ast.AST:
+            if isinstance(node.ctx, ast.Load) and node.id in literal:
+                return ast.copy_location(ast.Constant(literal[node.id]), node)
+            return node
+
+    body = [_Fold().visit(copy.deepcopy(st)) for st in parts.body]
+    args = ast.arguments(posonlyargs=[], args=[ast.arg("x"), ast.arg("v")], kwonlyargs=[],
+                         kw_defaults=[], defaults=[])
+    inner = ast.FunctionDef("force", args, body, [], None)
+    outer_args = ast.arguments(posonlyargs=[], args=[ast.arg(f"_o{k}") for k in parts.stateful],
+                               kwonlyargs=[], kw_defaults=[], defaults=[])
+    outer = ast.FunctionDef("make", outer_args, [inner, ast.Return(ast.Name("force",
+                                                                            ast.Load()))],
+                            [], None)
+    module = ast.fix_missing_locations(ast.Module([outer], []))
+    namespace: dict[str, Any] = dict(parts.names)
+    exec(compile(module, f"<scene {parts.label}, literal>", "exec"), namespace)
+    force = namespace["make"](*(objects[k] for k in parts.stateful))
+    force.__qualname__ = f"{cls.__name__}.force (literal)"
+    force.__compiled_as__ = cls.force
+    return force
 
 
 class _Rename(ast.NodeTransformer):
@@ -118,9 +166,10 @@ def _lower(stmts: list[ast.stmt], target: str) -> list[ast.stmt]:
     return out
 
 
-def _body(fn: Any, k: int) -> tuple[list[ast.stmt], list[str], dict[str, Any]]:
+def _body(fn: Any, k: int) -> tuple[list[ast.stmt], list[str], dict[str, Any], bool]:
     """Object ``k``'s ``force`` as statements of the scene's, its constants (the
-    attributes it reads and never assigns) and the globals it reads."""
+    attributes it reads and never assigns), the globals it reads and whether it keeps a
+    state (attributes it assigns, of ``_oK``)."""
     tree = ast.parse(textwrap.dedent(inspect.getsource(fn)))
     func = tree.body[0]
     if not isinstance(func, ast.FunctionDef) or \
@@ -139,41 +188,48 @@ def _body(fn: Any, k: int) -> tuple[list[ast.stmt], list[str], dict[str, Any]]:
         body = body[1:]  # the docstring
     rename = _Rename(k, local, state)
     body = [rename.visit(st) for st in body]
-    if state:  # _oK = self.oK, once, before its body
-        body.insert(0, ast.Assign([ast.Name(f"_o{k}", ast.Store())],
-                                  ast.Attribute(ast.Name("self", ast.Load()), f"o{k}",
-                                                ast.Load())))
     return _lower(body, f"_f{k}"), rename.constants, \
-        {name: fn.__globals__[name] for name in used if name in fn.__globals__}
+        {name: fn.__globals__[name] for name in used if name in fn.__globals__}, bool(state)
 
 
-def _make_class(scene_cls: type, kinds: tuple[type, ...]) -> tuple[type, tuple] | None:
+def _make_class(scene_cls: type, kinds: tuple[type, ...]) -> tuple[type, _Parts] | None:
     try:
         stmts: list[ast.stmt] = []
         names: dict[str, Any] = {}
         constants: list[tuple[str, ...]] = []
+        stateful: list[int] = []
         for k, cls in enumerate(kinds):
-            body, consts, used = _body(cls.force, k)
+            body, consts, used, state = _body(cls.force, k)
             for name, value in used.items():
                 if names.setdefault(name, value) is not value:
                     raise ValueError(f"{name} means two things")
             stmts += body
             constants.append(tuple(consts))
-        locals_ = [ast.Name(f"_{k}_{c}", ast.Store()) for k, cs in enumerate(constants)
-                   for c in cs]
-        if locals_:  # (_0_position, _0_stiffness, ...) = self._c: one load, one unpack
-            stmts.insert(0, ast.Assign([ast.Tuple(locals_, ast.Store())],
-                                       ast.Attribute(ast.Name("self", ast.Load()), "_c",
-                                                     ast.Load())))
+            if state:
+                stateful.append(k)
         total: ast.expr = ast.Name("_f0", ast.Load())
         for k in range(1, len(kinds)):  # ((f0 + f1) + f2) + ...: Scene.force's order
             total = ast.BinOp(total, ast.Add(), ast.Name(f"_f{k}", ast.Load()))
+        stmts.append(ast.Return(total))
+        label = "+".join(c.__name__ for c in kinds)
+        parts = _Parts(stmts, tuple(constants), names, tuple(stateful), label)
+        # the class's: _oK = self.oK for an object with a state, and the constants
+        # (_0_position, _0_stiffness, ...) = self._c, one load and one unpack
+        head: list[ast.stmt] = [
+            ast.Assign([ast.Name(f"_o{k}", ast.Store())],
+                       ast.Attribute(ast.Name("self", ast.Load()), f"o{k}", ast.Load()))
+            for k in stateful]
+        locals_ = [ast.Name(f"_{k}_{c}", ast.Store()) for k, cs in enumerate(constants)
+                   for c in cs]
+        if locals_:
+            head.append(ast.Assign([ast.Tuple(locals_, ast.Store())],
+                                   ast.Attribute(ast.Name("self", ast.Load()), "_c",
+                                                 ast.Load())))
         args = ast.arguments(posonlyargs=[], args=[ast.arg("self"), ast.arg("x"),
                                                    ast.arg("v")],
                              kwonlyargs=[], kw_defaults=[], defaults=[])
-        func = ast.FunctionDef("force", args, stmts + [ast.Return(total)], [], None)
+        func = ast.FunctionDef("force", args, head + copy.deepcopy(stmts), [], None)
         module = ast.fix_missing_locations(ast.Module([func], []))
-        label = "+".join(c.__name__ for c in kinds)
         code = compile(module, f"<scene {label}>", "exec")
     except (OSError, TypeError, ValueError, SyntaxError):
         return None
@@ -185,4 +241,4 @@ def _make_class(scene_cls: type, kinds: tuple[type, ...]) -> tuple[type, tuple] 
     force.__doc__ = f"The forces of {label}, inlined (scene_inline)."
     cls = type(f"{scene_cls.__name__}Inlined", (scene_cls,),
                {"force": force, "__module__": scene_cls.__module__, "kinds": label})
-    return cls, tuple(constants)
+    return cls, parts

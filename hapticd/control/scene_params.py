@@ -16,7 +16,7 @@ import dataclasses
 from hapticd.control.params import spec
 
 __all__ = ["WallObject", "SpringObject", "DamperObject", "FrictionObject", "DetentObject",
-           "BumpObject", "TextureObject", "MassObject", "OBJECT_KINDS", "SceneSection",
+           "BumpObject", "TextureObject", "ProfileObject", "MassObject", "OBJECT_KINDS", "SceneSection",
            "MAX_OBJECTS"]
 
 MAX_OBJECTS = 8  # objects in one scene (the log's /hapticd/scene has a field for each)
@@ -94,6 +94,25 @@ class TextureObject:
     amplitude: float = spec(0.5, unit="N", ge=0.0, le=1000.0, doc="A: the force's amplitude")
 
 
+MAX_PROFILE = 64  # points of a profile texture
+
+
+@dataclasses.dataclass(frozen=True)
+class ProfileObject:
+    """A texture of any shape: the forces F_0 … F_{n-1} at n evenly spaced points over one
+    spatial period λ (F_i at p + i λ / n), linear between them, repeating (F_n = F_0)::
+
+        u = ((x - p) mod λ) · n / λ,   i = ⌊u⌋,   f_e = F_i + (u - i) (F_{i+1} - F_i)"""
+
+    position: float = _position("where the profile starts (F_0), and every λ from there")
+    wavelength: float = spec(0.002, unit="m", gt=0.0, le=1.0,
+                             doc="λ: the spatial period the profile covers")
+    forces: tuple[float, ...] = spec((0.0, 0.5, 0.0, -0.5), unit="N", ge=-1000.0, le=1000.0,
+                                     length=(2, MAX_PROFILE),
+                                     doc="F_0 … F_{n-1}: the force at n evenly spaced points "
+                                         "of one period")
+
+
 @dataclasses.dataclass(frozen=True)
 class MassObject:
     """A virtual mass m at y, coupled to the handle by a spring K and damper B, with a
@@ -112,7 +131,7 @@ class MassObject:
 OBJECT_KINDS: dict[str, type] = {
     "wall": WallObject, "spring": SpringObject, "damper": DamperObject,
     "friction": FrictionObject, "detents": DetentObject, "bump": BumpObject,
-    "texture": TextureObject, "mass": MassObject,
+    "texture": TextureObject, "profile": ProfileObject, "mass": MassObject,
 }
 
 

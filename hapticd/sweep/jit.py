@@ -16,6 +16,11 @@ own class's methods, its record stands for a subclass with that method in place,
 compiled run calls what the Python object would. Any other replacement cannot be
 followed (:func:`swapped_methods` names it).
 
+An object may also hold a faster Python form of one of its class's methods, an
+instance attribute marked ``__compiled_as__`` (that method; a scene's ``force`` with its
+constants as literals, :mod:`hapticd.control.scene_inline`): the compiled run calls the
+class's method, of which it is the same operations.
+
 A method numba cannot compile (one that formats a fault message, sleeps or raises: the
 paths off the fast path) becomes a stub that raises :class:`OffFastPath`; that ends the
 point there, and the caller asks the Python object what happened.
@@ -90,6 +95,8 @@ def _plan(obj: Any) -> tuple:
     for name, value in vars(obj).items():
         kind = type(value)
         if callable(value) and hasattr(cls, name):
+            if getattr(value, "__compiled_as__", None) is getattr(cls, name):
+                continue  # the class's method in a faster Python form: compiled as it
             own = getattr(cls, getattr(value, "__name__", ""), None)
             if getattr(value, "__self__", None) is obj and own is not None \
                     and getattr(value, "__func__", None) is own:
