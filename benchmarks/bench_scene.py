@@ -1,6 +1,7 @@
 """Cost per tick of a five-object scene against the one-wall tick, side by side.
 
     python benchmarks/bench_scene.py [--ticks 10000] [--repeat 15]
+    python benchmarks/bench_scene.py --instructions    # valgrind: instructions per tick
 
 Both configs are the paper's wall hit
 (10 kHz, Levant, ΔP-PC on), differing only in the environment. Two costs are measured,
@@ -20,11 +21,18 @@ disturbed):
   (a virtual mass tick by tick, for its state); in real time that is the logger
   process's work, not the loop's.
 
-First, the environment's force alone: the wall's, the heaviest scene's, and its five
-laws written out by hand in one function for scale (what calling five objects costs
-over their arithmetic). Two five-object scenes: the heaviest objects (a wall, a texture, detents, a damper and
+First, the environment's force alone: the wall's, and the heaviest scene's in three
+forms: as the tick calls it (the objects' methods inlined, constants literals), the
+inlined class's (constants unpacked from one tuple: what the sweep compiles) and its
+five objects called one by one (the written-out Scene5). Two five-object scenes: the heaviest objects (a wall, a texture, detents, a damper and
 a virtual mass) and a Hapkit-like one (walls either side, a damper, friction, a
 texture). The bar (issue 25): a scene's tick <= 1.3 × the one-wall tick.
+
+``--instructions`` counts instead of timing: the pipeline's instructions per tick under
+valgrind's callgrind, for the one wall and each scene with its force in three forms
+(as the tick calls it; the inlined class's; its objects called one by one). A count
+does not drift with the host's load (this host is shared), though it weighs every
+instruction alike: a ratio of counts is a proxy for the ratio of times, not the same.
 """
 
 from __future__ import annotations
@@ -32,7 +40,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import re
+import shutil
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 
@@ -98,56 +110,112 @@ def run_cost(cfg, n: int) -> float:
         return (time.perf_counter() - t0) / report.metrics.ticks
 
 
-def environment_costs(n: int, repeat: int) -> tuple[float, float, float]:
-    """Seconds per call, fastest of ``repeat``: the one wall's force, the heaviest
-    scene's force, and (for scale: what calling five objects costs over their
-    arithmetic) the five laws written out by hand in one function."""
-    from math import sin
+def environment_costs(n: int, repeat: int) -> dict[str, float]:
+    """Seconds per call, fastest of ``repeat``, of the environment's force alone: the one
+    wall's; the heaviest scene's as the tick calls it (its objects' methods inlined,
+    constants literals: scene_inline); the inlined class's form (constants unpacked from
+    a tuple: what the sweep compiles); and the written-out calls of its five objects
+    (the plain Scene5, what the tick called before)."""
+    from hapticd.control.scene import SCENES as SCENE_CLASSES
 
     wall = make_controller(load_config(None)).wall
     scene = make_controller(load_config(None, SCENE)).wall
-    w, t, d, b, m = scene.objects()
-
-    def inlined(x, v, w=w, t=t, d=d, b=b, m=m):
-        r = x - w.position
-        f = w.stiffness * r + w.damping * v if r > 0.0 else 0.0
-        f = f + t.amplitude * sin(t.wavenumber * (x - t.position))
-        s = d.spacing
-        r = (x - d.position) % s
-        if r > d.half:
-            r -= s
-        f = f + d.stiffness * r
-        f = f + b.damping * v
-        y, u = m.y, m.w
-        r = x - y
-        c_yr, c_yw, c_yv, c_ww, c_wr, c_wv = m._phi
-        m.y = y + c_yr * r + c_yw * u + c_yv * v
-        m.w = c_ww * u + c_wr * r + c_wv * v
-        return f + (m.stiffness * r + m.damping * (v - u))
-
+    other = make_controller(load_config(None, SCENE)).wall
+    plain = SCENE_CLASSES[5](make_controller(load_config(None, SCENE)).wall.objects(),
+                             scene.position)
+    forms = {"wall": wall.force, "literal": scene.force,
+             "class": type(other).force.__get__(other), "calls": plain.force}
     xs = [0.002 + 1e-6 * (k % 400) for k in range(n)]
-    best = {}
+    best: dict[str, float] = {}
     for _ in range(repeat):
-        for name, fn in (("wall", wall.force), ("scene", scene.force), ("inlined", inlined)):
+        for name, fn in forms.items():
             t0 = time.perf_counter()
             for x in xs:
                 fn(x, 0.01)
             best[name] = min(best.get(name, 1.0), (time.perf_counter() - t0) / n)
-    return best["wall"], best["scene"], best["inlined"]
+    return best
+
+
+# --instructions: (label, scene, form); form: the scene's force as the tick calls it
+# ("tick"), the inlined class's ("class"), its objects called one by one ("calls")
+COUNTED = [("one wall", None, "tick"),
+           *((label, label, form) for label in SCENES for form in ("tick", "class", "calls"))]
+
+
+def _counted_pipeline(scene: str | None, form: str):
+    """The loop's pipeline (read, step, limit, write) of :func:`tick_cost`, its scene's
+    force in ``form``; returns run(k0, k1)."""
+    from hapticd.control.scene import SCENES as SCENE_CLASSES
+
+    cfg = load_config(None, SCENES[scene] if scene else [])
+    driver = SimDriver(cfg.device, cfg.driver.params, cfg.loop.rate_hz)
+    driver.open()
+    driver.enable()
+    controller, safety = make_controller(cfg), Safety.for_config(cfg)
+    if form == "class":
+        del controller.wall.force  # the class's force, constants from its tuple
+    elif form == "calls":
+        env = controller.wall
+        controller.wall = SCENE_CLASSES[len(env.objects())](env.objects(), env.position)
+    read, step, limit, write = driver.read, controller.step, safety.limit, driver.write
+
+    def run(k0: int, k1: int) -> None:
+        for k in range(k0, k1):
+            t_ns = k * 100_000
+            c = read(t_ns)
+            write(limit(c, step(c, t_ns * 1e-9), t_ns))
+    return run
+
+
+def _inner(scene: str, form: str, n: int) -> None:
+    """Under callgrind: warm up (CPython specializes), then n ticks inside eval(), the
+    one stretch callgrind counts (--toggle-collect=builtin_eval)."""
+    run = _counted_pipeline(scene if scene != "-" else None, form)
+    run(0, 2000)
+    eval("run(2000, 2000 + n)", {"run": run, "n": n})
+
+
+def instructions(ticks: int) -> None:
+    """Instructions per tick (valgrind's callgrind), the difference of n and n + ticks
+    ticks so that start-up cancels: the same on a loaded host as on a quiet one."""
+    if shutil.which("valgrind") is None:
+        raise SystemExit("--instructions needs valgrind (apt-get install -y valgrind)")
+
+    def count(scene, form, n):
+        p = subprocess.run(["valgrind", "--tool=callgrind", "--collect-atstart=no",
+                            "--toggle-collect=builtin_eval", "--callgrind-out-file=/dev/null",
+                            sys.executable, __file__, "--inner", scene or "-", form, str(n)],
+                           capture_output=True, text=True, check=True)
+        return int(re.search(r"Collected : (\d+)", p.stderr).group(1))
+
+    base = None
+    print(f"instructions per tick of the loop's pipeline (callgrind, {ticks} ticks):")
+    for label, scene, form in COUNTED:
+        per_tick = (count(scene, form, 1000 + ticks) - count(scene, form, 1000)) / ticks
+        base = base or per_tick
+        print(f"  {label}, {form}: {per_tick:.0f} per tick, {per_tick / base:.3f} x the "
+              f"one wall's", flush=True)
 
 
 def main() -> None:
+    if sys.argv[1:2] == ["--inner"]:
+        return _inner(sys.argv[2], sys.argv[3], int(sys.argv[4]))
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=5000, help="ticks per timed run")
     ap.add_argument("--repeat", type=int, default=30, help="pairs of runs per figure")
+    ap.add_argument("--instructions", action="store_true",
+                    help="count instructions per tick under valgrind instead of timing")
     args = ap.parse_args()
+    if args.instructions:
+        return instructions(args.ticks)
     interactive = ["protocol.kind=interactive", "protocol.ramp_in=0", "protocol.ramp_out=0"]
     print(f"load average {os.getloadavg()[0]:.2f} (2 cores shared: timings drift; the "
           f"ratios of interleaved runs are the figures)")
-    wall, scene, inlined = environment_costs(args.ticks, args.repeat)
-    print(f"environment alone (fastest of {args.repeat}): one wall {wall * 1e9:.0f} ns, "
-          f"heaviest scene {scene * 1e9:.0f} ns, its five laws written out by hand in one "
-          f"function {inlined * 1e9:.0f} ns")
+    env = environment_costs(args.ticks, args.repeat)
+    print(f"environment alone (fastest of {args.repeat}): one wall {env['wall'] * 1e9:.0f} "
+          f"ns; heaviest scene as the tick calls it {env['literal'] * 1e9:.0f} ns, the "
+          f"inlined class's form {env['class'] * 1e9:.0f} ns, its five objects called "
+          f"{env['calls'] * 1e9:.0f} ns")
     for label, sets in SCENES.items():
         print(f"5-object scene: {label}")
         for name, cost, more in (("tick", tick_cost, []), ("tick, interactive", tick_cost,

@@ -6,7 +6,7 @@ Writes, next to this script (committed, so that `mkdocs build` needs nothing run
 
 * scene-walls.png: a wall ahead, a wall behind, the Hapkit walls either side;
 * scene-springs.png: a spring against position, a damper and friction against speed;
-* scene-fields.png: detents, a bump and a valley, a texture against position;
+* scene-fields.png: detents, a bump and a valley, a texture, a profile against position;
 * scene-mass.png: a virtual mass, the force as the handle moves to and fro (a loop:
   the mass lags), and against time;
 * scene-pc.png: the observer's E in the docs' active scene under the sim driver's hand,
@@ -34,8 +34,8 @@ import numpy as np  # noqa: E402
 from hapticd.config import load_config  # noqa: E402
 from hapticd.control.scene import make_object  # noqa: E402
 from hapticd.control.scene_params import (BumpObject, DamperObject, DetentObject,  # noqa: E402
-                                          FrictionObject, MassObject, SpringObject,
-                                          TextureObject, WallObject)
+                                          FrictionObject, MassObject, ProfileObject,
+                                          SpringObject, TextureObject, WallObject)
 from hapticd.logs.reader import read_log  # noqa: E402
 from hapticd.runs.offline import run_wall_hit  # noqa: E402
 
@@ -103,7 +103,7 @@ def springs():
 
 
 def fields():
-    fig, (a, b, c) = axes(3, "Force fields of position: f_e against x")
+    fig, (a, b, c, d) = axes(4, "Force fields of position: f_e against x")
     a.plot(X * 1e3, curve(DetentObject(position=0.0, spacing=0.003, stiffness=600)))
     a.set_title("detents: every 3 mm, K 600 N/m", fontsize="small")
     b.plot(X * 1e3, curve(BumpObject(position=-0.004, width=0.0015, force=1.0)),
@@ -114,7 +114,15 @@ def fields():
     b.legend(fontsize="small")
     c.plot(X * 1e3, curve(TextureObject(position=0.0, wavelength=0.002, amplitude=0.5)))
     c.set_title("texture: λ 2 mm, A 0.5 N", fontsize="small")
-    for ax in (a, b, c):
+    forces = (0.0, 0.6, 0.6, 0.0, -0.6, -0.6)
+    d.plot(X * 1e3, curve(ProfileObject(position=0.0, wavelength=0.004, forces=forces)))
+    d.plot(np.arange(-3 * len(forces), 3 * len(forces)) * 4.0 / len(forces),
+           [forces[k % len(forces)] for k in range(-3 * len(forces), 3 * len(forces))], "o", ms=3,
+           label="the profile's points F_i")
+    d.set_xlim(X[0] * 1e3, X[-1] * 1e3)
+    d.set_title("profile: λ 4 mm, F [0, 0.6, 0.6, 0, −0.6, −0.6] N", fontsize="small")
+    d.legend(fontsize="small")
+    for ax in (a, b, c, d):
         ax.set_xlabel("x (mm)")
     a.set_ylabel("f_e (N)")
     save(fig, "scene-fields.png")

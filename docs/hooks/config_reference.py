@@ -113,6 +113,9 @@ def allowed(f: dataclasses.Field, typ: Any) -> str:
         return m["pattern"][1]
     kind = {float: "number", int: "integer", bool: "true, false", str: "text"}.get(
         typ, "list of names" if typing.get_origin(typ) is tuple else str(typ))
+    if typing.get_args(typ) == (float, ...):  # a scene's profile: its length, each item
+        lo, hi = m.get("length") or (1, 256)
+        kind = f"list of {lo} to {hi} numbers, each"
     bounds = [f"{op} {_num(m[key])}" for key, op in (("gt", ">"), ("ge", "≥"), ("le", "≤"))
               if m.get(key) is not None]
     return kind + (": " + ", ".join(bounds) if bounds else "")

@@ -100,9 +100,8 @@ MAX_PROFILE = 64  # points of a profile texture
 @dataclasses.dataclass(frozen=True)
 class ProfileObject:
     """A texture of any shape: the forces F_0 … F_{n-1} at n evenly spaced points over one
-    spatial period λ (F_i at p + i λ / n), linear between them, repeating (F_n = F_0)::
-
-        u = ((x - p) mod λ) · n / λ,   i = ⌊u⌋,   f_e = F_i + (u - i) (F_{i+1} - F_i)"""
+    spatial period λ (F_i at p + i λ / n), linear between them, repeating (F_n = F_0):
+    u = ((x - p) mod λ) n / λ, i = ⌊u⌋, f_e = F_i + (u - i) (F_{i+1} - F_i)."""
 
     position: float = _position("where the profile starts (F_0), and every λ from there")
     wavelength: float = spec(0.002, unit="m", gt=0.0, le=1.0,
