@@ -16,8 +16,8 @@ import dataclasses
 from hapticd.control.params import spec
 
 __all__ = ["WallObject", "SpringObject", "DamperObject", "FrictionObject", "DetentObject",
-           "BumpObject", "TextureObject", "ProfileObject", "MassObject", "OBJECT_KINDS", "SceneSection",
-           "MAX_OBJECTS"]
+           "BumpObject", "TextureObject", "ProfileObject", "MassObject", "OBJECT_KINDS",
+           "SceneSection", "MAX_OBJECTS", "MAX_PROFILE"]
 
 MAX_OBJECTS = 8  # objects in one scene (the log's /hapticd/scene has a field for each)
 
