@@ -19,7 +19,8 @@ sequence of object kinds) reads ``_oK = self.oK`` and unpacks the constants from
 float tuple ``self._c``: that is what the sweep's compiled engine compiles, once per
 sequence of kinds whatever the values (``_c`` is a float tuple, a record's fields). The
 **instance's** ``force``, which the Python tick calls, has each constant as a literal
-and each ``_oK`` a closure variable (made when the scene is built, ~1 ms), marked
+and each ``_oK`` a closure variable (the class's template code with the values put in
+its constants when the scene is built: no compiling, some µs), marked
 ``__compiled_as__`` the class's so that the engine compiles that one instead. A method
 this cannot inline (not ``force(self, x, v)``, a constant that is not a float — a
 profile's table —, a name two modules mean differently) leaves the scene as it is.
@@ -31,22 +32,24 @@ import ast
 import copy
 import inspect
 import textwrap
+import types
 from typing import Any
 
 __all__ = ["inlined"]
 
-# (scene class, object classes) -> (generated class, its parts for the literal form)
-_CLASSES: dict[tuple, tuple[type, "_Parts"] | None] = {}
+# (scene class, object classes) -> (generated class, the literal form's template, each
+# object's constants) or None
+_CLASSES: dict[tuple, tuple | None] = {}
 
 
 class _Parts:
-    """What the literal form of a generated class's ``force`` is made from: the body
-    (the constants still names), each object's constants, the globals the laws read and
-    the objects that keep a state (their ``_oK``)."""
+    """The literal form's template, made once per generated class: the code of its
+    ``force`` with a placeholder constant where each constant goes (``slots``: the
+    placeholders' places among the code's constants, in the order of ``_c``), the
+    globals the laws read and the objects that keep a state (closure variables)."""
 
-    def __init__(self, body, constants, names, stateful, label):
-        self.body, self.constants, self.names = body, constants, names
-        self.stateful, self.label = stateful, label
+    def __init__(self, code, slots, names, stateful):
+        self.code, self.slots, self.names, self.stateful = code, slots, names, stateful
 
 
 def inlined(scene: Any) -> Any:
@@ -58,8 +61,8 @@ def inlined(scene: Any) -> Any:
     made = _CLASSES[key]
     if made is None:
         return scene
-    cls, parts = made
-    values = tuple(getattr(o, name) for o, names in zip(objects, parts.constants)
+    cls, parts, constants = made
+    values = tuple(getattr(o, name) for o, names in zip(objects, constants)
                    for name in names)
     if not all(type(value) is float for value in values):
         return scene
@@ -71,37 +74,57 @@ def inlined(scene: Any) -> Any:
     return out
 
 
-def _literal(cls: type, parts: "_Parts", values: tuple, objects: list) -> Any:
+def _literal(cls: type, parts: _Parts, values: tuple, objects: list) -> Any:
     """``cls.force`` for these values: each constant a literal (a LOAD_CONST where the
     class's reads ``self._c`` once and unpacks it), each object with a state a closure
-    variable; the same operations in the same order, so bit for bit the class's. Marked
+    variable; the same operations in the same order, so bit for bit the class's. The
+    template's code with the values put in its constants (no compiling: some µs). Marked
     ``__compiled_as__``: the sweep's compiled engine compiles the class's (whose record
     is the same for every value) instead of this one for each."""
-    literal = dict(zip([f"_{k}_{c}" for k, cs in enumerate(parts.constants) for c in cs],
-                       values))
-
-    class _Fold(ast.NodeTransformer):
-        def visit_Name(self, node: ast.Name) -> ast.AST:
-            if isinstance(node.ctx, ast.Load) and node.id in literal:
-                return ast.copy_location(ast.Constant(literal[node.id]), node)
-            return node
-
-    body = [_Fold().visit(copy.deepcopy(st)) for st in parts.body]
-    args = ast.arguments(posonlyargs=[], args=[ast.arg("x"), ast.arg("v")], kwonlyargs=[],
-                         kw_defaults=[], defaults=[])
-    inner = ast.FunctionDef("force", args, body, [], None)
-    outer_args = ast.arguments(posonlyargs=[], args=[ast.arg(f"_o{k}") for k in parts.stateful],
-                               kwonlyargs=[], kw_defaults=[], defaults=[])
-    outer = ast.FunctionDef("make", outer_args, [inner, ast.Return(ast.Name("force",
-                                                                            ast.Load()))],
-                            [], None)
-    module = ast.fix_missing_locations(ast.Module([outer], []))
-    namespace: dict[str, Any] = dict(parts.names)
-    exec(compile(module, f"<scene {parts.label}, literal>", "exec"), namespace)
-    force = namespace["make"](*(objects[k] for k in parts.stateful))
+    consts = list(parts.code.co_consts)
+    for place, value in zip(parts.slots, values):
+        consts[place] = value
+    code = parts.code.replace(co_consts=tuple(consts))
+    cells = tuple(types.CellType(objects[k]) for k in parts.stateful)
+    force = types.FunctionType(code, parts.names, "force", None, cells)
     force.__qualname__ = f"{cls.__name__}.force (literal)"
     force.__compiled_as__ = cls.force
     return force
+
+
+def _template(stmts: list[ast.stmt], constants: list[tuple[str, ...]], names: dict,
+              stateful: list[int], label: str) -> _Parts | None:
+    """The literal form's template of the body ``stmts`` (constants still names): each
+    constant a distinct placeholder string, inside ``def make(_oK, …): def force(x, v)``
+    so that each ``_oK`` is a closure variable; None where a placeholder did not come
+    through as one constant of its own (the compiler folded it: not so in our laws)."""
+    order = [f"_{k}_{c}" for k, cs in enumerate(constants) for c in cs]
+    marks = {name: f"\0scene constant {i}" for i, name in enumerate(order)}
+
+    class _Mark(ast.NodeTransformer):
+        def visit_Name(self, node: ast.Name) -> ast.AST:
+            if isinstance(node.ctx, ast.Load) and node.id in marks:
+                return ast.copy_location(ast.Constant(marks[node.id]), node)
+            return node
+
+    body = [_Mark().visit(copy.deepcopy(st)) for st in stmts]
+    args = ast.arguments(posonlyargs=[], args=[ast.arg("x"), ast.arg("v")], kwonlyargs=[],
+                         kw_defaults=[], defaults=[])
+    inner = ast.FunctionDef("force", args, body, [], None)
+    outer_args = ast.arguments(posonlyargs=[], args=[ast.arg(f"_o{k}") for k in stateful],
+                               kwonlyargs=[], kw_defaults=[], defaults=[])
+    outer = ast.FunctionDef("make", outer_args,
+                            [inner, ast.Return(ast.Name("force", ast.Load()))], [], None)
+    module = compile(ast.fix_missing_locations(ast.Module([outer], [])),
+                     f"<scene {label}, literal>", "exec")
+    make = next(c for c in module.co_consts if isinstance(c, types.CodeType))
+    code = next(c for c in make.co_consts if isinstance(c, types.CodeType))
+    consts = list(code.co_consts)
+    if code.co_freevars != tuple(f"_o{k}" for k in stateful) or \
+            any(consts.count(m) != 1 for m in marks.values()):
+        return None
+    return _Parts(code, tuple(consts.index(marks[name]) for name in order), dict(names),
+                  tuple(stateful))
 
 
 class _Rename(ast.NodeTransformer):
@@ -192,7 +215,7 @@ def _body(fn: Any, k: int) -> tuple[list[ast.stmt], list[str], dict[str, Any], b
         {name: fn.__globals__[name] for name in used if name in fn.__globals__}, bool(state)
 
 
-def _make_class(scene_cls: type, kinds: tuple[type, ...]) -> tuple[type, _Parts] | None:
+def _make_class(scene_cls: type, kinds: tuple[type, ...]) -> tuple | None:
     try:
         stmts: list[ast.stmt] = []
         names: dict[str, Any] = {}
@@ -212,7 +235,9 @@ def _make_class(scene_cls: type, kinds: tuple[type, ...]) -> tuple[type, _Parts]
             total = ast.BinOp(total, ast.Add(), ast.Name(f"_f{k}", ast.Load()))
         stmts.append(ast.Return(total))
         label = "+".join(c.__name__ for c in kinds)
-        parts = _Parts(stmts, tuple(constants), names, tuple(stateful), label)
+        parts = _template(stmts, constants, names, stateful, label)
+        if parts is None:
+            raise ValueError("a constant folded")
         # the class's: _oK = self.oK for an object with a state, and the constants
         # (_0_position, _0_stiffness, ...) = self._c, one load and one unpack
         head: list[ast.stmt] = [
@@ -241,4 +266,4 @@ def _make_class(scene_cls: type, kinds: tuple[type, ...]) -> tuple[type, _Parts]
     force.__doc__ = f"The forces of {label}, inlined (scene_inline)."
     cls = type(f"{scene_cls.__name__}Inlined", (scene_cls,),
                {"force": force, "__module__": scene_cls.__module__, "kinds": label})
-    return cls, parts
+    return cls, parts, tuple(constants)
