@@ -8,7 +8,7 @@ left to right, written out (no loop, no list: a tick allocates nothing, and numb
 compiles it as it compiles the wall); ``batch`` adds the objects' batch forms in the
 same order, so the two agree to the bit. ``forces`` gives each object's column (the
 log's ``/hapticd/scene``). :func:`make_environment` gives the scene whose ``force`` has
-the objects' methods inlined and their constants in locals
+the objects' methods inlined and their constants literals
 (:mod:`hapticd.control.scene_inline`: the same operations in the same order, no call
 per object, no attribute load per constant), its batch form and state the scene's own.
 """
