@@ -282,7 +282,7 @@ def _report(base, grid, rows, store, elapsed, ran, no_figure, as_json=False) -> 
         click.echo(f"the paper's Figs. 6-7, both halves (PC off and PC on points match): "
                    f"{len(both)} of {len(rows) // len(axes['passivity.enabled'])} "
                    f"parameter sets{extra_line}")
-    rate = f", {ran / elapsed:.0f} points/s" if ran and elapsed > 0 else ""
+    rate = f", {ran / elapsed:.3g} points/s" if ran and elapsed > 0 else ""
     click.echo(f"{len(rows)} points ({ticks} ticks); this run: {ran} in {elapsed:.2f} s{rate}")
     click.echo(f"points: {store.csv_path}\nsweep:  {store.json_path}"
                + (f"\nfigure: {figure}" if figure else ""))
