@@ -121,6 +121,19 @@ def test_info_describes_the_run(cli, run_logs):
                      r"A1 [0-9.]+ µm, A2 [0-9.]+ µm$", out, re.M), out
 
 
+def test_info_takes_a_glob_of_a_runs_logs_each_under_its_path(cli, run_logs, tmp_path):
+    both = [str(run_logs["off"]), str(run_logs["on"])]
+    p = cli("info", *both)
+    assert p.returncode == 0, p.stderr
+    assert [line[3:] for line in p.stdout.splitlines() if line.startswith("== ")] == both
+    assert p.stdout.count("passivity   PC on") == 1 and p.stdout.count("passivity   PC off") == 1
+    p = cli("info", *both, "--json")
+    assert [d["path"] for d in json.loads(p.stdout)] == both
+    # one unreadable log among them: exit 2, nothing printed of the others
+    p = cli("info", *both, str(tmp_path / "missing.mcap"))
+    assert p.returncode == 2 and p.stdout == "" and "missing.mcap" in p.stderr
+
+
 def test_info_shows_the_session_id_and_faults_when_present(cli, tmp_path):
     rec = some_records(300)
     rec["flags"] = 0

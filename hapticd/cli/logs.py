@@ -205,18 +205,23 @@ def resim(log: str, pc: str | None, overrides: tuple[str, ...], out: str | None)
 
 
 @click.command()
-@LOG_ARG
+@click.argument("logs", metavar="LOG.mcap [MORE.mcap ...]", nargs=-1, required=True)
 @JSON_OPT
-def info(log: str, as_json: bool) -> None:
-    """What is inside LOG: device, driver, gains, rate, duration, samples, timing, faults,
-    events, session id, and what could not be read if the file is damaged."""
+def info(logs: tuple[str, ...], as_json: bool) -> None:
+    """What is inside each LOG: device, driver, gains, rate, duration, samples, timing,
+    faults, events, session id, and what could not be read if the file is damaged. Several
+    logs (a glob of a run's two): each under its path; with --json, a list."""
     from hapticd.logs.info import log_facts, log_info
 
-    recorded = read(log, need_samples=False)
+    recorded = [read(log, need_samples=False) for log in logs]  # all read before any output
     if as_json:
-        emit_json(log_facts(recorded))
+        facts = [log_facts(r) for r in recorded]
+        emit_json(facts[0] if len(logs) == 1 else facts)
         return
-    click.echo(log_info(recorded))
+    if len(logs) == 1:
+        click.echo(log_info(recorded[0]))
+        return
+    click.echo("\n\n".join(f"== {log}\n{log_info(r)}" for log, r in zip(logs, recorded)))
 
 
 @click.command()
