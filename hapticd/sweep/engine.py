@@ -31,7 +31,10 @@ from hapticd.control.metrics import WallHitMetrics
 from hapticd.control.safety import Safety, SafetyFault
 from hapticd.drivers.base import load_driver
 from hapticd.plan import meter_for, period_ns, tick_count
-from hapticd.sweep.jit import from_record, jit_function, swapped_methods, to_record
+from hapticd.sweep.batch import OBJECTS, compose_rows, row_dtype
+from hapticd.sweep.grid import point_config
+from hapticd.sweep.jit import (from_record, jit_function, left_out, packing, record_values,
+                              swapped_methods)
 
 __all__ = ["run_ticks", "PointResult", "run_point", "numba_available", "Engine",
            "uncompilable"]
@@ -89,15 +92,34 @@ def build(config: Config, pc: bool) -> tuple[Any, WallHitController, Safety]:
     return driver, controller, safety
 
 
+def run_rows(rows, faulted):
+    """Each row's point (a record of its driver, controller, safety layer and meter
+    records, its tick count, period and last two readings: :mod:`hapticd.sweep.batch`)
+    through :func:`run_ticks`; a point that raises is marked in ``faulted`` (its meter
+    holding the ticks finished), and the next point runs. (The points' loop is the one
+    numba compiles: one call for a chunk of points.)"""
+    for i in range(len(rows)):
+        row = rows[i]
+        try:
+            run_ticks(row.driver, row.controller, row.safety, row.meter, row.n_ticks,
+                      row.period_ns, row.counts)
+        except Exception:  # the caller records the faulted tick as run_loop does
+            faulted[i] = True
+
+
 class Engine:
-    """Runs points, compiled (numba) or not; keeps its signal buffers between points."""
+    """Runs points, compiled (numba) or not."""
 
     def __init__(self, compiled: bool | None = None):
         self.compiled = numba_available() if compiled is None else bool(compiled)
-        self._loop = _compiled_loop() if self.compiled else run_ticks
+        self._loop = _compiled_loop() if self.compiled else None
         self._counts = np.zeros(2, np.int64)  # the last two readings (tick & 1)
         self.fallbacks = 0  # points run again uncompiled (a path off the compiled one)
-        self._checked: dict[tuple, bool] = {}  # layouts -> a method swapped (_swapped)
+        self._checked: dict[tuple, tuple] = {}  # layouts -> what _check found
+        self._probe_key: tuple | None = None
+        self._probes: dict[tuple, np.ndarray] = {}  # see _probes_of
+        # a row layout -> a meter of its points: each point's record is read back into it
+        self._meters: dict[np.dtype, Any] = {}
 
     def run(self, config: Config, pc: bool) -> PointResult:
         result = self._run(config, pc, self.compiled)
@@ -108,53 +130,132 @@ class Engine:
             result = self._run(config, pc, False)
         return result
 
-    def _swapped(self, objs: tuple, records: list) -> bool:
-        """Whether an object replaced a method the compiled loop cannot follow; asked
-        once per layout of the objects and their records (a fifth of a point's Python
-        time when asked every point)."""
-        key = (tuple(r.dtype for r in records),
-               tuple((type(o), tuple(vars(o))) for o in objs))
+    def run_points(self, base: Config, keys: list[str], points: list[tuple],
+                   origin: tuple | None = None) -> list[PointResult]:
+        """The points of ``base`` with ``keys`` set to each tuple of ``points`` (axis
+        values, as :func:`~hapticd.sweep.grid.point_config` takes them), in one compiled
+        call per record layout, their rows composed (:mod:`hapticd.sweep.batch`) from
+        points built around ``origin`` (default: the first point; the chunks of one map
+        given one origin share those built points)."""
+        if not self.compiled:
+            return [self.run(*point_config(base, keys, v)) for v in points]
+        probes = self._probes_of(base, keys)
+        meters = self._meters
+
+        def build_one(values: tuple) -> np.ndarray:
+            row, meter = self._row(*point_config(base, keys, values))
+            meters.setdefault(row.dtype, meter)
+            return row
+
+        results: list[Any] = [None] * len(points)
+        for indices, rows in compose_rows(build_one, points, origin, probes):
+            faulted = self._call(rows).tolist()
+            meter = meters[rows.dtype]
+            size, (dtype, offset) = rows.dtype.itemsize, rows.dtype.fields["meter"][:2]
+            unpack, put = packing(dtype).unpack_from, packing(dtype).set
+            u8 = rows.view(np.uint8)
+            for j, i in enumerate(indices):
+                put(meter, unpack(u8, j * size + offset))
+                if faulted[j]:
+                    cfg = point_config(base, keys, points[i])[0]
+                    results[i] = self._faulted(cfg, meter, rows[j])
+                else:
+                    results[i] = PointResult(meter.result(), meter.ticks, None, None)
+        for i, r in enumerate(results):
+            if r.fault_reason == _UNEXPLAINED:  # as in run
+                self.fallbacks += 1
+                results[i] = self._run(*point_config(base, keys, points[i]), False)
+        return results
+
+    def _probes_of(self, base: Config, keys: list[str]) -> dict[tuple, np.ndarray]:
+        """The rows built so far for points of ``base`` and ``keys`` (values -> row):
+        kept while the chunks are of one map (the same base, compared as pickled, and
+        keys), at most _MAX_PROBES."""
+        import pickle
+
+        key = (pickle.dumps(base), tuple(keys))
+        if key != self._probe_key or len(self._probes) > _MAX_PROBES:
+            self._probe_key, self._probes = key, {}
+        return self._probes
+
+    def _check(self, config: Config, objs: tuple, dtypes: tuple) -> None:
+        """Refuse objects the compiled loop would not run as they are: one replaced a
+        method the loop cannot follow, or the meter holds what its record does not (its
+        figures are read from the record). Asked once per layout of the objects and
+        their records (a fifth of a point's Python time when asked every point)."""
+        key = (dtypes, tuple((type(o), tuple(vars(o))) for o in objs))
         known = self._checked.get(key)
         if known is None:
-            known = self._checked[key] = any(swapped_methods(o) for o in objs)
-        return known
+            known = self._checked[key] = (any(swapped_methods(o) for o in objs),
+                                          left_out(objs[3]))
+        if known[0]:
+            raise ValueError(f"{config.source}: {uncompilable(config)}: the compiled loop "
+                             f"would not run it; use the uncompiled engine")
+        if known[1]:
+            raise TypeError(f"{', '.join(known[1])}: not a number; the compiled loop "
+                            f"reads a meter back from its record")
+
+    def _row(self, config: Config, pc: bool) -> tuple[np.ndarray, Any]:
+        """The row of a point (:func:`run_rows`) and its meter, as built."""
+        driver, controller, safety = build(config, pc)
+        meter = meter_for(config)
+        objs = (driver, controller, safety, meter)
+        try:
+            records = [record_values(o) for o in objs]
+        finally:
+            driver.safe()
+            driver.close()
+        dtypes = tuple(d for d, _ in records)
+        self._check(config, objs, dtypes)
+        dtype = row_dtype(dtypes)
+        row = np.zeros(1, dtype)
+        packing(dtype).pack_into(row.view(np.uint8), 0, *records[0][1], *records[1][1],
+                                 *records[2][1], *records[3][1], tick_count(config),
+                                 period_ns(config.loop.rate_hz), 0, 0)
+        return row, meter
+
+    def _call(self, rows: np.ndarray) -> np.ndarray:
+        faulted = np.zeros(len(rows), np.bool_)
+        self._loop(rows, faulted)
+        return faulted
+
+    def _faulted(self, config: Config, meter: Any, row: np.void) -> PointResult:
+        """The result of a point the compiled loop stopped (its meter read back)."""
+        ticks = meter.ticks
+        p_ns = int(row["period_ns"])
+        _record_fault(meter, row["controller"], ticks, p_ns)
+        # the record cannot say why: the safety layer's own words
+        fault, reason = _explain(config, row["counts"], ticks, p_ns)
+        return PointResult(meter.result(), ticks + 1, fault, reason)
 
     def _run(self, config: Config, pc: bool, compiled: bool) -> PointResult:
+        if compiled:
+            rows, meter = self._row(config, pc)
+            faulted = self._call(rows)
+            from_record(meter, rows[0]["meter"])
+            if faulted[0]:
+                return self._faulted(config, meter, rows[0])
+            return PointResult(meter.result(), meter.ticks, None, None)
         n = tick_count(config)
         p_ns = period_ns(config.loop.rate_hz)
         driver, controller, safety = build(config, pc)
         meter = meter_for(config)
-        objs = (driver, controller, safety, meter)
         counts = self._counts
         error = None
         try:
-            if compiled:
-                args = [to_record(o)[0] for o in objs]
-                if self._swapped(objs, args):
-                    raise ValueError(f"{config.source}: {uncompilable(config)}: the "
-                                     f"compiled loop would not run it; use the uncompiled "
-                                     f"engine")
-                loop = self._loop
-            else:
-                args, loop = list(objs), run_ticks
             try:
-                loop(*args, n, p_ns, counts)
+                run_ticks(driver, controller, safety, meter, n, p_ns, counts)
             except Exception as exc:  # the safe state; record the faulted tick as run_loop does
                 error = exc
         finally:
             driver.safe()
             driver.close()
-        if compiled:
-            from_record(meter, args[3])
         ticks = meter.ticks
         fault = reason = None
         if error is not None:
-            _record_fault(meter, args[1], ticks, p_ns)
-            if compiled:  # the record cannot say why: the safety layer's own words
-                fault, reason = _explain(config, counts, ticks, p_ns)
-            else:  # the exception itself, as run_loop reports it
-                cause = Fault.of(error, ticks)
-                fault, reason = str(cause), cause.reason
+            _record_fault(meter, controller, ticks, p_ns)
+            cause = Fault.of(error, ticks)  # the exception itself, as run_loop reports it
+            fault, reason = str(cause), cause.reason
             ticks += 1
         return PointResult(meter.result(), ticks, fault, reason)
 
@@ -198,7 +299,8 @@ def _explain(config: Config, counts: np.ndarray, tick: int, p_ns: int) -> tuple[
     return "stopped on a path the compiled loop does not take", _UNEXPLAINED
 
 
-_UNEXPLAINED = "off the compiled path"  # _explain's reason when the safety layer has none
+_UNEXPLAINED = "off the compiled path"
+_MAX_PROBES = 20_000  # rows kept built (~1.5 kB each)  # _explain's reason when the safety layer has none
 
 
 def run_point(config: Config, pc: bool, compiled: bool | None = None) -> PointResult:
@@ -234,7 +336,7 @@ def _compiled_loop() -> Any:
 
         try:
             numba.config.CACHE_DIR = str(_cache_dir())
-            _LOOP = jit_function(run_ticks, cache=True, entry=True)
+            _LOOP = jit_function(run_rows, cache=True, entry=True)
         except OSError:  # no writable cache: compile each time
-            _LOOP = jit_function(run_ticks, entry=True)
+            _LOOP = jit_function(run_rows, entry=True)
     return _LOOP

@@ -27,15 +27,14 @@ from typing import Any
 
 import numpy as np
 
-from hapticd.sweep.jit_methods import CLASSES as _CLASSES
 from hapticd.sweep.jit_methods import TUPLE as _TUPLE
-from hapticd.sweep.jit_methods import OffFastPath, install, jit_function
+from hapticd.sweep.jit_methods import OffFastPath, jit_function, register
 
-__all__ = ["struct_dtype", "to_record", "from_record", "swapped_methods", "jit_function",
-           "OffFastPath"]
+__all__ = ["struct_dtype", "record_values", "to_record", "from_record", "packing", "Packing",
+           "swapped_methods", "left_out", "jit_function", "OffFastPath"]
 
 
-_DTYPES: dict[tuple, np.dtype] = {}  # layout -> record dtype
+_DTYPES: dict[tuple, np.dtype] = {}  # shape (_layout) -> record dtype
 
 
 def _is_object(value: Any) -> bool:
@@ -44,38 +43,67 @@ def _is_object(value: Any) -> bool:
         and hasattr(value, "__dict__")
 
 
-def _layout(obj: Any) -> tuple[tuple, tuple]:
-    """(shape, values) of ``obj``: what :func:`struct_dtype` keeps of it, and the values in
-    that order (nested tuples for nested objects): its bool/int/float attributes, float
-    tuples as one field per item, hapticd boxes as nested records; anything else
-    (strings, configs, None) is left out, so a method that reads it will not compile."""
+def _layout(obj: Any) -> tuple:
+    """The shape of ``obj``'s record: what :func:`struct_dtype` keeps of it: its
+    bool/int/float attributes, float tuples as one field per item, lists of floats as
+    arrays, hapticd boxes as nested records; anything else (strings, configs, None) is
+    left out, so a method that reads it will not compile. (Asked once per
+    :func:`_flat` key.)"""
     d = vars(obj)
-    key = (type(obj), tuple(d), tuple(map(type, d.values())))
-    plan = _PLANS.get(key)
-    if plan is None:
-        plan = _PLANS[key] = _plan(obj)
-    scalars, scalar_shape, tuples, nested, _, lists, cls = plan
-    values = list(scalars(d)) if scalars is not None else []
-    if cls is not type(obj):  # the subclass's mark (see _plan)
-        values.append(True)
+    plan = _plan_of(obj)
+    scalar_shape, tuples, nested, lists, cls = plan[1], plan[2], plan[3], plan[5], plan[6]
     shape = list(scalar_shape)
     for name in tuples:  # one field per item, as many as this object's tuple has
-        items = d[name]
-        shape += [(f"{name}{_TUPLE}{i}", float) for i in range(len(items))]
-        values.extend(items)
+        shape += [(f"{name}{_TUPLE}{i}", float) for i in range(len(d[name]))]
     for name in lists:
         shape.append((name, (_LIST, len(d[name]))))
-        values.append(d[name])
     for name in nested:
-        sub_shape, sub_values = _layout(d[name])
-        shape.append((name, sub_shape))
-        values.append(sub_values)
-    return (cls, tuple(shape)), tuple(values)
+        shape.append((name, _layout(d[name])))
+    return cls, tuple(shape)
 
 
-_PLANS: dict[tuple, tuple] = {}
+def _plan_of(obj: Any) -> tuple:
+    """The plan (:func:`_plan`) of objects of ``obj``'s class, attribute names and types:
+    found by comparing those (cheaper than hashing them, for every object of a point)."""
+    d = vars(obj)
+    names, kinds = tuple(d), tuple(map(type, d.values()))
+    plans = _PLANS.setdefault(type(obj), [])
+    for known_names, known_kinds, plan in plans:
+        if known_names == names and known_kinds == kinds:
+            return plan
+    plan = (*_plan(obj), len(_ALL_PLANS))
+    _ALL_PLANS.append(plan)
+    plans.append((names, kinds, plan))
+    return plan
+
+
+def _flat(obj: Any, out: list) -> tuple:
+    """Append ``obj``'s record's values to ``out``, in the record's order (its fields,
+    then its nested records' depth first); return a key of its record's layout."""
+    d = vars(obj)
+    plan = _plan_of(obj)
+    scalars, _, tuples, nested, _, lists, _, _, number = plan
+    if scalars is not None:
+        out.extend(scalars(d))
+    out.append(True)  # the class's mark (see _plan)
+    sizes = []
+    for name in tuples:
+        items = d[name]
+        sizes.append(len(items))
+        out.extend(items)
+    for name in lists:
+        items = d[name]
+        sizes.append(len(items))
+        out.extend(items)
+    if nested:
+        return number, tuple(sizes), tuple(_flat(d[name], out) for name in nested)
+    return number, tuple(sizes)
+
+
+_PLANS: dict[type, list[tuple]] = {}  # class -> (names, types, plan) of its objects
+_ALL_PLANS: list[tuple] = []  # plans by number (a plan's last item)
 _LIST = "list"  # shape of a list of floats: (_LIST, length)
-_MARK = "_swapped__"  # a record's field naming the methods its class has in place
+_MARK = "_class__"  # a record's field naming the class it stands for
 
 
 def _plan(obj: Any) -> tuple:
@@ -86,6 +114,7 @@ def _plan(obj: Any) -> tuple:
     from operator import itemgetter
 
     names, shape, tuples, nested, swapped, lists, honoured = [], [], [], [], [], [], []
+    left = []
     cls = type(obj)
     for name, value in vars(obj).items():
         kind = type(value)
@@ -105,16 +134,20 @@ def _plan(obj: Any) -> tuple:
             lists.append(name)
         elif _is_object(value):
             nested.append(name)
-    if honoured:  # a field of its own, so that the record type is the subclass's alone
+        else:
+            left.append(name)
+    if honoured:
         cls = _subclass(cls, tuple(honoured))
-        shape.append((_MARK + "__".join(name for name, _ in honoured), bool))
+    # a field naming the class, so that a record type stands for one class alone (two
+    # classes of the same fields, a class and its subclass with methods in place)
+    shape.append((_MARK + cls.__qualname__, bool))
     if len(names) == 1:
         one = names[0]
         getter = lambda d: (d[one],)  # noqa: E731
     else:
         getter = itemgetter(*names) if names else None
     return (getter, tuple(shape), tuple(tuples), tuple(nested), tuple(sorted(swapped)),
-            tuple(lists), cls)
+            tuple(lists), cls, tuple(left))
 
 
 _SUBCLASSES: dict[tuple, type] = {}
@@ -137,13 +170,22 @@ def swapped_methods(obj: Any) -> list[str]:
     compiled run would call the class's instead. (Read from the cached layout plan, so
     cheap for every point of a sweep.)"""
     d = vars(obj)
-    plan = _PLANS.get((type(obj), tuple(d), tuple(map(type, d.values()))))
-    if plan is None:
-        _layout(obj)
-        return swapped_methods(obj)
+    plan = _plan_of(obj)
     out = [f"{type(obj).__name__}.{name}" for name in plan[4]]
     for name in plan[3]:
         out += swapped_methods(d[name])
+    return out
+
+
+def left_out(obj: Any) -> list[str]:
+    """The attributes of ``obj`` (or a box it holds) that its record does not hold
+    (strings, configs, None...), as ``Type.name``: a compiled run cannot change them,
+    and an object rebuilt from its record alone would lack them."""
+    d = vars(obj)
+    plan = _plan_of(obj)
+    out = [f"{type(obj).__name__}.{name}" for name in plan[7]]
+    for name in plan[3]:
+        out += left_out(d[name])
     return out
 
 
@@ -168,57 +210,122 @@ def _is_list(kind: Any) -> bool:
 
 def struct_dtype(obj: Any) -> np.dtype:
     """The record layout of ``obj`` (see :func:`_layout`)."""
-    return _dtype(_layout(obj)[0])
+    return record_values(obj)[0]
+
+
+_BY_KEY: dict[tuple, np.dtype] = {}  # _flat's key -> record dtype
+
+
+def record_values(obj: Any) -> tuple[np.dtype, list]:
+    """``obj``'s record layout and its values in order (:func:`packing` writes them)."""
+    values: list = []
+    key = _flat(obj, values)
+    dtype = _BY_KEY.get(key)
+    if dtype is None:
+        dtype = _BY_KEY[key] = _dtype(_layout(obj))
+    return dtype, values
 
 
 def to_record(obj: Any) -> np.ndarray:
     """A one-element record array holding ``obj``'s state (``arr[0]`` goes to numba)."""
-    shape, values = _layout(obj)
-    arr = np.empty(1, _dtype(shape))
-    arr[0] = values
+    dtype, values = record_values(obj)
+    arr = np.zeros(dtype.itemsize, np.uint8).view(dtype)  # (np.zeros(1, dtype): slower)
+    packing(dtype).pack_into(arr.view(np.uint8), 0, *values)
     return arr
 
 
 def from_record(obj: Any, rec: np.void) -> None:
     """Put a record's values back into ``obj`` (what a compiled run changed): the inverse
     of :func:`to_record`."""
-    plain, nested, tuples, lists = _unplan(rec.dtype)
-    d = vars(obj)
-    values = rec.item()  # Python bool/int/float, as the attributes were
-    for i, name in plain:
-        d[name] = values[i]
-    for name in nested:
-        from_record(d[name], rec[name])
-    for name, fields in tuples:
-        d[name] = tuple(values[i] for i in fields)
-    for name in lists:
-        d[name][:] = rec[name].tolist()
+    pack = packing(rec.dtype)
+    pack.set(obj, pack.unpack_from(rec.tobytes(), 0))
 
 
-_UNPLANS: dict[np.dtype, tuple] = {}
+class Packing:
+    """A record layout's values as bytes and back: ``pack_into(buffer, offset,
+    *values)``, ``unpack_from(buffer, offset)`` (struct's, at the record's offsets, its
+    padding zero), and ``set(obj, values)``: the values put back into ``obj``."""
+
+    def __init__(self, dtype: np.dtype):
+        leaves = _leaves(dtype)
+        fmt, pos = ["="], 0
+        for offset, code, n in leaves:
+            fmt.append(f"{offset - pos}x" if offset > pos else "")
+            fmt.append(f"{n}{code}")
+            pos = offset + n * (1 if code == "?" else 8)
+        fmt.append(f"{dtype.itemsize - pos}x" if dtype.itemsize > pos else "")
+        import struct
+
+        self._struct = struct.Struct("".join(fmt))
+        self.pack_into = self._struct.pack_into
+        self.unpack_from = self._struct.unpack_from
+        self.set = _setter(dtype)
 
 
-def _unplan(dtype: np.dtype) -> tuple:
-    """(index, name) of the plain fields, the nested records' names, (name, indices) of
-    the float tuples, and the lists of records of ``dtype``."""
-    plan = _UNPLANS.get(dtype)
-    if plan is None:
-        plain, nested, tuples, lists = [], [], {}, []
-        for i, name in enumerate(dtype.names):
-            if dtype[name].names is not None:
-                nested.append(name)
-            elif dtype[name].shape:
-                lists.append(name)
-            elif _TUPLE in name:
-                tuples.setdefault(name.split(_TUPLE)[0], []).append(i)
-            elif not name.startswith(_MARK):
-                plain.append((i, name))
-        plan = _UNPLANS[dtype] = (plain, nested, list(tuples.items()), lists)
-    return plan
+_PACKINGS: dict[np.dtype, Packing] = {}
+
+
+def packing(dtype: np.dtype) -> Packing:
+    p = _PACKINGS.get(dtype)
+    if p is None:
+        p = _PACKINGS[dtype] = Packing(dtype)
+    return p
+
+
+_CODES = {"f": "d", "i": "q", "b": "?"}
+
+
+def _leaves(dtype: np.dtype, base: int = 0) -> list[tuple[int, str, int]]:
+    """(offset, struct code, count) of each leaf field of ``dtype``, in order."""
+    out = []
+    for name in dtype.names:
+        sub, offset = dtype.fields[name][:2]
+        if sub.names is not None:
+            out += _leaves(sub, base + offset)
+        elif sub.shape:
+            out.append((base + offset, _CODES[sub.base.kind], int(np.prod(sub.shape))))
+        else:
+            out.append((base + offset, _CODES[sub.kind], 1))
+    return out
+
+
+def _setter(dtype: np.dtype) -> Any:
+    """A function putting the flat values of a record of ``dtype`` (its leaves in order,
+    as :class:`Packing` unpacks them) back into an object: generated once per layout,
+    one assignment per attribute (a sweep reads every point's meter back)."""
+    lines = ["def put(obj, v):", "    d0 = obj.__dict__"]
+    depth = [0]
+
+    def walk(dt: np.dtype, d: str, i: int) -> int:
+        tuples: dict[str, list[int]] = {}
+        for name in dt.names:
+            sub = dt[name]
+            if sub.names is not None:
+                depth[0] += 1
+                inner = f"d{depth[0]}"
+                lines.append(f"    {inner} = {d}[{name!r}].__dict__")
+                i = walk(sub, inner, i)
+            elif sub.shape:
+                n = int(np.prod(sub.shape))
+                lines.append(f"    {d}[{name!r}][:] = v[{i}:{i + n}]")
+                i += n
+            else:
+                if _TUPLE in name:
+                    tuples.setdefault(name.split(_TUPLE)[0], []).append(i)
+                elif not name.startswith(_MARK):
+                    lines.append(f"    {d}[{name!r}] = v[{i}]")
+                i += 1
+        for name, items in tuples.items():
+            lines.append(f"    {d}[{name!r}] = ({', '.join(f'v[{k}]' for k in items)},)")
+        return i
+
+    walk(dtype, "d0", 0)
+    ns: dict[str, Any] = {}
+    exec("\n".join(lines), ns)
+    return ns["put"]
 
 
 def _register(cls: type, dtype: np.dtype) -> None:
     from numba import from_dtype
 
-    install()
-    _CLASSES[from_dtype(dtype)] = cls
+    register(from_dtype(dtype), cls)

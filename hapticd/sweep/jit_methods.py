@@ -1,16 +1,28 @@
 """The numba side of :mod:`hapticd.sweep.jit`: a method call on one of the run's records
-is its class's own method, compiled as written and inlined where it is called; a float
-tuple attribute reads its fields as a tuple; plain functions are compiled with the plain
-functions they call. (The records themselves, and which class each stands for, are
-:mod:`hapticd.sweep.jit`'s.)
+is its class's own method, compiled as written; a float tuple attribute reads its fields
+as a tuple; plain functions are compiled with the plain functions they call. (The
+records themselves, and which class each stands for, are :mod:`hapticd.sweep.jit`'s.)
+
+Each method and plain function is compiled once per argument types, as a function of
+its own that LLVM inlines wherever it is called (``forceinline``: LLVM's
+``alwaysinline``), so that the tick loop is one function as a C loop would be. numba's
+own inlining (``inline="always"``) gives the same machine code but types each callee
+again at every call site, its callees in turn: 15–30 s of compile per kind of point
+against 2–4 s this way (benchmarks/bench_zwidth.py prints the first map's compile).
+
+Only numba's extension API is used: an attribute template (``infer_getattr``) keyed on
+each of our record types, so that numba asks it, not the generic record template, for
+that type's attributes; a method is a bound function whose typing compiles the method
+and whose lowering (``lower_builtin``) calls what was compiled.
 """
 
 from __future__ import annotations
 
+import inspect
 import types as pytypes
 from typing import Any
 
-__all__ = ["OffFastPath", "jit_function", "install", "CLASSES", "TUPLE"]
+__all__ = ["OffFastPath", "jit_function", "register", "CLASSES", "TUPLE"]
 
 
 class OffFastPath(Exception):
@@ -20,6 +32,10 @@ class OffFastPath(Exception):
 CLASSES: dict[Any, type] = {}  # numba Record type -> the Python class it stands for
 TUPLE = "__item"  # name__item0, name__item1, ...: the fields holding a tuple attribute
 _JITTED: dict[Any, Any] = {}  # plain function -> its numba dispatcher
+# LLVM inlines every callee (its 'alwaysinline'); only an entry is called from Python,
+# the rest need no wrappers (~10 % less compile)
+_CALLEE = {"forceinline": True, "no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+
 
 def jit_function(fn: Any, cache: bool = False, entry: bool = False) -> Any:
     """``fn`` compiled by numba, with the plain functions it calls compiled too (the same
@@ -30,10 +46,8 @@ def jit_function(fn: Any, cache: bool = False, entry: bool = False) -> Any:
         return done
     from numba import njit
 
-    # only an entry is called from Python: the rest need no wrappers (~10 % less compile)
-    options = {} if entry else {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}
-    done = _JITTED[fn] = njit(_clone(fn, fn.__name__), cache=cache, inline="always",
-                              **options)
+    options = {} if entry else _CALLEE
+    done = _JITTED[fn] = njit(_clone(fn, fn.__name__), cache=cache, **options)
     return done
 
 
@@ -50,138 +64,111 @@ def _clone(fn: Any, name: str) -> Any:
 
 
 # -- records' methods and tuples, as numba sees them ----------------------------------
-#
-# ``rec.name(...)`` on one of our records is the method ``name`` of the record's class
-# itself, inlined into the caller as numba types it (its body, its own method calls
-# inlined in turn), so that the tick loop is one function as a C loop would be (measured:
-# 26–30 ns a tick, against ~37 ns calling each method); where numba cannot compile the
-# method, a stub that raises OffFastPath. numba types an attribute of a record with its
-# record template (the fields), which raises for a name it does not know, and which
-# comes before any template installed after numba typed its first function; so that
-# template itself is taught, once, to answer every method and tuple of our records
-# (install), from a template per (record type, name) made as it meets them.
 
-_INSTALLED = False
-_METHODS: dict[tuple, Any] = {}  # (record type, name) -> its method template class
-_BY_TYPE: dict[str, dict[Any, Any]] = {}  # name -> record type -> its method template
-_LOWERED: set[str] = set()
+_CHOSEN: dict[tuple, Any] = {}  # (record type, name, argument types) -> its dispatcher
+_STUBS: dict[tuple, Any] = {}  # (record type, name) -> the stub's dispatcher
 
 
-def install() -> None:
-    """Make numba's record attributes answer our records' methods and tuples (once)."""
-    global _INSTALLED
-    if _INSTALLED:
+def register(rtype: Any, cls: type) -> None:
+    """Make numba answer the attributes of records of ``rtype`` (numba's Record type of
+    one of our dtypes) as ``cls``'s: its fields, its float tuples, its methods."""
+    if rtype in CLASSES:
+        if CLASSES[rtype] is not cls:  # one record type cannot stand for two classes
+            raise TypeError(f"{cls.__qualname__} and {CLASSES[rtype].__qualname__} have "
+                            f"the same record layout; jit.struct_dtype marks each class")
         return
-    _INSTALLED = True
-    from numba.core.typing.arraydecl import RecordAttribute
+    from numba import types
+    from numba.core.registry import cpu_target
+    from numba.core.typing.templates import AttributeTemplate, infer_getattr
+    from numba.extending import lower_builtin
 
-    fields = RecordAttribute.generic_resolve
+    CLASSES[rtype] = cls
+    methods = {}
+    for name in dir(cls):
+        fn = getattr(cls, name, None)
+        if not name.startswith("__") and isinstance(fn, pytypes.FunctionType):
+            methods[name] = _method_template(rtype, name, fn)
+            lower_builtin((rtype, name), rtype, types.VarArg(types.Any))(_caller(name))
+    tuples = {f.split(TUPLE)[0] for f in rtype.fields if TUPLE in f}
+    for name in tuples:
+        _lower_tuple(name)
 
-    def generic_resolve(self, typ, attr):
-        if typ in CLASSES and attr not in typ.fields:
-            if f"{attr}{TUPLE}0" in typ.fields:
+    class Attributes(AttributeTemplate):
+        key = rtype  # numba asks the templates of the type itself, not of types.Record
+
+        def generic_resolve(self, typ, attr):
+            if attr in typ.fields:
+                return typ.typeof(attr)
+            if attr in tuples:
                 return _tuple_type(typ, attr)
-            template = _method_template(self.context, typ, attr)
-            if template is not None:
-                return template._resolve(typ, attr)
-        return fields(self, typ, attr)
-
-    RecordAttribute.generic_resolve = generic_resolve
-
-
-def _method_template(context: Any, rtype: Any, name: str) -> Any:
-    """The template of ``rec.name(...)`` for records of ``rtype`` (one per context), or
-    None if the record's class has no such method."""
-    key = (rtype, name, context)
-    template = _METHODS.get(key)
-    if template is None:
-        fn = getattr(CLASSES[rtype], name, None)
-        typer = _typer(rtype, name, fn) if isinstance(fn, pytypes.FunctionType) else None
-        if typer is None:
+            if attr in methods:
+                return types.BoundFunction(methods[attr], typ)
             return None
-        template = _METHODS[key] = _method_class(rtype, name, typer)(context)
-        # registered while numba types a caller: its contexts load them now
-        from numba.core.registry import cpu_target
 
-        context.refresh()
-        cpu_target.target_context.refresh()
-    return template
+    infer_getattr(Attributes)
+    cpu_target.target_context.refresh()  # loads the new templates and lowerings
 
 
-def _typer(rtype: Any, name: str, fn: Any) -> Any:
-    """A typer with ``fn``'s own parameters (numba checks that the implementation's
-    match) choosing ``fn``'s clone, or a stub with them that raises OffFastPath."""
-    import inspect
+def _method_template(rtype: Any, name: str, fn: Any) -> type:
+    """The typing of ``rec.name(...)``: ``fn`` compiled for these arguments, or, if numba
+    cannot compile it, a stub with its parameters that raises OffFastPath."""
+    from numba.core.typing.templates import AbstractTemplate
 
-    params = list(inspect.signature(fn).parameters.values())
-    if not params or any(p.kind not in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
-                         for p in params):
-        return None  # *args, **kwargs: not a method numba calls
-    defaults = {p.name: p.default for p in params if p.default is not p.empty}
-    sig = ", ".join(p.name + (f"=_d[{p.name!r}]" if p.name in defaults else "")
-                    for p in params)
-    args = ", ".join(p.name for p in params)
-    ns: dict[str, Any] = {"_d": defaults, "_pick": _pick, "OffFastPath": OffFastPath}
-    exec(f"def typer({sig}):\n    return _pick(typer, ({args},))\n"
-         f"def stub({sig}):\n    raise OffFastPath()\n", ns)
-    symbol = _symbol(rtype, name, len(params))  # unique names: see _symbol
-    typer, stub = ns["typer"], ns["stub"]
-    for f in (typer, stub):
-        f.__name__ = f.__qualname__ = f"{f.__name__}_{symbol}"
+    own: list = []  # its dispatcher, made when first called: this record type's alone
+
+    def generic(self, args, kws):
+        from numba import njit, types
+
+        if not own:  # not jit_function(fn): a class's subclass shares fn, and numba
+            # would weigh the subclass's record as a subtype of the class's
+            own.append(njit(_clone(fn, fn.__name__), **_CALLEE))
+        args = (rtype, *args)
+        for disp in (own[0], _stub(rtype, name, fn)):
+            try:
+                sig = self.context.resolve_function_type(types.Dispatcher(disp), args,
+                                                         kws)
+            except Exception:  # numba's typing or bytecode errors: off the fast path
+                continue
+            if sig is not None:
+                _CHOSEN[(rtype, name, sig.args)] = disp
+                return sig.as_method()
+        return None
+
+    return type(f"Method_{_symbol(rtype, name)}", (AbstractTemplate,),
+                {"key": (rtype, name), "generic": generic})
+
+
+def _caller(name: str) -> Any:
+    """The lowering of ``rec.name(...)``: a call of what its typing chose (compiled)."""
+
+    def call_chosen(context, builder, sig, args):
+        from numba import types
+
+        disp = _CHOSEN[(sig.args[0], name, sig.args)]
+        call = context.get_function(types.Dispatcher(disp), sig)
+        context.add_linking_libs(getattr(call, "libs", ()))
+        return call(builder, args)
+
+    return call_chosen
+
+
+def _stub(rtype: Any, name: str, fn: Any) -> Any:
+    """A function with ``fn``'s parameters that raises OffFastPath, compiled."""
+    key = (rtype, name)
+    stub = _STUBS.get(key)
+    if stub is None:
+        params = list(inspect.signature(fn).parameters.values())
+        defaults = {p.name: p.default for p in params if p.default is not p.empty}
+        sig = ", ".join(p.name + (f"=_d[{p.name!r}]" if p.name in defaults else "")
+                        for p in params)
+        ns: dict[str, Any] = {"_d": defaults, "OffFastPath": OffFastPath}
+        exec(f"def stub({sig}):\n    raise OffFastPath()\n", ns)
+        f = ns["stub"]
+        # a name unique to the record type and method: see _symbol
+        f.__name__ = f.__qualname__ = f"stub_{_symbol(rtype, name)}"
         f.__module__ = __name__
-    typer.fn, typer.stub, typer.clone = fn, stub, None
-    typer.symbol = symbol
-    return typer
-
-
-def _pick(typer: Any, argtypes: tuple) -> Any:
-    """The implementation for these argument types: the method's clone if numba
-    compiles it, else its stub."""
-    from numba import types
-
-    given = tuple(a for a in argtypes if a is not None
-                  and not isinstance(a, (types.Omitted, types.NoneType)))
-    try:
-        jit_function(typer.fn).compile(given)
-    except Exception:  # numba's typing or bytecode errors: off the fast path
-        return typer.stub
-    if typer.clone is None:
-        typer.clone = _clone(typer.fn, f"inline_{typer.symbol}")
-        typer.clone.__module__ = __name__
-    return typer.clone
-
-
-def _method_class(rtype: Any, name: str, typer: Any) -> type:
-    """numba's overload_method template of ``typer``, inlined, with its lowering by
-    record type (numba lowers a method call by (type class, name): one implementation
-    for all records, which here calls the template of the call's own record type)."""
-    from numba import types
-    from numba.core.typing.templates import make_overload_method_template
-    from numba.extending import overload
-
-    overload(typer, inline="always")(typer)
-    base = make_overload_method_template(types.Record, name, typer, inline="always",
-                                         prefer_literal=False)
-
-    class Method(base):
-        def _init_once(self):
-            _BY_TYPE.setdefault(name, {})[rtype] = self
-            if name in _LOWERED:
-                return
-            _LOWERED.add(name)
-            registry = self._get_target_registry("method")
-
-            @registry.lower((types.Record, name), types.Record, types.VarArg(types.Any))
-            def method_impl(context, builder, sig, args):
-                own = _BY_TYPE[name][sig.args[0]]
-                typing = context.typing_context
-                fnty = own._get_function_type(typing, sig.args[0])
-                call = context.get_function(
-                    fnty, own._get_signature(typing, fnty, sig.args, {}))
-                context.add_linking_libs(getattr(call, "libs", ()))
-                return call(builder, args)
-
-    return Method
+        stub = _STUBS[key] = jit_function(f)
+    return stub
 
 
 def _tuple_type(rtype: Any, name: str) -> Any:
@@ -190,7 +177,6 @@ def _tuple_type(rtype: Any, name: str) -> Any:
     from numba import types
 
     n = sum(1 for f in rtype.fields if f.startswith(f"{name}{TUPLE}"))
-    _lower_tuple(name)
     return types.UniTuple(types.float64, n)
 
 
@@ -202,7 +188,7 @@ def _lower_tuple(name: str) -> None:
         return
     _TUPLES_LOWERED.add(name)
     from numba import types
-    from numba.core.imputils import lower_getattr
+    from numba.extending import lower_getattr
 
     @lower_getattr(types.Record, name)
     def get(context, builder, typ, value):
@@ -211,18 +197,13 @@ def _lower_tuple(name: str) -> None:
             context, builder, typ, value, f"{name}{TUPLE}{i}") for i in range(n)]
         return context.make_tuple(builder, types.UniTuple(types.float64, n), items)
 
-    from numba.core.registry import cpu_target
 
-    cpu_target.target_context.refresh()  # registered while numba types a caller
-
-
-def _symbol(rec: Any, name: str, n: int) -> str:
-    """A name for a generated implementation, unique to its record type and method.
-    numba names compiled code by module, name and a counter that restarts in every
-    process; code loaded from its disk cache keeps the names it was saved with, so two
-    generated functions both called ``impl`` could meet under one name and one of them
-    run in place of the other."""
+def _symbol(rec: Any, name: str) -> str:
+    """A name for a generated function, unique to its record type and method. numba
+    names compiled code by module, name and a counter that restarts in every process;
+    code loaded from its disk cache keeps the names it was saved with, so two generated
+    functions of one name could meet and one of them run in place of the other."""
     import hashlib
 
-    digest = hashlib.sha1(f"{rec}|{name}|{n}".encode()).hexdigest()[:16]
-    return f"{CLASSES[rec].__name__}_{name.strip('_')}_{n}_{digest}"
+    digest = hashlib.sha1(f"{rec}|{name}".encode()).hexdigest()[:16]
+    return f"{CLASSES[rec].__name__}_{name.strip('_')}_{digest}"

@@ -14,8 +14,9 @@ from typing import Any, Callable, Iterator
 from hapticd.config import Config
 from hapticd.extras import install_hint
 from hapticd.sweep.classify import classify, figures, paper_figure
-from hapticd.sweep.engine import Engine
-from hapticd.sweep.grid import point_config
+from hapticd.plan import tick_count
+from hapticd.sweep.engine import Engine, numba_available
+from hapticd.sweep.grid import PC_KEY, point_config
 
 __all__ = ["run_chunk", "run_points", "local_workers", "chunked"]
 
@@ -30,17 +31,24 @@ def _engine(compiled: bool | None) -> Engine:
 
 
 def run_chunk(base: Config, keys: list[str], chunk: list[tuple[int, tuple]],
-              compiled: bool | None = None) -> list[dict[str, Any]]:
+              compiled: bool | None = None, origin: tuple | None = None,
+              ) -> list[dict[str, Any]]:
     """One row per point: its index, its axis values, stable, why, fault, whether it looks
-    like the paper's Figs. 6-7 (paper, paper_why) and figures."""
+    like the paper's Figs. 6-7 (paper, paper_why) and figures. ``origin``: the point the
+    engine builds the chunk's rows around (:meth:`Engine.run_points`; the map's first
+    point, so that a worker's chunks share what it built)."""
     engine = _engine(compiled)
+    results = engine.run_points(base, keys, [values for _, values in chunk], origin)
+    kind_at = keys.index("protocol.kind") if "protocol.kind" in keys else None
+    pc_at = keys.index(PC_KEY) if PC_KEY in keys else None
     rows = []
-    for index, values in chunk:
-        cfg, pc = point_config(base, keys, values)
-        r = engine.run(cfg, pc)
-        stable, why = classify(cfg.protocol.kind, r.metrics, r.fault)
+    for (index, values), r in zip(chunk, results):
+        # the point's config's protocol kind and PC switch (point_config's), from its values
+        kind = base.protocol.kind if kind_at is None else values[kind_at]
+        pc = base.passivity.enabled if pc_at is None else values[pc_at]
+        stable, why = classify(kind, r.metrics, r.fault)
         paper, paper_why = paper_figure(r.metrics, r.fault, pc) \
-            if cfg.protocol.kind == "wall_hit" else (False, "not a wall hit")
+            if kind == "wall_hit" else (False, "not a wall hit")
         row = {"point": index, **dict(zip(keys, values)), "stable": stable, "why": why,
                "fault": r.fault_reason or "", "paper": paper, "paper_why": paper_why,
                **figures(r.metrics)}
@@ -55,6 +63,19 @@ def local_workers() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
         return os.cpu_count() or 1
+
+
+_CHUNK_TICKS = 100_000_000  # ticks of a compiled chunk at most (~3 s of one core)
+
+
+def _chunk_size(base: Config, n_points: int, workers: int, compiled: bool | None) -> int:
+    """Points per chunk: four chunks per worker, at most 64 uncompiled (a Python point
+    takes seconds); compiled, at most _CHUNK_TICKS ticks (the rows of a chunk are built
+    from a few points of it, so the larger the cheaper: hapticd.sweep.batch)."""
+    size = -(-n_points // (workers * 4))
+    if not (numba_available() if compiled is None else compiled):
+        return max(1, min(64, size))
+    return max(1, min(size, _CHUNK_TICKS // tick_count(base)))
 
 
 def chunked(points: list[tuple[int, tuple]], size: int) -> list[list[tuple[int, tuple]]]:
@@ -99,11 +120,12 @@ def run_points(base: Config, keys: list[str], points: list[tuple[int, tuple]], *
         yield from _run_dask(base, keys, points, scheduler, chunk, compiled)
         return
     n = workers or local_workers()
-    size = chunk or max(1, min(64, -(-len(points) // (n * 4))))
+    size = chunk or _chunk_size(base, len(points), n, compiled)
     chunks = chunked(points, size)
+    origin = points[0][1]  # every chunk's rows built around the map's first point
     if n == 1 or len(chunks) == 1:
         for c in chunks:
-            yield run_chunk(base, keys, c, compiled)
+            yield run_chunk(base, keys, c, compiled, origin)
         return
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -112,7 +134,7 @@ def run_points(base: Config, keys: list[str], points: list[tuple[int, tuple]], *
     ctx = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
     pool = ProcessPoolExecutor(max_workers=min(n, len(chunks)), mp_context=ctx,
                                initializer=_worker_signals)
-    futures = [pool.submit(run_chunk, base, keys, c, compiled) for c in chunks]
+    futures = [pool.submit(run_chunk, base, keys, c, compiled, origin) for c in chunks]
     done = False
     try:
         for fut in as_completed(futures):
@@ -151,13 +173,14 @@ def _run_dask(base: Config, keys: list[str], points: list[tuple[int, tuple]],
     client = Client(scheduler) if own else scheduler
     try:
         n = max(1, sum(client.nthreads().values()))
-        size = chunk or max(1, min(256, -(-len(points) // (n * 4))))
+        size = chunk or _chunk_size(base, len(points), n, compiled)
         chunks = chunked(points, size)
         # a key of its own (hash=False): a second sweep of the same base on this client
         # must not share the first one's, which is being released as it ends
         base_f = client.scatter(base, broadcast=True, hash=False)
         futures = client.map(run_chunk, [base_f] * len(chunks), [keys] * len(chunks),
-                             chunks, [compiled] * len(chunks), pure=False)
+                             chunks, [compiled] * len(chunks),
+                             [points[0][1]] * len(chunks), pure=False)
         try:
             for fut in as_completed(futures):
                 yield fut.result()
