@@ -1,7 +1,7 @@
 """Z-width sweep speed: point-ticks per second per core, against a C loop of the same math
 and against looping the per-run API, and the full grid's wall time through the CLI.
 
-    python benchmarks/bench_zwidth.py [--points 400] [--skip-grid]
+    python benchmarks/bench_zwidth.py [--points 400] [--skip-grid] [--skip-compile]
 
 Prints, all measured in this run:
 
@@ -12,8 +12,13 @@ Prints, all measured in this run:
   grid, one core: ticks/s, and the engine's ratio to it, set-up included (bar: within
   1.5×, and >= 20 M point-ticks/s per core);
 * the compiled tick alone (10 s points, Levant/FDM × PC off/on, the fixed cost taken
-  out) against C's tick, and a point's fixed cost (one-tick points through
-  ``run_chunk``: objects, records, the compiled call, figures, the row; bar: <= 20 µs);
+  out) against C's tick, and a point's fixed cost (the grid's points as one-tick points
+  through ``run_chunk``, in the chunks ``run_points`` makes for this host's cores, each
+  worker an engine of its own: rows composed, the compiled call, figures, the row; bar:
+  <= 20 µs), and the same for a random sample as one chunk (the worst case: every
+  point's axis values differ);
+* compiling the loop for Levant and FDM points in a fresh process with numba's cache
+  empty (the first map after an install, and every CI run), and loading it warm;
 * validating an axis value (``Grid`` of ``wall.stiffness=0:40000:2001`` ×
   ``wall.damping=0:22:23``, per value; bar: <= 0.1 ms), and a value validated alone
   (a hex number: a config of its own, as ``--set``) for scale;
@@ -43,7 +48,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 from hapticd.config import load_config  # noqa: E402
 from hapticd.runs.offline import run_wall_hit  # noqa: E402
 from hapticd.sweep.grid import Grid, parse_axis, point_config  # noqa: E402
-from hapticd.sweep.runner import local_workers, run_chunk  # noqa: E402
+from hapticd.sweep import runner  # noqa: E402
+from hapticd.sweep.runner import _chunk_size, chunked, local_workers, run_chunk  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 AXES = ("wall.stiffness=0:40000:41", "wall.damping=0:22:23", "estimator.kind=levant,fdm",
@@ -79,19 +85,62 @@ def cpu_best(fn, repeat: int = 3) -> float:
     return best
 
 
-def fixed_cost(keys: list[str], points: list) -> float:
-    """s of CPU per point of one tick, everything but the ticks."""
+def fixed_cost(keys: list[str], points: list, workers: int) -> tuple[float, float]:
+    """s of CPU per point of one tick, everything but the ticks: (a map's, its points
+    in the chunks run_points makes for ``workers`` workers, each worker an engine of its
+    own; a random sample's, as one chunk)."""
     one = load_config(None, ["protocol.duration=0.0001"])
     run_chunk(one, keys, points[:4])
-    return cpu_best(lambda: run_chunk(one, keys, points)) / len(points)
+    size = _chunk_size(one, len(points), workers, True)
+    chunks = chunked(points, size)
+
+    def whole_map():
+        for w in range(workers):
+            runner._ENGINE = None  # a worker's engine: the points it built are its own
+            for c in chunks[w::workers]:
+                run_chunk(one, keys, c, None, points[0][1])
+
+    sample = random.Random(2).sample(points, min(400, len(points)))
+
+    def one_chunk():
+        runner._ENGINE = None
+        run_chunk(one, keys, sample)
+
+    return (cpu_best(whole_map) / len(points), cpu_best(one_chunk) / len(sample))
 
 
-def tick_cost(keys: list[str], points: list, fixed: float) -> float:
-    """s of CPU per compiled tick, over long points (their fixed cost taken out)."""
+def compile_times() -> tuple[float, float]:
+    """s of wall time to compile the loop for Levant and FDM points in a fresh process,
+    numba's cache empty (the first map after an install, and every CI run), and again
+    with that cache (a warm start: loaded, not compiled)."""
+    code = ("import time; t = time.perf_counter()\n"
+            "from hapticd.config import load_config\n"
+            "from hapticd.sweep.engine import Engine\n"
+            "e = Engine(True)\n"
+            "for kind in ('levant', 'fdm'):\n"
+            "    e.run(load_config(None, ['protocol.duration=0.0001',\n"
+            "                             'estimator.kind=' + kind]), True)\n"
+            "print(time.perf_counter() - t)\n")
+    with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ, XDG_CACHE_HOME=tmp)
+        out = []
+        for _ in range(2):
+            proc = subprocess.run([sys.executable, "-c", code], env=env, check=True,
+                                  capture_output=True, text=True)
+            out.append(float(proc.stdout.split()[-1]))
+    return out[0], out[1]
+
+
+def tick_cost(keys: list[str], points: list) -> float:
+    """s of CPU per compiled tick, over long points (the same chunk of one-tick points
+    taken out: its fixed cost)."""
     long = load_config(None, ["protocol.duration=10"])
+    one = load_config(None, ["protocol.duration=0.0001"])
     picked = [p for p in points if p[1][:2] == (20000.0, 5.0)]  # stable: every tick runs
-    ticks = sum(r["ticks"] for r in run_chunk(long, keys, picked))
-    return (cpu_best(lambda: run_chunk(long, keys, picked)) - fixed * len(picked)) / ticks
+    ticks = sum(r["ticks"] - 1 for r in run_chunk(long, keys, picked))
+    run_chunk(one, keys, picked)
+    return (cpu_best(lambda: run_chunk(long, keys, picked))
+            - cpu_best(lambda: run_chunk(one, keys, picked))) / ticks
 
 
 def validation_cost(base) -> tuple[float, float]:
@@ -107,6 +156,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=400, help="points for the one-core figure")
     ap.add_argument("--skip-grid", action="store_true", help="skip the full-grid CLI run")
+    ap.add_argument("--skip-compile", action="store_true",
+                    help="skip compiling from an empty cache")
     args = ap.parse_args()
     base = load_config(None, [])
     grid = Grid(base, None, (), [parse_axis(a) for a in AXES])
@@ -139,14 +190,21 @@ def main() -> None:
             print(f"C loop, one core: {c_rate / 1e6:.1f} M ticks/s; engine / C = "
                   f"{cpu_rate / c_rate:.2f} (C is {c_rate / cpu_rate:.2f}x faster, "
                   f"set-up included; bar: <= 1.5x)")
-        fixed = fixed_cost(grid.keys, sample)
-        tick = tick_cost(grid.keys, points, fixed)
+        fixed, fixed_sample = fixed_cost(grid.keys, points, local_workers())
+        tick = tick_cost(grid.keys, points)
         c_tick = f"; C's tick {1e9 / c[0]:.1f} ns: compiled / C = {tick * c[0]:.2f}" \
             if c is not None else ""
         print(f"compiled tick {tick * 1e9:.1f} ns (10 s points, Levant/FDM × PC off/on)"
               f"{c_tick}")
-        print(f"fixed cost per point {fixed * 1e6:.1f} µs (one-tick points: objects, "
-              f"records, the compiled call, figures, the row; bar: <= 20 µs)")
+        print(f"fixed cost per point {fixed * 1e6:.1f} µs over the map (one-tick points in "
+              f"run_points' chunks, {local_workers()} workers: rows composed, the compiled "
+              f"call, figures, the row; bar: <= 20 µs); a random {min(400, len(points))}"
+              f" points as one chunk: {fixed_sample * 1e6:.1f} µs")
+        if not args.skip_compile:
+            cold, warm = compile_times()
+            print(f"compile, Levant and FDM points, fresh process: {cold:.1f} s with "
+                  f"numba's cache empty (the first map after an install; CI), {warm:.1f} s "
+                  f"with it (loaded)")
         numbers, alone = validation_cost(base)
         print(f"axis validation: {numbers * 1e6:.1f} µs per value of a number axis "
               f"(2001 × 23; bar: <= 100 µs); a value validated alone (a config of its "

@@ -8,9 +8,11 @@ the clock and the record packing, each tick's signals going straight to the mete
 per-sample form. That form and the batch form ``hapticd run`` feeds reach the same state
 bit for bit (tests/test_batch_forms.py), so a point's figures are ``hapticd run``'s.
 
-With numba installed (``pip install numba``), :func:`run_ticks` and every
-method it reaches are compiled (:mod:`hapticd.sweep.jit`); without it, the same function
-runs on the Python objects, about 100 times slower.
+With numba installed (``pip install numba``), :func:`run_rows` — :func:`run_ticks` for
+each point of a chunk — and every method it reaches are compiled (:mod:`hapticd.sweep.jit`),
+one call per chunk, the points' records composed rather than built one by one
+(:mod:`hapticd.sweep.batch`); without numba, :func:`run_ticks` runs on each point's Python
+objects, about 100 times slower.
 """
 
 from __future__ import annotations

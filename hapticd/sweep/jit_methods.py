@@ -78,7 +78,6 @@ def register(rtype: Any, cls: type) -> None:
                             f"the same record layout; jit.struct_dtype marks each class")
         return
     from numba import types
-    from numba.core.registry import cpu_target
     from numba.core.typing.templates import AttributeTemplate, infer_getattr
     from numba.extending import lower_builtin
 
@@ -105,8 +104,7 @@ def register(rtype: Any, cls: type) -> None:
                 return types.BoundFunction(methods[attr], typ)
             return None
 
-    infer_getattr(Attributes)
-    cpu_target.target_context.refresh()  # loads the new templates and lowerings
+    infer_getattr(Attributes)  # (numba loads new templates when it next compiles)
 
 
 def _method_template(rtype: Any, name: str, fn: Any) -> type:
