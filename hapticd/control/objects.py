@@ -21,7 +21,7 @@ import numpy as np
 
 from hapticd.control.arrays import clip
 
-__all__ = ["Spring", "Damper", "Friction", "Detents", "Bump", "Texture",
+__all__ = ["Spring", "Damper", "Friction", "Detents", "Bump", "Texture", "Profile",
            "VirtualMass", "expm"]
 
 
@@ -130,6 +130,35 @@ class Texture:
         return self.amplitude * _libm(math.sin, self.wavenumber * (x - self.position))
 
 
+class Profile:
+    """f_e = F_i + (u - i) D_i, u = ((x - p) mod λ) n / λ, i = ⌊u⌋ (n - 1 where u rounds
+    to n), D_i = F_{i+1} - F_i (F_n = F_0): the profile's forces, linear between points.
+    The remainder is Python's float ``%`` (numpy's remainder), as the detents'."""
+
+    def __init__(self, p, origin: float = 0.0):
+        self.position, self.wavelength = p.position + origin, p.wavelength
+        f = tuple(map(float, p.forces))
+        self.scale = len(f) / p.wavelength  # points per metre
+        self.last = len(f) - 1
+        self.points = f
+        self.slopes = tuple(b - a for a, b in zip(f, f[1:] + f[:1]))
+
+    def force(self, x: float, v: float) -> float:
+        u = (x - self.position) % self.wavelength * self.scale
+        i = int(u)
+        if i > self.last:
+            i = self.last
+        return self.points[i] + (u - i) * self.slopes[i]
+
+    def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        with np.errstate(all="ignore"):
+            u = np.remainder(x - self.position, self.wavelength) * self.scale
+        if not np.isfinite(u).all():  # as int(u) refuses them
+            raise ValueError("a profile's position must be finite")
+        i = np.minimum(u.astype(np.int64), self.last)
+        return np.asarray(self.points)[i] + (u - i) * np.asarray(self.slopes)[i]
+
+
 def expm(a: np.ndarray) -> np.ndarray:
     """e^A of a small square matrix: scaling and squaring of a Taylor series (its terms
     to 1e-18 of the scaled matrix, whose norm is at most 1/2)."""
@@ -170,9 +199,9 @@ class VirtualMass:
         phi = expm(a * period)
         # Φ's first two rows: y' = y + Φ02 (x - y) + Φ01 ẏ + Φ03 v and ẏ' = Φ11 ẏ +
         # Φ12 (x - y) + Φ13 v (the system depends on x - y only: Φ00 = 1 - Φ02 and
-        # Φ10 = -Φ12); one tuple, one load per tick
-        self._phi = (phi[0, 2], phi[0, 1], phi[0, 3], phi[1, 1], phi[1, 2], phi[1, 3])
-        self._phi = tuple(map(float, self._phi))
+        # Φ10 = -Φ12); plain float attributes, which a scene's inlined force reads as locals
+        self.c_yr, self.c_yw, self.c_yv = float(phi[0, 2]), float(phi[0, 1]), float(phi[0, 3])
+        self.c_ww, self.c_wr, self.c_wv = float(phi[1, 1]), float(phi[1, 2]), float(phi[1, 3])
         self.reset()
 
     def reset(self) -> None:
@@ -183,9 +212,8 @@ class VirtualMass:
     def force(self, x: float, v: float) -> float:
         y, w = self.y, self.w
         r = x - y
-        c_yr, c_yw, c_yv, c_ww, c_wr, c_wv = self._phi
-        self.y = y + c_yr * r + c_yw * w + c_yv * v
-        self.w = c_ww * w + c_wr * r + c_wv * v
+        self.y = y + self.c_yr * r + self.c_yw * w + self.c_yv * v
+        self.w = self.c_ww * w + self.c_wr * r + self.c_wv * v
         return self.stiffness * r + self.damping * (v - w)
 
     def batch(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
