@@ -10,7 +10,9 @@ The rules (see docs/reference/outputs.md):
   and renamed into place: a reader never sees half a file; a failure, SIGINT or SIGTERM
   (which the CLI turns into an exception) removes the temporary file;
 * the file's mode is the umask's (``0666 & ~umask``), as ``open()`` would create it;
-* a failed write is :class:`OutputError`, one line naming the path and the cause.
+* a failed write is :class:`OutputError`, one line naming the path and the cause;
+* a stream whose reader closed it (``-o - | head``) is no failure: :class:`ReaderGone`
+  goes up to the CLI, which leaves quietly with status 141 (:func:`reader_gone`).
 
 Outputs derived from a log (replay, resim, recover) default to ``derived/`` beside the log
 (:func:`derived_path`), so that ``hapticd plot hapticd-logs/*.mcap`` sees run logs only.
@@ -19,17 +21,22 @@ Outputs derived from a log (replay, resim, recover) default to ``derived/`` besi
 from __future__ import annotations
 
 import os
+import select
 import shutil
+import signal
 import stat
+import sys
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable, Iterable, Iterator
+from typing import Callable, Iterable, Iterator, NoReturn
 
-__all__ = ["OutputError", "STDOUT", "DERIVED_DIR", "check_target", "write_output",
-           "output_dir", "derived_path", "file_mode"]
+__all__ = ["OutputError", "STDOUT", "DERIVED_DIR", "READER_GONE", "check_target",
+           "write_output", "output_dir", "derived_path", "file_mode", "ReaderGone",
+           "reader_gone", "stdout_closed"]
 
 STDOUT = "-"
+READER_GONE = 128 + signal.SIGPIPE  # 141: the exit status when a stream's reader left
 DERIVED_DIR = "derived"
 _KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISCHR, "a character device"),
           (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"),
@@ -125,7 +132,10 @@ def write_output(path: str | Path, write: Callable[[str], None],
     path = check_target(path, inputs, stream, make_parent)
     try:
         if _in_place(path):
-            write("/dev/stdout" if str(path) == STDOUT else str(path))
+            try:
+                write("/dev/stdout" if str(path) == STDOUT else str(path))
+            except BrokenPipeError:  # the reader went away (`| head`): not a failure
+                raise ReaderGone(f"{path}: the reader closed the stream") from None
             return path
         if make_parent:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -139,9 +149,40 @@ def write_output(path: str | Path, write: Callable[[str], None],
             if os.path.lexists(tmp):
                 os.remove(tmp)
             raise
+    except ReaderGone:
+        raise
     except OSError as exc:
         raise OutputError(f"{path}: cannot write: {exc.strerror or exc}") from None
     return path
+
+
+class ReaderGone(BrokenPipeError):
+    """The reader of a stream written in place (``-``, a FIFO) closed it: not a failure
+    (the CLI leaves quietly, :func:`reader_gone`)."""
+
+
+def stdout_closed() -> bool:
+    """Standard output is a pipe or FIFO whose reader has closed it (poll: POLLERR)."""
+    try:
+        poll = select.poll()
+        poll.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & select.POLLERR for _, events in poll.poll(0))
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def reader_gone() -> NoReturn:
+    """The reader of a stream (standard output, a FIFO) closed it before the end, as
+    ``| head`` does: what it did not read is not wanted. Leave quietly, as coreutils do:
+    no message, exit status :data:`READER_GONE` (128 + SIGPIPE, what a shell shows for
+    ``yes | head``). Standard output goes to /dev/null first, so that Python's flush at
+    exit finds no broken pipe either."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+    sys.exit(READER_GONE)
 
 
 @contextmanager
