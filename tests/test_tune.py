@@ -14,8 +14,8 @@ from sim_devices import CONTROL, DEVICES, held_device, true_device
 from hapticd.config import config_from_dict, load_config
 from hapticd.runs.bringup import BringupOptions, run_bringup
 from hapticd.sweep.candidates import Candidate, lattice, neighbours, own_candidate
-from hapticd.sweep.search import HIT_DURATION, SearchOptions, default_planes, hit_config, \
-    measure, search
+from hapticd.sweep.search import HIT_DURATION, Evaluator, Plane, SearchOptions, \
+    default_planes, hit_config, measure, search
 
 SMALL = {"kinds": ("levant", "hgo", "fdm_lowpass"), "alphas": (30.0, 300.0, 3000.0),
          "ratios": (0.8,), "epsilons": (5e-4, 2e-3), "cutoffs": (100.0, 400.0),
@@ -74,6 +74,15 @@ def test_the_rankings_wall_hit_settles_a_handle_that_friction_holds_off_x_eq():
     assert hit.protocol.settle_band == pytest.approx(2e-5 + 0.12 / 3000.0)
     own, = measure(cfg, [own_candidate(cfg)], _options(cfg))
     assert own.settling is not None and 0.0 < own.settling < 2.0, own.settle_why
+
+
+def test_candidates_run_with_the_pc_on_as_their_overlay_says_even_if_the_config_has_it_off():
+    off = config_from_dict({**DEVICE_A, "passivity": {"enabled": False}})
+    ks, bs = (3000.0,), (3.0,)
+    ev = Evaluator(off, SearchOptions(Plane(ks, bs), Plane(ks, bs), ks))
+    row, = ev.rows([own_candidate(off)], ("wall_hit",), ks, bs)[0].values()
+    assert row["passivity.enabled"] is True
+    assert own_candidate(off).overlay()["passivity"]["enabled"] is True
 
 
 def test_constraints_rule_candidates_out():

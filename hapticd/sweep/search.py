@@ -39,9 +39,11 @@ __all__ = ["Plane", "SearchOptions", "Score", "Evaluator", "TuneResult", "search
            "plane", "linspace", "k_max", "bench_rms", "probe_k_range", "default_planes",
            "measure", "hit_config", "HIT_DURATION"]
 
+# a candidate's values (the PC on, as its overlay writes it, whatever the config's
+# passivity.enabled), then the point's protocol and wall
 KEYS = ["estimator.kind", "estimator.alpha", "estimator.lambda", "estimator.cutoff_hz",
-        "estimator.epsilon", "passivity.dv", "passivity.variant", "protocol.kind",
-        "wall.stiffness", "wall.damping"]
+        "estimator.epsilon", "passivity.enabled", "passivity.dv", "passivity.variant",
+        "protocol.kind", "wall.stiffness", "wall.damping"]
 
 
 @dataclass(frozen=True)
@@ -142,7 +144,7 @@ class Evaluator:
         gains = dict(c.gains)
         return (c.kind, gains.get("alpha", e.alpha), gains.get("lambda", e.lam),
                 gains.get("cutoff_hz", e.cutoff_hz), gains.get("epsilon", e.epsilon),
-                c.dv, c.variant)
+                True, c.dv, c.variant)
 
     def rows(self, cands: list[Candidate], protocols: tuple[str, ...], ks, bs,
              base: Config | None = None) -> list[dict[tuple, dict]]:
