@@ -128,12 +128,15 @@ def test_a_breach_zeroes_the_current_in_the_same_tick_and_is_recorded():
     assert driver.state == "open" and driver._current == 0.0
 
 
-def test_reading_a_config_imports_neither_numpy_nor_the_safety_layer():
+def test_reading_a_config_imports_neither_numpy_nor_the_safety_layer(tmp_path):
     """The safety: section sits with the other sections (hapticd.control.params), so the
     daemon's clients that validate a --set (session start) read a config without numpy,
     and the safety layer imports numpy at its top."""
     code = ("import sys, hapticd.config as c; c.load_config(overrides=['safety.max_jump=0.01']);"
             "print(sorted(m for m in ('numpy', 'hapticd.control.safety') if m in sys.modules))")
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    # from a directory of its own: in a clone's root, `-c` would import the repository's
+    # hapticd/ (which lacks drivers/, installed into the package) over the installed one
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                       cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == "[]"
