@@ -62,6 +62,16 @@ def rss_kb(pid: int) -> int | None:
     return None
 
 
+def stop_serve(serve: subprocess.Popen, err) -> None:
+    """SIGTERM to the daemon, a minute for it to finish its logs, then SIGKILL."""
+    serve.send_signal(signal.SIGTERM)
+    try:
+        serve.wait(60)
+    except subprocess.TimeoutExpired:
+        os.killpg(serve.pid, signal.SIGKILL)
+    err.close()
+
+
 def children(pid: int) -> list[int]:
     try:
         with open(f"/proc/{pid}/task/{pid}/children") as f:
@@ -126,12 +136,7 @@ def sessions(a: argparse.Namespace) -> int:
             for name, pid in (("supervisor", serve.pid), ("device", device)):
                 rss[name].append(rss_kb(pid) or 0)
     finally:
-        serve.send_signal(signal.SIGTERM)
-        try:
-            serve.wait(60)
-        except subprocess.TimeoutExpired:
-            os.killpg(serve.pid, signal.SIGKILL)
-        err.close()
+        stop_serve(serve, err)
     n, half = a.sessions, a.sessions // 2
     print(f"{n} sessions of {a.session_seconds:g} s at {a.rate:g} Hz, back to back, in "
           f"{time.monotonic() - t0:.0f} s; RSS after each; growth fitted over sessions "
@@ -223,12 +228,7 @@ def main() -> int:
         prog = (status.get("session") or {}).get("progress") or {}
         hapticd("session", "stop", "--socket", str(sock))
     finally:
-        serve.send_signal(signal.SIGTERM)
-        try:
-            serve.wait(60)
-        except subprocess.TimeoutExpired:
-            os.killpg(serve.pid, signal.SIGKILL)
-        err.close()
+        stop_serve(serve, err)
 
     print(f"\nsession of {a.minutes:g} min at {a.rate:g} Hz: {prog.get('ticks_logged', '?')} "
           f"ticks logged; RSS sampled every {a.every:g} s, the first {a.warmup:g} s left "
