@@ -34,11 +34,14 @@ from hapticd.control.probe import Centred, Phases, SignPulses, Still
 from hapticd.control.protocol import make_protocol, protocol_problems
 from hapticd.control.safety import Safety
 from hapticd.drivers.base import load_driver
+from hapticd.logs import identify as idf
+from hapticd.logs.reader import read_log
 from hapticd.logs.state import state_every
 from hapticd.logs.writer import LogWriter
 from hapticd.plan import RunPlan
 from hapticd.realtime.clock import STOP
 from hapticd.realtime.loop import BatchSink, run_loop
+from hapticd.realtime.runtime import make_clock
 from hapticd.runs.bringup_checks import Finding, encoder_finding, signs_finding
 from hapticd.runs.offline import StoppableClock
 
@@ -218,9 +221,6 @@ def run_bringup(config: Config, options: BringupOptions, out_dir: str | Path,
 
 def fit_model(log_path: Path, span: tuple[int, int]):
     """The identification of a bring-up log's chirp samples ``span`` [start, stop)."""
-    from hapticd.logs import identify as idf
-    from hapticd.logs.reader import read_log
-
     log = read_log(log_path)
     return idf.identify(log, span=span)
 
@@ -299,8 +299,6 @@ def _clock(config: Config, driver):
     if driver.resource() is None:
         stop: list = []
         return StoppableClock(config.loop.rate_hz, stop), stop
-    from hapticd.realtime.runtime import make_clock
-
     control = memoryview(array("q", [0]))
     clock = make_clock(config.realtime, config.loop.rate_hz, control=control,
                        board=getattr(driver, "paces_loop", False))
