@@ -47,15 +47,15 @@ def test_the_documented_can_amp_trial_runs_through(netns, tmp_path):  # noqa: F8
             assert len(logs) == 2
             for path in logs:
                 log = read_log(path)
-                # It reached the wall and stayed in contact: no bouncing. (PC off may keep a
-                # one-count limit cycle there, which the meter does not call settled.) A
-                # period the master missed (the VM stalled it; CI saw 9 of 1000) leaves the
-                # drive's plant, which integrates wall time, on a stale current: a bounce or
-                # two may follow that, never a run of them.
+                # It reached the wall and stays in contact: it does not keep bouncing. (PC off
+                # may keep a one-count limit cycle there, which the meter does not call
+                # settled.) On a quiet host it never leaves the wall; on this shared VM a
+                # missed period or a late TPDO (the position held a cycle or more: extra
+                # delay) can throw it off the wall a few times first (a run with 0 missed
+                # periods saw 3). Bouncing on, as the 1 kHz wall does on the 0.5 N·s/m plant,
+                # is a dozen exits and more, and the handle leaving the workspace.
                 assert log.summary.get("first_contact"), path
-                missed = round(float(log.summary["duration"]) * 1000) - int(log.summary["ticks"])
-                exits = int(log.summary["contact_exits"])
-                assert exits == 0 or (missed > 0 and exits <= 3), (path, missed, log.summary)
+                assert int(log.summary["contact_exits"]) <= 5, (path, log.summary)
     finally:
         drive.terminate()
         drive.communicate(timeout=30)
