@@ -25,7 +25,8 @@ from hapticd.logs.storage import UNTIL_STOPPED_MIN_S, estimate_log_bytes
 from hapticd.units import utc_iso
 
 __all__ = ["RunPlan", "tick_count", "period_ns", "log_name", "config_settle_position",
-           "config_wall_position", "meter_for", "record_start", "plan_log_bytes", "UNTIL_STOPPED"]
+           "config_wall_position", "config_wall_ahead", "meter_for", "record_start",
+           "plan_log_bytes", "UNTIL_STOPPED"]
 
 #: The ticks of a session without a duration (protocol.duration 0, interactive): the
 #: most a run may have (27.7 h at 10 kHz); a stop ends it long before.
@@ -62,6 +63,14 @@ def config_wall_position(config: Config) -> float:
     if config.protocol.kind != "in_contact":  # the wall hit's is defined without a spring
         return config.protocol.start_distance
     return make_protocol(config.protocol, config.wall.stiffness).wall_position
+
+
+def config_wall_ahead(config: Config) -> bool:
+    """Whether this config renders a wall ahead, the one whose inside is CONTACT: the
+    ``wall:`` section's, or a scene's first wall ahead. A scene without one (a texture, a
+    spring) is never in contact: its contact figures measure nothing."""
+    scene = getattr(config, "scene", None)
+    return scene is None or not scene.objects or scene.first_wall() is not None
 
 
 def meter_for(config: Config) -> WallHitMeter | InteractiveMeter:
@@ -139,6 +148,10 @@ class RunPlan:
         """The room this run's log needs (:func:`hapticd.logs.storage.estimate_log_bytes`);
         a run until stopped: :data:`~hapticd.logs.storage.UNTIL_STOPPED_MIN_S` of it."""
         return plan_log_bytes(self.config, self.n_ticks)
+
+    @property
+    def wall_ahead(self) -> bool:
+        return config_wall_ahead(self.config)
 
     @property
     def settle_position(self) -> float:

@@ -141,3 +141,17 @@ def test_a_session_renders_a_scene_set_at_the_start(served):
     assert len(forces["t"]) > 1000 and forces["f_1"].max() > 0.5 and forces["f_2"].any()
     assert all(diff.identical for diff in replay(log).differences())
     assert d.stop() == 0
+
+
+def test_status_after_a_scene_without_a_wall_ahead_gives_no_contact_figures(served):
+    """A texture alone is never in contact: `status` says so instead of "0 contacts,
+    0.000 s in contact" as if measured."""
+    d = served(*HAND)
+    d.start_session("--protocol", "interactive", "--duration", "0.5",
+                    "--set", "scene.1.kind=texture", "--set", "scene.1.amplitude=0.2")
+    s = last_session(d)
+    assert s["last_session"]["end"] == "completed" and s["last_session"]["wall_ahead"] is False
+    (line,) = [x for x in d.cli("status").stdout.splitlines() if x.startswith("  interactive")]
+    assert "no wall ahead in this scene" in line and "contacts" not in line
+    assert "in contact" not in line and "peak " in line
+    assert d.stop() == 0

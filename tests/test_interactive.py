@@ -244,6 +244,26 @@ def test_an_offline_session_with_the_hand_renders_a_passive_ramped_limited_wall(
     assert float(summary["contact_time"]) == m.contact_time and "pc_active" in summary
 
 
+def test_a_scene_without_a_wall_ahead_prints_no_contact_figures(cli, tmp_path):
+    # a texture and a damper: never in contact, so "contacts 0", "contact time 0 s",
+    # "E drift in contact 0 W" would read as measured; the summary says why they are not
+    p = cli("run", "hapkit-texture", "--pc", "on", "--duration", "0.2", "--out",
+            str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    rows = {line.split("  ")[0]: line for line in p.stdout.splitlines()}
+    assert "no wall ahead in this scene" in rows["contacts"]
+    for wall_figure in ("contact time", "peak penetration", "E drift in contact",
+                        "PC active in contact"):
+        assert wall_figure not in rows, p.stdout
+    for figure in ("peak force rendered", "E final", "E min", "force limited"):
+        assert figure in rows, p.stdout
+    # a wall in the scene: its contact figures, as ever
+    p = cli("run", "--pc", "on", "--duration", "0.2", "--out", str(tmp_path), "--set",
+            "protocol.kind=interactive")
+    assert p.returncode == 0 and "no wall ahead" not in p.stdout
+    assert "contact time" in p.stdout and "E drift in contact" in p.stdout
+
+
 def test_a_session_without_a_hand_renders_nothing(tmp_path):
     cfg = load_config(None, ["protocol.kind=interactive", "protocol.duration=0.2"])
     report = run_wall_hit(cfg, True, tmp_path, stamp="t")

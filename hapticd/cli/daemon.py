@@ -328,7 +328,11 @@ def format_status(r: dict) -> str:
     if last:
         lines.append(f"last session {last['id']}: {last['end']}; log {last['log']}")
         m, t = last.get("metrics") or {}, last.get("timing") or {}
-        if m and "contact_time" in m:  # an interactive session
+        if m and "contact_time" in m and last.get("wall_ahead") is False:
+            lines.append(f"  interactive no wall ahead in this scene (no contact figures), "
+                         f"peak {float(m['peak_force']):.3f} N, E final "
+                         f"{float(m['E_final']) * 1e3:.3f} mJ")
+        elif m and "contact_time" in m:  # an interactive session
             lines.append(f"  interactive {m['contacts']} contacts, "
                          f"{float(m['contact_time']):.3f} s in contact, peak "
                          f"{float(m['peak_force']):.3f} N, E drift in contact "

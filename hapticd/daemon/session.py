@@ -18,6 +18,7 @@ from hapticd.config import Config, ConfigError, config_from_dict, parse_override
 from hapticd.control.fault import Fault
 from hapticd.daemon.wire import ControlError
 from hapticd.options import with_options
+from hapticd.plan import config_wall_ahead
 from hapticd.realtime.supervisor import RealtimeOutcome, RealtimeRun
 from hapticd.units import utc_iso
 
@@ -90,6 +91,7 @@ class Session:
             ended["timing"] = timing_brief(result.timing)
             if result.metrics is not None:
                 ended["metrics"] = {k: v for k, v in result.metrics.as_strings().items()}
+                ended["wall_ahead"] = config_wall_ahead(self.config)  # else no contact
         if out.failure:
             ended["failure"] = out.failure
         # the driver as the loop left it: "open" is safe (zero current, amplifier off)

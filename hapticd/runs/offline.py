@@ -118,4 +118,5 @@ def run_wall_hit(config: Config, pc: bool, out_dir: str | Path,
     finally:
         writer.finish()
     return RunReport(pc=pc, log_path=path, metrics=metrics, ticks=result.ticks,
-                     wall_time=result.wall_time, fault=result.fault, stopped=stopped)
+                     wall_time=result.wall_time, fault=result.fault, stopped=stopped,
+                     wall_ahead=plan.wall_ahead)

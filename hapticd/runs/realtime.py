@@ -79,4 +79,5 @@ def run_realtime_wall_hit(config: Config, pc: bool, out_dir: str | Path,
         ticks=rt["ticks"] if rt else (out.logger.timing.ticks_covered if out.logger else 0),
         wall_time=rt["wall_time"] if rt else 0.0,
         fault=out.fault or out.failure, timing=out.timing, failure=out.failure,
-        warnings=out.warnings, samples=out.logger.samples if out.logger else 0)
+        warnings=out.warnings, samples=out.logger.samples if out.logger else 0,
+        wall_ahead=plan.wall_ahead)

@@ -8,7 +8,11 @@ from pathlib import Path
 from hapticd.control.metrics import InteractiveMetrics, WallHitMetrics
 from hapticd.units import si
 
-__all__ = ["RunReport", "summary_table", "wall_hit_rows", "format_table", "sustained_text"]
+__all__ = ["RunReport", "summary_table", "wall_hit_rows", "format_table", "sustained_text",
+           "NO_WALL"]
+
+#: What the contact figures of a scene without a wall ahead say instead of numbers.
+NO_WALL = "— (no wall ahead in this scene)"
 
 
 @dataclass
@@ -20,6 +24,7 @@ class RunReport:
     wall_time: float  # s
     fault: str | None
     stopped: str | None = None  # "by SIGTERM after N of M ticks": stopped from outside
+    wall_ahead: bool = True  # False: a scene without a wall ahead, never in contact
 
     @property
     def speed(self) -> float:
@@ -80,7 +85,7 @@ def summary_table(reports: list[RunReport]) -> str:
         rows.append((label, [cells(r) for r in reports]))
 
     if reports and isinstance(reports[0].metrics, InteractiveMetrics):
-        _interactive_rows(row)
+        _interactive_rows(row, all(getattr(r, "wall_ahead", True) for r in reports))
     elif reports:
         figures = [wall_hit_rows(r.metrics) for r in reports]
         rows += [(label, [f[i][1] for f in figures])
@@ -95,14 +100,21 @@ def summary_table(reports: list[RunReport]) -> str:
     return "\n".join(lines)
 
 
-def _interactive_rows(row) -> None:
-    """The rows of an interactive session (:class:`InteractiveMetrics`)."""
-    row("contacts", lambda r: str(r.metrics.contacts))
-    row("contact time", lambda r: si(r.metrics.contact_time, "s"))
+def _interactive_rows(row, wall_ahead: bool = True) -> None:
+    """The rows of an interactive session (:class:`InteractiveMetrics`); without a wall
+    ahead (a scene of a texture, a spring ...) the contact figures measure nothing, and
+    one row says so in their place."""
+    if wall_ahead:
+        row("contacts", lambda r: str(r.metrics.contacts))
+        row("contact time", lambda r: si(r.metrics.contact_time, "s"))
+    else:
+        row("contacts", lambda r: NO_WALL)
     row("peak force rendered", lambda r: si(r.metrics.peak_force, "N"))
-    row("peak penetration", lambda r: si(r.metrics.peak_penetration, "m"))
+    if wall_ahead:
+        row("peak penetration", lambda r: si(r.metrics.peak_penetration, "m"))
     row("E final", lambda r: si(r.metrics.E_final, "J"))
     row("E min", lambda r: si(r.metrics.E_min, "J"))
-    row("E drift in contact", lambda r: si(r.metrics.E_drift_contact, "W"))
-    row("PC active in contact", lambda r: f"{100 * r.metrics.pc_active:.1f} %")
+    if wall_ahead:
+        row("E drift in contact", lambda r: si(r.metrics.E_drift_contact, "W"))
+        row("PC active in contact", lambda r: f"{100 * r.metrics.pc_active:.1f} %")
     row("force limited", lambda r: f"{r.metrics.force_limited} ticks")
