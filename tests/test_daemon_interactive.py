@@ -3,10 +3,16 @@ hand model (``driver.hand_*``) stands in for the person, driven only through the
 
 from __future__ import annotations
 
+import os
+import pty
+import signal
+import subprocess
 import time
 
 import numpy as np
 
+from conftest import HAPTICD
+from hapticd.cli.keys import KEY_HELP
 from hapticd.control.record import CONTACT, FAULT, STOPPING
 from hapticd.logs.reader import read_log
 from hapticd.logs.replay import replay
@@ -154,4 +160,46 @@ def test_status_after_a_scene_without_a_wall_ahead_gives_no_contact_figures(serv
     (line,) = [x for x in d.cli("status").stdout.splitlines() if x.startswith("  interactive")]
     assert "no wall ahead in this scene" in line and "contacts" not in line
     assert "in contact" not in line and "peak " in line
+    assert d.stop() == 0
+
+
+def _start_and_wait(d: Served, stdin, *args: str) -> subprocess.Popen:
+    """``hapticd session start ... --wait`` on this daemon, its stdin ``stdin``."""
+    exe = [str(HAPTICD)] if HAPTICD.exists() else ["python", "-m", "hapticd"]
+    return subprocess.Popen([*exe, "session", "start", *args, "--wait", "--socket",
+                             str(d.sock)], stdin=stdin, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def test_waiting_without_a_terminal_says_how_to_stop_instead_of_keys(served):
+    """No key can be pressed on </dev/null: no key help, but how to stop from outside;
+    and what it says holds: Ctrl-C (SIGINT) there e-stops the session."""
+    d = served(*HAND)
+    p = _start_and_wait(d, subprocess.DEVNULL, "--protocol", "interactive",
+                        "--duration", "0.3")
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 0 and "ended: completed" in out, err
+    assert "keys:" not in err and "SPACE" not in err
+    assert "`hapticd session stop` stops it" in err and "Ctrl-C" in err
+    p = _start_and_wait(d, subprocess.DEVNULL, "--protocol", "interactive",
+                        "--duration", "60")
+    try:
+        d.wait_state("running")
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 1 and "e-stop sent" in err
+    assert last_session(d)["fault"]["reason"] == "estop"
+    assert d.cli("fault", "clear").returncode == 0
+    # on a terminal: the keys, as ever
+    master, slave = pty.openpty()
+    try:
+        p = _start_and_wait(d, slave, "--protocol", "interactive", "--duration", "0.3")
+        out, err = p.communicate(timeout=60)
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert p.returncode == 0 and KEY_HELP in err and "no terminal" not in err
     assert d.stop() == 0

@@ -19,7 +19,7 @@ import click
 
 from hapticd.cli.common import (CONFIG_ARG, JSON_OPT, complete_set, emit_json, fail,
                                 interrupted_by, load, with_options)
-from hapticd.cli.keys import KEY_HELP, SessionKeys
+from hapticd.cli.keys import SessionKeys, key_help
 from hapticd.cli.watch import LiveLine
 from hapticd.daemon.client import call
 from hapticd.daemon.wire import ControlError
@@ -135,7 +135,7 @@ def session_start(protocol: str, pc: str | None, duration: float | None,
             emit_json(r)
         return
     # Waiting in this terminal gives the person at the device its keys (e-stop, stop).
-    click.echo(f"waiting for session {r['session']} to end; {KEY_HELP}", err=True)
+    click.echo(f"waiting for session {r['session']} to end; {key_help()}", err=True)
     ended = watch_session(socket_path, r["session"])
     if ended is None:
         if as_json:
@@ -162,7 +162,7 @@ def session_watch(socket_path: str | None) -> None:
     if not r.get("session"):
         fail("no session is running", 1)
     sid = r["session"]["id"]
-    click.echo(f"watching session {sid}; {KEY_HELP}", err=True)
+    click.echo(f"watching session {sid}; {key_help()}", err=True)
     ended = watch_session(socket_path, sid)
     if ended is None:
         click.echo(f"stopped watching session {sid}; it goes on")

@@ -10,7 +10,9 @@ to end, such as ``session start --wait``).
 A terminal is put in cbreak mode (each key arrives at once, without Enter, and Ctrl-C
 still interrupts) and restored on the way out; a pipe works too, a byte at a time, which
 is how the tests press keys. Ctrl-C while watching is an e-stop as well: it is the key a
-startled person reaches for.
+startled person reaches for. The key help (:func:`key_help`) is shown on a terminal only;
+with no terminal on stdin (a script, ``</dev/null``) it says how to stop the session
+from outside instead.
 
 Use it as a context manager and poll it from a waiting loop::
 
@@ -26,12 +28,27 @@ import select
 import sys
 from typing import IO, Any
 
-__all__ = ["SessionKeys", "ESTOP_KEYS", "STOP_KEYS", "QUIT_KEYS", "KEY_HELP"]
+__all__ = ["SessionKeys", "ESTOP_KEYS", "STOP_KEYS", "QUIT_KEYS", "KEY_HELP",
+           "NO_KEYS_HELP", "key_help"]
 
 ESTOP_KEYS = frozenset(" eE\n\r")
 STOP_KEYS = frozenset("s")
 QUIT_KEYS = frozenset("q")
 KEY_HELP = "keys: SPACE/e/Enter e-stop, s stop (ramp out), q stop watching, Ctrl-C e-stop"
+#: What a waiting command says when its stdin is no terminal (a script, ``</dev/null``):
+#: nobody can press a key there, so how to stop the session from outside instead.
+NO_KEYS_HELP = ("stdin is no terminal to press keys in: `hapticd session stop` stops it "
+                "(ramp out); `hapticd estop`, or Ctrl-C here, e-stops it")
+
+
+def key_help(stream: IO[Any] | None = None) -> str:
+    """:data:`KEY_HELP` when ``stream`` (default: stdin) is a terminal, where a person can
+    press them; else :data:`NO_KEYS_HELP`."""
+    stream = sys.stdin if stream is None else stream
+    try:
+        return KEY_HELP if os.isatty(stream.fileno()) else NO_KEYS_HELP
+    except (AttributeError, OSError, ValueError):  # closed, or no file behind it
+        return NO_KEYS_HELP
 
 
 class SessionKeys:
