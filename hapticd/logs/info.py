@@ -8,7 +8,7 @@ import numpy as np
 
 from hapticd.logs.reader import Log
 from hapticd.control.record import CONTACT, CURRENT_SATURATED, FAULT, LATE, VC_SATURATED
-from hapticd.units import si
+from hapticd.units import si, si_amplitude
 
 __all__ = ["log_info", "log_facts"]
 
@@ -31,6 +31,15 @@ def _f(text: str | None, unit: str = "", scale: float = 1.0) -> str:
     if unit in ("s", "m", "J", "W", "N"):
         return si(value, unit)
     return f"{value:g} {unit}".rstrip()
+
+
+def _amplitude(text: str | None, cfg: dict) -> str:
+    """A metadata amplitude (m), below one count of the log's encoder as such."""
+    try:
+        value, count = float(text), 1.0 / float(cfg.get("device.counts_per_m"))
+    except (TypeError, ValueError, ZeroDivisionError):  # none, or no encoder figure
+        return _f(text, "m")
+    return si_amplitude(value, count)
 
 
 def _ns(values: np.ndarray) -> str:
@@ -153,12 +162,12 @@ def log_info(log: Log) -> str:
             hz, growth = summ.get("oscillation_hz"), summ.get("envelope_growth")
             row("in contact", f"oscillation {si(float(hz), 'Hz') if hz else 'none'}, envelope "
                                f"growth {f'{float(growth):+.4g} /s' if growth else '—'}, "
-                               f"A1 {_f(summ.get('amplitude_first'), 'm')}, "
-                               f"A2 {_f(summ.get('amplitude_last'), 'm')}")
+                               f"A1 {_amplitude(summ.get('amplitude_first'), cfg)}, "
+                               f"A2 {_amplitude(summ.get('amplitude_last'), cfg)}")
         if summ.get("sustained_hz"):
             row("sustained", f"oscillation {si(float(summ['sustained_hz']), 'Hz')}, "
                              f"±{float(summ['sustained_counts']):.3g} counts "
-                             f"({_f(summ.get('sustained_amplitude'), 'm')}), "
+                             f"({_amplitude(summ.get('sustained_amplitude'), cfg)}), "
                              f"{100 * float(summ['sustained_share']):.0f} % of contact")
         elif "sustained_hz" in summ and summ.get("first_contact"):
             row("sustained", "no oscillation sustained in contact (down to one count)")

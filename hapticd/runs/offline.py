@@ -119,4 +119,4 @@ def run_wall_hit(config: Config, pc: bool, out_dir: str | Path,
         writer.finish()
     return RunReport(pc=pc, log_path=path, metrics=metrics, ticks=result.ticks,
                      wall_time=result.wall_time, fault=result.fault, stopped=stopped,
-                     wall_ahead=plan.wall_ahead)
+                     wall_ahead=plan.wall_ahead, count=1.0 / config.device.counts_per_m)

@@ -80,4 +80,4 @@ def run_realtime_wall_hit(config: Config, pc: bool, out_dir: str | Path,
         wall_time=rt["wall_time"] if rt else 0.0,
         fault=out.fault or out.failure, timing=out.timing, failure=out.failure,
         warnings=out.warnings, samples=out.logger.samples if out.logger else 0,
-        wall_ahead=plan.wall_ahead)
+        wall_ahead=plan.wall_ahead, count=1.0 / config.device.counts_per_m)

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hapticd.control.metrics import InteractiveMetrics, WallHitMetrics
-from hapticd.units import si
+from hapticd.units import si, si_amplitude
 
 __all__ = ["RunReport", "summary_table", "wall_hit_rows", "format_table", "sustained_text",
            "NO_WALL"]
@@ -25,6 +25,7 @@ class RunReport:
     fault: str | None
     stopped: str | None = None  # "by SIGTERM after N of M ticks": stopped from outside
     wall_ahead: bool = True  # False: a scene without a wall ahead, never in contact
+    count: float | None = None  # m: one encoder count, the resolution of x
 
     @property
     def speed(self) -> float:
@@ -32,9 +33,10 @@ class RunReport:
         return self.metrics.duration / self.wall_time if self.wall_time > 0 else float("inf")
 
 
-def wall_hit_rows(m: WallHitMetrics) -> list[tuple[str, str]]:
+def wall_hit_rows(m: WallHitMetrics, count: float | None = None) -> list[tuple[str, str]]:
     """A wall hit's figures as every summary prints them (``hapticd run``, ``resim``):
-    (label, text) per row, the oscillation in contact last."""
+    (label, text) per row, the oscillation in contact last; amplitudes below one encoder
+    ``count`` (m) as such (:func:`~hapticd.units.si_amplitude`)."""
     return [
         ("first contact", si(m.first_contact, "s", "no contact")),
         ("contact exits (bounces)", str(m.contact_exits)),
@@ -49,18 +51,19 @@ def wall_hit_rows(m: WallHitMetrics) -> list[tuple[str, str]]:
         ("oscillation in contact", si(m.oscillation_hz, "Hz", "none")),
         ("envelope growth", "—" if m.envelope_growth is None else
          f"{m.envelope_growth:+.4g} /s"),
-        ("amplitude A1, first half", si(m.amplitude_first, "m")),
-        ("amplitude A2, second half", si(m.amplitude_last, "m")),
-        ("sustained oscillation", sustained_text(m)),
+        ("amplitude A1, first half", si_amplitude(m.amplitude_first, count)),
+        ("amplitude A2, second half", si_amplitude(m.amplitude_last, count)),
+        ("sustained oscillation", sustained_text(m, count)),
     ]
 
 
-def sustained_text(m: WallHitMetrics) -> str:
+def sustained_text(m: WallHitMetrics, count: float | None = None) -> str:
     """The sustained oscillation in contact (down to one count) in one cell."""
     if m.sustained_hz is None:
         return "none"
     return (f"{si(m.sustained_hz, 'Hz')}, ±{m.sustained_counts:.3g} counts "
-            f"({si(m.sustained_amplitude, 'm')}), {100 * m.sustained_share:.0f} % of contact")
+            f"({si_amplitude(m.sustained_amplitude, count)}), "
+            f"{100 * m.sustained_share:.0f} % of contact")
 
 
 def speed_text(speed: float) -> str:
@@ -87,7 +90,7 @@ def summary_table(reports: list[RunReport]) -> str:
     if reports and isinstance(reports[0].metrics, InteractiveMetrics):
         _interactive_rows(row, all(getattr(r, "wall_ahead", True) for r in reports))
     elif reports:
-        figures = [wall_hit_rows(r.metrics) for r in reports]
+        figures = [wall_hit_rows(r.metrics, getattr(r, "count", None)) for r in reports]
         rows += [(label, [f[i][1] for f in figures])
                  for i, (label, _) in enumerate(figures[0])]
     row("ticks simulated", lambda r: f"{r.ticks} ({r.metrics.duration:g} s)")

@@ -88,7 +88,10 @@ def resim_table(res: ResimResult) -> str:
     them (:func:`hapticd.runs.report.wall_hit_rows`)."""
     a, b = res.recorded_metrics, res.report.metrics
     rows = [("", ["logged run", "re-simulated"])]
-    rows += [(label, [x, y]) for (label, x), (_, y) in zip(wall_hit_rows(a), wall_hit_rows(b))]
+    per_m = res.log.metadata.get("hapticd.config", {}).get("device.counts_per_m")
+    logged = 1.0 / float(per_m) if per_m else None  # one encoder count (m), the log's
+    rows += [(label, [x, y]) for (label, x), (_, y) in zip(
+        wall_hit_rows(a, logged), wall_hit_rows(b, res.report.count))]
     rows.append(("ticks", [str(a.ticks), str(b.ticks)]))
     rows.append(("fault", ["", res.report.fault or "none"]))
     return format_table(rows)
