@@ -88,6 +88,19 @@ def hapticd(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
     return subprocess.run(CMD + list(args), capture_output=True, text=True, timeout=timeout)
 
 
+def growth_per_session(kb: list[int], half: int) -> float | None:
+    """RSS growth (KB per session) of a line fitted over sessions ``half + 1`` to the
+    last; None with fewer than 3 of them to fit (fewer than 5 sessions in all)."""
+    if len(kb) - half < 3:
+        return None
+    return float(np.polyfit(np.arange(half, len(kb)), np.array(kb[half:], float), 1)[0])
+
+
+def too_few(n: int, half: int) -> str:
+    return (f"n/a (a fit over sessions {half + 1}-{n} needs 3 of them: run --sessions 5 "
+            f"or more)")
+
+
 def sessions(a: argparse.Namespace) -> int:
     """``--sessions N``: back-to-back sessions, RSS (and traced memory) per session."""
     from hapticd.daemon.client import call
@@ -143,14 +156,16 @@ def sessions(a: argparse.Namespace) -> int:
           f"{half + 1}-{n}")
     print(f"{'process':<12}{'after 1':>11}{f'after {half}':>12}{f'after {n}':>12}"
           f"{'growth':>16}  bar <= {BAR_KB_PER_SESSION:g} KB/session")
-    worst = 0.0
+    worst = None
     for name, kb in rss.items():
-        x = np.arange(half, n)
-        slope = float(np.polyfit(x, np.array(kb[half:], float), 1)[0]) if n - half >= 3 \
-            else float("nan")
-        worst = max(worst, slope)
-        print(f"{name:<12}{kb[0] / 1024:>8.2f} MB{kb[half - 1] / 1024:>9.2f} MB"
-              f"{kb[-1] / 1024:>9.2f} MB{slope:>+9.2f} KB/ses.  "
+        slope = growth_per_session(kb, half)
+        figures = (f"{kb[0] / 1024:>8.2f} MB{kb[half - 1] / 1024:>9.2f} MB"
+                   f"{kb[-1] / 1024:>9.2f} MB")
+        if slope is None:
+            print(f"{name:<12}{figures}  {too_few(n, half)}")
+            continue
+        worst = max(0.0 if worst is None else worst, slope)  # as ever: at least 0
+        print(f"{name:<12}{figures}{slope:>+9.2f} KB/ses.  "
               f"{'met' if slope <= BAR_KB_PER_SESSION else 'NOT MET'}")
     if a.tracemalloc:
         print("Python memory held (tracemalloc), after session:")
@@ -159,10 +174,15 @@ def sessions(a: argparse.Namespace) -> int:
             held = {k: memtrace.traced_bytes(p) for k, p in snaps.items()}
             marks = "  ".join(f"{k}: {v / 1024:.1f} KB" for k, v in held.items())
             late = [k for k in held if k >= half]
-            per = (held[late[-1]] - held[late[0]]) / max(late[-1] - late[0], 1) \
-                if len(late) >= 2 else float("nan")
-            print(f"  {role:<8}{marks}   {per:+.0f} B/session over the second half")
-    print(f"worst RSS growth {worst:+.2f} KB/session ({worst:+.0f} KB over 1000 sessions)")
+            per = (f"{(held[late[-1]] - held[late[0]]) / max(late[-1] - late[0], 1):+.0f} "
+                   f"B/session over the second half" if len(late) >= 2 else
+                   f"growth n/a (fewer than 2 snapshots from session {half} on)")
+            print(f"  {role:<8}{marks}   {per}")
+    if worst is None:
+        print(f"worst RSS growth {too_few(n, half)}")
+    else:
+        print(f"worst RSS growth {worst:+.2f} KB/session ({worst:+.0f} KB over 1000 "
+              f"sessions)")
     return 0
 
 

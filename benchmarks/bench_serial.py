@@ -162,13 +162,24 @@ def pty_echo(n: int) -> list[float]:
     return out
 
 
-def pace(board: Board) -> float:
-    """Board seconds a wall second since the harness started (its last "speed" line)."""
+def pace(board: Board) -> float | None:
+    """Board seconds a wall second since the harness started (its last "speed" line);
+    None before its first (the harness says it once a wall second)."""
     lines = board.events("speed")
     if not lines:
-        return float("nan")
+        return None
     avr, rest = lines[-1]
     return avr / float(rest.split("wall=")[1].split()[0])
+
+
+def pace_text(board: Board, unit: str = "") -> str:
+    """The board's pace as printed: ``0.97 s of board time a second (1.00: real time)``,
+    or why there is none."""
+    p = pace(board)
+    if p is None:
+        return ("n/a (the board reports its pace once a wall second, and had not run one "
+                "yet: a longer run, more --exchanges or --seconds, gives it)")
+    return f"{p:.2f}{unit} (1.00: real time)"
 
 
 def round_trip(board: Board, n: int) -> list[float]:
@@ -225,8 +236,7 @@ def main() -> None:
     try:
         rt = round_trip(board, args.exchanges)
         print(f"  firmware on simavr      {quantiles(rt)}")
-        print(f"  the board's pace: {pace(board):.2f} s of board time a second "
-              f"(1.00: real time)")
+        print(f"  the board's pace: {pace_text(board, ' s of board time a second')}")
         print(f"  frame time alone at 1 Mbit/s: {24 * 10 / 1e6 * 1e3:.3f} ms")
     finally:
         board.stop()
@@ -244,7 +254,7 @@ def main() -> None:
             "driver.max_missed=1000", "driver.watchdog=0.05", "safety.workspace_min=-1",
             "safety.workspace_max=1", "safety.velocity_limit=20", "safety.max_jump=0.05"])
         session(serial, "serial, host-paced", work / "logs")
-        print(f"  the board's pace meanwhile: {pace(board):.2f} (1.00: real time)")
+        print(f"  the board's pace meanwhile: {pace_text(board)}")
     finally:
         board.stop()
     print("\nUSB full-speed CDC, public figures (not measured here): USB 2.0 full speed "
