@@ -41,4 +41,9 @@ wall:
 
 protocol:
   duration: 0.4              # s per run (tune's points too)
-  kick: 0.01                 # N·s: in_contact's kick, ~40 mm/s here, many encoder counts
+  # N·s: the in-contact test's kick (not the wall hit's: `hapticd tune` runs in_contact,
+  # and bringup copies this section into the model it writes). ~40 mm/s on this 0.25 kg
+  # handle, ~20 counts of motion through its 0.05 N friction; the default 1 mN·s moves
+  # it less than a count, so each point comes out "at rest" and the Z-width map measures
+  # the encoder, not the loop (tests/test_tune.py).
+  kick: 0.01

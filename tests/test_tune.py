@@ -11,7 +11,7 @@ import pytest
 import yaml
 from sim_devices import CONTROL, DEVICES, held_device, true_device
 
-from hapticd.config import config_from_dict, load_config
+from hapticd.config import bundled_config, config_from_dict, load_config
 from hapticd.runs.bringup import BringupOptions, run_bringup
 from hapticd.sweep.candidates import Candidate, lattice, neighbours, own_candidate
 from hapticd.sweep.search import HIT_DURATION, Evaluator, Plane, SearchOptions, \
@@ -158,3 +158,19 @@ def test_on_a_dask_cluster_the_search_ranks_as_it_does_locally():
         remote = search(cfg, _options(cfg, scheduler=client, lattice=small))
     assert [(s.candidate, s.area, s.k_max) for s in remote.ranking] == \
         [(s.candidate, s.area, s.k_max) for s in local.ranking]
+
+
+def test_new_device_s_kick_is_what_moves_its_handle_in_the_in_contact_test(tmp_path):
+    """configs/new-device.yaml's protocol.kick (10 mN·s) is not the default's for a
+    reason: the default 1 mN·s kick leaves its heavy, rubbing handle within a count of
+    x_eq, and the in-contact test (tune's) then measures nothing."""
+    from hapticd.runs.offline import run_wall_hit
+
+    cfg = load_config(bundled_config("new-device"), ["protocol.kind=in_contact"])
+    count = 1.0 / cfg.device.counts_per_m
+    assert cfg.protocol.kick == 0.01
+    kicked = run_wall_hit(cfg, True, tmp_path, stamp="kick").metrics
+    assert kicked.amplitude_first > 10 * count  # the handle moved through its friction
+    default = load_config(bundled_config("new-device"), ["protocol.kind=in_contact", "protocol.kick=0.001"])
+    assert run_wall_hit(default, True, tmp_path, stamp="default").metrics.amplitude_first \
+        < count
