@@ -12,7 +12,6 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import asdict
 
 import numpy as np
 import pytest
@@ -21,12 +20,12 @@ from hapticd.config import load_config
 from hapticd.drivers.sim import zoh_coefficients
 from hapticd.logs.reader import read_log
 from hapticd.runs.offline import run_wall_hit
-from hapticd.sweep.classify import FIGURES, classify
 from hapticd.sweep.engine import numba_available
-from hapticd.sweep.grid import Grid, parse_axis, point_config
+from hapticd.sweep.grid import Grid, parse_axis
 from hapticd.sweep.runner import run_chunk, run_points
 
 from conftest import HAPTICD, run_cli
+from sweep_checks import check_row_is_its_run, same
 
 needs_numba = pytest.mark.skipif(not numba_available(), reason="needs hapticd[fast] (numba)")
 
@@ -38,11 +37,6 @@ WIDE = ("wall.stiffness=2000:60000:30", "wall.damping=0:20:21",
         "protocol.kind=wall_hit,in_contact", "loop.rate_hz=5000,10000",
         "device.counts_per_m=1e5,1e6", "protocol.force=1,2", "estimator.alpha=8,12",
         "estimator.lambda=3,5")
-
-
-def _same(a, b) -> bool:
-    return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a)
-                      and math.isnan(b))
 
 
 def _grid(axes, sets=()):
@@ -72,15 +66,7 @@ def _check_random_points(axes, n, compiled, tmp_path):
     rows = run_chunk(base, grid.keys, points, compiled=compiled)
     faults = stable = 0
     for (index, values), row in zip(points, rows):
-        cfg, pc = point_config(base, grid.keys, values)
-        report = run_wall_hit(cfg, pc, tmp_path)
-        m = asdict(report.metrics)
-        for name in FIGURES:
-            want = report.ticks if name == "ticks" else m[name]
-            assert _same(row[name], want), (grid.set_line(values), name, row[name], want)
-        ok, why = classify(cfg.protocol.kind, report.metrics, report.fault)
-        assert (row["stable"], row["why"]) == (ok, why)
-        assert bool(row["fault"]) == bool(report.fault)
+        report, ok = check_row_is_its_run(base, grid, values, row, tmp_path)
         if report.fault:
             assert report.fault.startswith("SafetyFault: ")
         faults += bool(report.fault)
@@ -239,7 +225,7 @@ def test_dask_local_cluster_gives_the_local_map():
     assert len(remote) == len(local) == len(points)
     for a, b in zip(local, remote):
         assert a.keys() == b.keys()
-        assert all(_same(a[k], b[k]) for k in a), (a, b)
+        assert all(same(a[k], b[k]) for k in a), (a, b)
 
 
 def _rows(path):

@@ -5,20 +5,17 @@ back to Python, and each point's figures are ``hapticd run``'s bit for bit."""
 from __future__ import annotations
 
 import csv
-import math
 import random
-from dataclasses import asdict
 
 import pytest
 
 from hapticd.config import load_config
-from hapticd.runs.offline import run_wall_hit
-from hapticd.sweep.classify import FIGURES, classify
 from hapticd.sweep.engine import Engine, numba_available, uncompilable
-from hapticd.sweep.grid import Grid, parse_axis, point_config
+from hapticd.sweep.grid import Grid, parse_axis
 from hapticd.sweep import runner
 
 from conftest import run_cli
+from sweep_checks import check_row_is_its_run
 
 needs_numba = pytest.mark.skipif(not numba_available(), reason="needs hapticd[fast] (numba)")
 
@@ -38,11 +35,6 @@ AXES = ("wall.stiffness=2000:60000:30", "wall.damping=0:20:21",
         "device.counts_per_m=1e5,1e6")
 
 
-def _same(a, b) -> bool:
-    return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a)
-                      and math.isnan(b))
-
-
 @needs_numba
 @pytest.mark.parametrize("effect", list(EFFECTS))
 def test_a_model_with_an_effect_on_runs_compiled_with_hapticd_runs_figures(effect, tmp_path):
@@ -55,15 +47,7 @@ def test_a_model_with_an_effect_on_runs_compiled_with_hapticd_runs_figures(effec
     rows = runner.run_chunk(base, grid.keys, points, compiled=True)
     assert engine.compiled and engine.fallbacks == 0  # every point ran compiled
     for (index, values), row in zip(points, rows):
-        cfg, pc = point_config(base, grid.keys, values)
-        report = run_wall_hit(cfg, pc, tmp_path)
-        m = asdict(report.metrics)
-        for name in FIGURES:
-            want = report.ticks if name == "ticks" else m[name]
-            assert _same(row[name], want), (grid.set_line(values), name, row[name], want)
-        assert (row["stable"], row["why"]) == classify(cfg.protocol.kind, report.metrics,
-                                                       report.fault)
-        assert bool(row["fault"]) == bool(report.fault)
+        check_row_is_its_run(base, grid, values, row, tmp_path)
 
 
 @needs_numba
