@@ -6,9 +6,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hapticd.control.metrics import InteractiveMetrics, WallHitMetrics
-from hapticd.units import si
+from hapticd.units import si, si_amplitude
 
-__all__ = ["RunReport", "summary_table", "wall_hit_rows", "format_table", "sustained_text"]
+__all__ = ["RunReport", "summary_table", "wall_hit_rows", "format_table", "sustained_text",
+           "NO_WALL"]
+
+#: What the contact figures of a scene without a wall ahead say instead of numbers.
+NO_WALL = "— (no wall ahead in this scene)"
 
 
 @dataclass
@@ -20,6 +24,8 @@ class RunReport:
     wall_time: float  # s
     fault: str | None
     stopped: str | None = None  # "by SIGTERM after N of M ticks": stopped from outside
+    wall_ahead: bool = True  # False: a scene without a wall ahead, never in contact
+    count: float | None = None  # m: one encoder count, the resolution of x
 
     @property
     def speed(self) -> float:
@@ -27,9 +33,10 @@ class RunReport:
         return self.metrics.duration / self.wall_time if self.wall_time > 0 else float("inf")
 
 
-def wall_hit_rows(m: WallHitMetrics) -> list[tuple[str, str]]:
+def wall_hit_rows(m: WallHitMetrics, count: float | None = None) -> list[tuple[str, str]]:
     """A wall hit's figures as every summary prints them (``hapticd run``, ``resim``):
-    (label, text) per row, the oscillation in contact last."""
+    (label, text) per row, the oscillation in contact last; amplitudes below one encoder
+    ``count`` (m) as such (:func:`~hapticd.units.si_amplitude`)."""
     return [
         ("first contact", si(m.first_contact, "s", "no contact")),
         ("contact exits (bounces)", str(m.contact_exits)),
@@ -44,18 +51,19 @@ def wall_hit_rows(m: WallHitMetrics) -> list[tuple[str, str]]:
         ("oscillation in contact", si(m.oscillation_hz, "Hz", "none")),
         ("envelope growth", "—" if m.envelope_growth is None else
          f"{m.envelope_growth:+.4g} /s"),
-        ("amplitude A1, first half", si(m.amplitude_first, "m")),
-        ("amplitude A2, second half", si(m.amplitude_last, "m")),
-        ("sustained oscillation", sustained_text(m)),
+        ("amplitude A1, first half", si_amplitude(m.amplitude_first, count)),
+        ("amplitude A2, second half", si_amplitude(m.amplitude_last, count)),
+        ("sustained oscillation", sustained_text(m, count)),
     ]
 
 
-def sustained_text(m: WallHitMetrics) -> str:
+def sustained_text(m: WallHitMetrics, count: float | None = None) -> str:
     """The sustained oscillation in contact (down to one count) in one cell."""
     if m.sustained_hz is None:
         return "none"
     return (f"{si(m.sustained_hz, 'Hz')}, ±{m.sustained_counts:.3g} counts "
-            f"({si(m.sustained_amplitude, 'm')}), {100 * m.sustained_share:.0f} % of contact")
+            f"({si_amplitude(m.sustained_amplitude, count)}), "
+            f"{100 * m.sustained_share:.0f} % of contact")
 
 
 def speed_text(speed: float) -> str:
@@ -80,9 +88,9 @@ def summary_table(reports: list[RunReport]) -> str:
         rows.append((label, [cells(r) for r in reports]))
 
     if reports and isinstance(reports[0].metrics, InteractiveMetrics):
-        _interactive_rows(row)
+        _interactive_rows(row, all(getattr(r, "wall_ahead", True) for r in reports))
     elif reports:
-        figures = [wall_hit_rows(r.metrics) for r in reports]
+        figures = [wall_hit_rows(r.metrics, getattr(r, "count", None)) for r in reports]
         rows += [(label, [f[i][1] for f in figures])
                  for i, (label, _) in enumerate(figures[0])]
     row("ticks simulated", lambda r: f"{r.ticks} ({r.metrics.duration:g} s)")
@@ -95,14 +103,21 @@ def summary_table(reports: list[RunReport]) -> str:
     return "\n".join(lines)
 
 
-def _interactive_rows(row) -> None:
-    """The rows of an interactive session (:class:`InteractiveMetrics`)."""
-    row("contacts", lambda r: str(r.metrics.contacts))
-    row("contact time", lambda r: si(r.metrics.contact_time, "s"))
+def _interactive_rows(row, wall_ahead: bool = True) -> None:
+    """The rows of an interactive session (:class:`InteractiveMetrics`); without a wall
+    ahead (a scene of a texture, a spring ...) the contact figures measure nothing, and
+    one row says so in their place."""
+    if wall_ahead:
+        row("contacts", lambda r: str(r.metrics.contacts))
+        row("contact time", lambda r: si(r.metrics.contact_time, "s"))
+    else:
+        row("contacts", lambda r: NO_WALL)
     row("peak force rendered", lambda r: si(r.metrics.peak_force, "N"))
-    row("peak penetration", lambda r: si(r.metrics.peak_penetration, "m"))
+    if wall_ahead:
+        row("peak penetration", lambda r: si(r.metrics.peak_penetration, "m"))
     row("E final", lambda r: si(r.metrics.E_final, "J"))
     row("E min", lambda r: si(r.metrics.E_min, "J"))
-    row("E drift in contact", lambda r: si(r.metrics.E_drift_contact, "W"))
-    row("PC active in contact", lambda r: f"{100 * r.metrics.pc_active:.1f} %")
+    if wall_ahead:
+        row("E drift in contact", lambda r: si(r.metrics.E_drift_contact, "W"))
+        row("PC active in contact", lambda r: f"{100 * r.metrics.pc_active:.1f} %")
     row("force limited", lambda r: f"{r.metrics.force_limited} ticks")
