@@ -340,3 +340,92 @@ def test_wall_hit_meter_update_is_n_samples(ticks, data, planned):
     assert meter_state(blocks) == meter_state(one)
     assert repr(blocks.result()) == repr(one.result())
 
+
+
+def scalar_figures(meter):
+    """A WallHitMeter's figures as its result() computed them one run at a time, in
+    Python floats, before the batch form (the oracle of the test below)."""
+    from hapticd.control.metrics import WallHitMetrics
+    from hapticd.control.oscillation import GAP, MIN_TURNS
+
+    m, o = meter, meter._osc
+    if not m.ticks:
+        return WallHitMetrics(0, 0.0, None, 0, None, 0.0, 0.0, None, 0.0)
+    osc = None
+    if o._c_prev and o._turns >= MIN_TURNS and o._turn_t - o._train_t > 0.0:
+        span = o._turn_t - o._train_t
+        if not m._last_t - o._turn_t > GAP * (span / (o._turns - 1)):
+            amplitude = 0.5 * o._swings / (o._turns - 1)
+            osc = ((o._turns - 1) / (2.0 * span), amplitude,
+                   amplitude / o.count if o.count > 0.0 else math.inf,
+                   min((m._last_t + o.period - o._train_t) / (o._contact_ticks * o.period), 1.0))
+    first_contact = m._first_contact if m._has_contact else None
+    settling = None
+    if first_contact is not None and m._last_ok and osc is None:
+        since = m._last_bad_t + m.period if m._has_bad else m._first_t
+        settling = max(since - first_contact, 0.0)
+    drift = None
+    if m._has_q:
+        span = m._last_t - m._t_q
+        drift = (m._E_final - m._E_q) / span if span > 0 else 0.0
+    duration = m._last_t - m._first_t + m.period
+    a1 = m._amp_first if m._seen_first and m._amp_first < math.inf else None
+    a2 = m._amp_last if m._seen_last and m._amp_last < math.inf else None
+    growth = None
+    if a1 is not None and a2 is not None and a1 > 0.0:
+        growth = float(np.log(a2 / a1)) / (duration / 2) if a2 > 0.0 else -math.inf
+    hz = None
+    if m._crossings >= 3 and m._t_cross_last > m._t_cross_first:
+        hz = (m._crossings - 1) / (2.0 * (m._t_cross_last - m._t_cross_first))
+    sustained = dict(zip(("sustained_hz", "sustained_amplitude", "sustained_counts",
+                          "sustained_share"), osc or (None,) * 4))
+    return WallHitMetrics(m.ticks, duration, first_contact, m._exits, settling, m._E_final,
+                          m._E_min, drift, max(m._f_peak, 0.0), hz, growth, a1, a2,
+                          float(np.sqrt(m._alt_sq / m.ticks)), m.period * m._pc_sum,
+                          **sustained)
+
+
+@settings(max_examples=80, deadline=None)
+@given(runs=st.lists(st.lists(meter_tick, max_size=120), min_size=1, max_size=5),
+       planned=st.integers(1, 150))
+def test_wall_hit_figures_of_many_meters_are_each_meters_result(runs, planned):
+    """The figures of many meters at once (wall_hit_figures over their states' columns,
+    as the sweep takes its points' meter records) are each meter's own, as the scalar
+    code computed them: every figure, None where unmeasured, NaN signals and runs of no
+    tick included."""
+    from hapticd.control.metrics import WallHitMeter
+    from hapticd.control.wall_hit_figures import wall_hit_figures
+
+    meters = []
+    for ticks in runs:
+        meter = WallHitMeter(planned, T, X_EQ, BAND)
+        for k, (x, flags, E, f_e, v_m, v_c) in enumerate(ticks):
+            meter.sample(k, k * 100_000, x, E, f_e, flags, v_m, v_c)
+        meters.append(meter)
+    states = [m.state() for m in meters]
+    stacked = {k: np.concatenate([s[k] for s in states]) for k in states[0] if k != "_osc"}
+    stacked["_osc"] = {k: np.concatenate([s["_osc"][k] for s in states])
+                       for k in states[0]["_osc"]}
+    figs = wall_hit_figures(stacked)
+    for i, meter in enumerate(meters):
+        assert repr(figs.metrics(i)) == repr(scalar_figures(meter)) == repr(meter.result())
+
+
+def test_wall_hit_figures_columns_round_trip():
+    """WallHitFigures.of / metrics / column / scatter / put keep every figure and None."""
+    from hapticd.control.metrics import WallHitMeter
+    from hapticd.control.wall_hit_figures import WallHitFigures
+
+    meter = WallHitMeter(10, T, X_EQ, BAND)
+    empty = meter.result()
+    for k in range(6):
+        meter.sample(k, k * 100_000, X_EQ, -0.5 * k, 1.0, 4, 0.1 * k, 0.0)
+    ran = meter.result()
+    figs = WallHitFigures.of([ran, empty])
+    assert [figs.metrics(0), figs.metrics(1)] == [ran, empty]
+    assert figs.column("first_contact") == [ran.first_contact, None]
+    both = WallHitFigures.scatter([([2], WallHitFigures.of([ran])),
+                                   ([0, 1], WallHitFigures.of([empty, empty]))], 3)
+    assert [both.metrics(i) for i in range(3)] == [empty, empty, ran]
+    both.put(0, ran)
+    assert both.metrics(0) == ran and both.column("E_drift")[1] is None

@@ -8,7 +8,7 @@ keep only a few numbers, so a run of any length costs no memory.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Mapping
+from typing import Any, Mapping
 
 import math
 
@@ -16,43 +16,10 @@ import numpy as np
 
 from hapticd.control.oscillation import ContactOscillation
 from hapticd.control.record import CONTACT, FORCE_LIMITED, VC_SATURATED
+from hapticd.control.wall_hit_figures import WallHitMetrics, wall_hit_figures
 
 __all__ = ["WallHitMetrics", "WallHitMeter", "wall_hit_metrics", "InteractiveMetrics",
            "InteractiveMeter"]
-
-
-@dataclass(frozen=True)
-class WallHitMetrics:
-    ticks: int
-    duration: float  # s of loop time covered
-    first_contact: float | None  # s since start; None: the handle never reached the wall
-    contact_exits: int  # times the handle left the wall after touching it (bounces)
-    settling_time: float | None  # s after first contact; None: not settled by the end
-    E_final: float  # J
-    E_min: float  # J (0 if E never went negative)
-    E_drift: float | None  # J/s over the last quarter of the run: ~0 once E has levelled
-    #                        off; None: the run stopped before its last quarter
-    peak_wall_force: float  # N, largest f_e
-    # The oscillation about the equilibrium x_eq = x_w + f_h/K_e, while in contact:
-    oscillation_hz: float | None = None  # from the crossings of x_eq; None: < 3 crossings
-    envelope_growth: float | None = None  # 1/s: ln(A2/A1) / (duration/2); None: no contact
-    amplitude_first: float | None = None  # m: A1, largest |x - x_eq| in contact, first
-    #                  half; None: not in contact then, or no finite x_eq (K_e = 0)
-    amplitude_last: float | None = None  # m: A2, the same over the second half; None also
-    #                  when the run stopped before its second half
-    # RMS of v_m's component alternating at half the sample rate, (v_m(k) - v_m(k-1)) / 2
-    # with v_m(-1) = 0: the ΔP-PC's period-two mode shows here (m/s)
-    vm_alt_rms: float = 0.0
-    # Σ T f_e v_c: the energy the PC's correction itself took out of E, i.e. made the
-    # wall inject (J; > 0: the PC injected energy, < 0: it dissipated)
-    pc_injected: float = 0.0
-    sustained_hz: float | None = None  # in contact, to one count (control.oscillation)
-    sustained_amplitude: float | None = None  # m
-    sustained_counts: float | None = None  # the amplitude in encoder counts
-    sustained_share: float | None = None  # of the contact time it lasts
-
-    def as_strings(self) -> dict[str, str]:
-        return {k: ("" if v is None else repr(v)) for k, v in asdict(self).items()}
 
 
 class WallHitMeter:
@@ -240,46 +207,16 @@ class WallHitMeter:
         self._pc_sum = _sum_in_order(self._pc_sum, records["f_e"] * records["v_c"])
 
     def result(self) -> WallHitMetrics:
-        if not self.ticks:
-            return WallHitMetrics(0, 0.0, None, 0, None, 0.0, 0.0, None, 0.0)
-        first_contact = self._first_contact if self._has_contact else None
-        settling = None
-        osc = self._osc.figures(self._last_t)  # a sustained oscillation has not settled
-        if first_contact is not None and self._last_ok and osc["sustained_hz"] is None:
-            since = self._last_bad_t + self.period if self._has_bad else self._first_t
-            settling = max(since - first_contact, 0.0)
-        drift = None  # the run ended before the last quarter began
-        if self._has_q:
-            span = self._last_t - self._t_q
-            drift = (self._E_final - self._E_q) / span if span > 0 else 0.0
-        duration = self._last_t - self._first_t + self.period
-        # A1, A2: None where not measured (that half not in contact, or the run stopped
-        # before it; no finite x_eq, as with K_e = 0), as E drift is
-        a1 = self._amp_first if self._seen_first and self._amp_first < math.inf else None
-        a2 = self._amp_last if self._seen_last and self._amp_last < math.inf else None
-        growth = None
-        if a1 is not None and a2 is not None and a1 > 0.0:
-            growth = float(np.log(a2 / a1)) / (duration / 2) if a2 > 0.0 else -math.inf
-        hz = None
-        if self._crossings >= 3 and self._t_cross_last > self._t_cross_first:
-            hz = (self._crossings - 1) / (2.0 * (self._t_cross_last - self._t_cross_first))
-        return WallHitMetrics(
-            ticks=self.ticks,
-            duration=duration,
-            first_contact=first_contact,
-            contact_exits=self._exits,
-            settling_time=settling,
-            E_final=self._E_final,
-            E_min=self._E_min,
-            E_drift=drift,
-            peak_wall_force=max(self._f_peak, 0.0),
-            oscillation_hz=hz,
-            envelope_growth=growth,
-            amplitude_first=a1,
-            amplitude_last=a2,
-            vm_alt_rms=float(np.sqrt(self._alt_sq / self.ticks)),
-            pc_injected=self.period * self._pc_sum, **osc,
-        )
+        """The figures of the ticks taken so far (:func:`wall_hit_figures` of this state)."""
+        return wall_hit_figures(self.state()).metrics(0)
+
+    def state(self) -> dict[str, np.ndarray]:
+        """This meter's attributes as 1-element columns (the sustained oscillation's
+        under ``_osc``), as :func:`wall_hit_figures` takes many meters' states."""
+        state: dict[str, Any] = {name: np.asarray([value]) for name, value in vars(self).items()
+                                 if name != "_osc"}
+        state["_osc"] = {name: np.asarray([value]) for name, value in vars(self._osc).items()}
+        return state
 
 
 def _sum_in_order(start: float, values: np.ndarray) -> float:

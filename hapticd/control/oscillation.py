@@ -29,12 +29,14 @@ the same code as :meth:`sample`: bit for bit the same state (tested).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Mapping
 
 import math
 
 import numpy as np
 
-__all__ = ["ContactOscillation", "SustainedOscillation", "MIN_TURNS", "GAP"]
+__all__ = ["ContactOscillation", "SustainedOscillation", "sustained_figures", "MIN_TURNS",
+           "GAP"]
 
 MIN_TURNS = 8  # turning points (four cycles) before a train can count as sustained
 GAP = 4.0  # a half period outside [m / GAP, GAP m] breaks the train (m: its mean so far)
@@ -140,27 +142,37 @@ class ContactOscillation:
         self._turns += 1
         self._turn_t, self._turn_x = t, x
 
-    def figures(self, last_t: float) -> dict[str, float | None]:
-        """The sustained oscillation's figures as WallHitMetrics names them (sustained_hz,
-        _amplitude, _counts, _share), None each when there is none."""
-        osc = self.result(last_t)
-        return {f"sustained_{k}": None if osc is None else getattr(osc, k)
-                for k in ("hz", "amplitude", "counts", "share")}
-
     def result(self, last_t: float) -> SustainedOscillation | None:
         """The sustained oscillation at a run's end (``last_t``: the last tick's time), or
-        None."""
-        if not (self._c_prev and self._turns >= MIN_TURNS):
+        None (:func:`sustained_figures` of this one state)."""
+        state = {name: np.asarray([value]) for name, value in vars(self).items()}
+        present, figures = sustained_figures(state, np.asarray([float(last_t)]))
+        if not present[0]:
             return None
-        span = self._turn_t - self._train_t
-        if not span > 0.0:
-            return None
-        mean = span / (self._turns - 1)
-        if last_t - self._turn_t > GAP * mean:
-            return None  # it stopped before the end
-        amplitude = 0.5 * self._swings / (self._turns - 1)
-        contact = self._contact_ticks * self.period
-        share = min((last_t + self.period - self._train_t) / contact, 1.0)
-        return SustainedOscillation(
-            hz=(self._turns - 1) / (2.0 * span), amplitude=amplitude,
-            counts=amplitude / self.count if self.count > 0.0 else math.inf, share=share)
+        return SustainedOscillation(**{k: float(v[0]) for k, v in figures.items()})
+
+
+def sustained_figures(state: Mapping[str, np.ndarray], last_t: np.ndarray,
+                      ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The sustained oscillation at the end of many runs at once: ``state`` the
+    :class:`ContactOscillation` states (a record array of them, or their attributes as
+    columns), ``last_t`` each run's last tick (s). Returns where there is one, and its
+    figures (hz, amplitude, counts, share: SustainedOscillation's; arbitrary where
+    there is none). The batch form of :meth:`ContactOscillation.result`."""
+    turns, turn_t, train_t = state["_turns"], state["_turn_t"], state["_train_t"]
+    period, count = state["period"], state["count"]
+    span = turn_t - train_t
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mean = span / (turns - 1)
+        # in contact at the end, a train of MIN_TURNS, not stopped before the end
+        present = state["_c_prev"] & (turns >= MIN_TURNS) & (span > 0.0) \
+            & ~(last_t - turn_t > GAP * mean)
+        amplitude = 0.5 * state["_swings"] / (turns - 1)
+        share = (last_t + period - train_t) / (state["_contact_ticks"] * period)
+        figures = {
+            "hz": (turns - 1) / (2.0 * span),
+            "amplitude": amplitude,
+            "counts": np.where(count > 0.0, amplitude / count, math.inf),
+            "share": np.where(1.0 < share, 1.0, share),  # min(share, 1.0)
+        }
+    return present, figures
