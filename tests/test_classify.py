@@ -10,7 +10,8 @@ from sim_devices import CONTROL, true_device
 
 from hapticd.config import config_from_dict
 from hapticd.control.metrics import WallHitMetrics
-from hapticd.sweep.classify import classify
+from hapticd.control.wall_hit_figures import WallHitFigures
+from hapticd.sweep.classify import classify, classify_points
 from hapticd.sweep.runner import run_chunk
 
 QUIET = WallHitMetrics(ticks=800, duration=0.4, first_contact=0.0, contact_exits=0,
@@ -51,6 +52,25 @@ def test_decay_growth_contact_and_faults_keep_their_meaning():
     assert classify("in_contact", QUIET, None) == (False, "no contact")
     assert classify("in_contact", _with(amplitude_first=1e-5, amplitude_last=1e-5),
                     "velocity") == (False, "fault")
+
+
+def test_a_chunk_of_mixed_protocols_is_judged_point_by_point():
+    """classify_points over points of both protocols, faulted or not, at once gives each
+    point what it gets alone."""
+    cases = [("in_contact", _with(amplitude_first=2e-6, amplitude_last=1e-6), None),
+             ("wall_hit", QUIET, None),
+             ("in_contact", _with(amplitude_first=1e-6, amplitude_last=2e-6), None),
+             ("wall_hit", _with(settling_time=0.1), None),
+             ("in_contact", _with(amplitude_first=1e-6, amplitude_last=1e-6), "velocity"),
+             ("in_contact", _with(contact_exits=1, amplitude_first=1e-6,
+                                  amplitude_last=1e-6), None),
+             ("wall_hit", _with(first_contact=None), None)]
+    stable, why = classify_points([p for p, _, _ in cases],
+                                  WallHitFigures.of([m for _, m, _ in cases]),
+                                  [f for _, _, f in cases])
+    assert list(zip(stable, why)) == [classify(*case) for case in cases] == [
+        (True, "envelope decays"), (False, "not settled"), (False, "envelope grows"),
+        (True, "settled"), (False, "fault"), (False, "left the wall"), (False, "no contact")]
 
 
 def test_a_heavy_handle_held_by_friction_after_the_default_kick_is_stable():

@@ -12,7 +12,8 @@ import pytest
 
 from hapticd.config import bundled_config, load_config
 from hapticd.control.metrics import WallHitMetrics
-from hapticd.sweep.classify import PAPER_MAX_AMPLITUDE, PAPER_MIN_HZ, paper_figure
+from hapticd.control.wall_hit_figures import WallHitFigures
+from hapticd.sweep.classify import PAPER_MAX_AMPLITUDE, PAPER_MIN_HZ, paper_figure, paper_points
 from hapticd.sweep.engine import run_point
 from hapticd.sweep.zmap import paper_sets
 
@@ -23,7 +24,7 @@ BASE = WallHitMetrics(10000, 1.0, 0.07, 0, None, -0.01, -0.01, 0.0, 4.0,
                       sustained_share=0.9)
 
 
-@pytest.mark.parametrize("pc,change,ok,why", [
+CASES = [
     (False, {}, True, "small sustained oscillation"),
     (False, {"contact_exits": 2}, False, "bounces"),
     (False, {"sustained_hz": None}, False, "no sustained oscillation"),
@@ -35,11 +36,25 @@ BASE = WallHitMetrics(10000, 1.0, 0.07, 0, None, -0.01, -0.01, 0.0, 4.0,
     (True, {"sustained_hz": None}, True, "no oscillation, E levels"),
     (True, {"sustained_hz": None, "E_drift": -0.01}, False, "E drifts"),  # a quarter: -2.5 mJ
     (True, {"sustained_hz": None, "E_drift": None}, False, "too short to tell E"),
-])
+]
+
+
+@pytest.mark.parametrize("pc,change,ok,why", CASES)
 def test_each_half_of_the_criterion(pc, change, ok, why):
     m = dataclasses.replace(BASE, **change)
     assert paper_figure(m, None, pc) == (ok, why)
     assert paper_figure(m, "velocity", pc) == (False, "fault")
+
+
+def test_the_points_of_a_chunk_are_judged_each_on_its_own():
+    """paper_points over all the cases at once (a sweep chunk's points, with and without
+    a fault) gives each case's own verdict."""
+    metrics = [dataclasses.replace(BASE, **change) for _, change, _, _ in CASES] * 2
+    faults = [None] * len(CASES) + ["velocity"] * len(CASES)
+    pcs = [pc for pc, _, _, _ in CASES] * 2
+    ok, why = paper_points(WallHitFigures.of(metrics), faults, pcs)
+    assert list(zip(ok, why)) == [(o, w) for _, _, o, w in CASES] + \
+        [(False, "fault")] * len(CASES)
 
 
 def test_the_shipped_model_gives_the_pc_off_half():

@@ -37,12 +37,15 @@ Both halves hold for a parameter set when its PC-off point and its PC-on point b
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Sequence
+
+import numpy as np
 
 from hapticd.control.metrics import WallHitMetrics
+from hapticd.control.wall_hit_figures import WallHitFigures
 
-__all__ = ["classify", "CRITERIA", "FIGURES", "paper_figure", "PAPER_MIN_HZ",
-           "PAPER_MAX_AMPLITUDE", "PAPER_MIN_SHARE", "PAPER_E_LEVEL"]
+__all__ = ["classify", "classify_points", "CRITERIA", "FIGURES", "paper_figure", "paper_points",
+           "PAPER_MIN_HZ", "PAPER_MAX_AMPLITUDE", "PAPER_MIN_SHARE", "PAPER_E_LEVEL"]
 
 PAPER_MIN_HZ = 100.0  # Hz: "high frequency" (the device's bandwidth is 30 Hz), audible
 PAPER_MAX_AMPLITUDE = 1e-4  # m: "small with respect to the range of motion" (0.15 m)
@@ -74,59 +77,69 @@ FIGURES = ("first_contact", "contact_exits", "settling_time", "E_final", "E_min"
 
 
 def classify(protocol: str, metrics: WallHitMetrics, fault: str | None) -> tuple[bool, str]:
-    """(stable, why) for a point's figures."""
-    if fault:
-        return False, "fault"
-    if protocol == "in_contact":
-        if metrics.contact_exits:
-            return False, "left the wall"
-        a1, a2 = metrics.amplitude_first, metrics.amplitude_last
-        if a1 is None or a2 is None:
-            return False, "no contact"
-        if a2 < a1:
-            return True, "envelope decays"
-        if a2 > a1:
-            return False, "envelope grows"
-        # A2 = A1 (growth 0, or both 0: no growth figure): marginal, not growth
-        if metrics.oscillation_hz is None and metrics.sustained_hz is None:
-            return True, "at rest"
-        return False, "sustained oscillation"
-    if metrics.first_contact is None:
-        return False, "no contact"
-    if metrics.settling_time is not None:
-        return True, "settled"
-    return False, "not settled"
+    """(stable, why) for a point's figures (:func:`classify_points` of one)."""
+    stable, why = classify_points([protocol], WallHitFigures.of([metrics]), [fault])
+    return stable[0], why[0]
+
+
+def classify_points(protocols: Sequence[str], figs: WallHitFigures,
+                    faults: Sequence[str | None]) -> tuple[list[bool], list[str]]:
+    """(stable, why) of each point: its protocol kind, its figures, its fault."""
+    v, m = figs.values, figs.measured
+    fault = np.array([bool(f) for f in faults], bool)
+    in_contact = np.array([p == "in_contact" for p in protocols], bool)
+    a1, a2 = v["amplitude_first"], v["amplitude_last"]
+    both = m["amplitude_first"] & m["amplitude_last"]
+    no_oscillation = ~m["oscillation_hz"] & ~m["sustained_hz"]
+    why = np.select(
+        [fault,
+         in_contact & (v["contact_exits"] != 0), in_contact & ~both,
+         in_contact & (a2 < a1), in_contact & (a2 > a1),
+         in_contact & no_oscillation, in_contact,  # A2 = A1: marginal, not growth
+         ~m["first_contact"], m["settling_time"]],
+        ["fault", "left the wall", "no contact", "envelope decays", "envelope grows",
+         "at rest", "sustained oscillation", "no contact", "settled"],
+        "not settled").tolist()
+    return [w in _STABLE for w in why], why
+
+
+_STABLE = frozenset(("envelope decays", "at rest", "settled"))
 
 
 def paper_figure(metrics: WallHitMetrics, fault: str | None, pc: bool) -> tuple[bool, str]:
     """(matches, why): does this wall hit look like the paper's Fig. 6-7 with the PC
-    ``pc``? (See the module's text.)"""
-    m = metrics
-    if fault:
-        return False, "fault"
-    if m.first_contact is None:
-        return False, "no contact"
-    if m.contact_exits:
-        return False, "bounces"
-    hz = m.sustained_hz
-    if not pc:
-        if hz is None:
-            return False, "no sustained oscillation"
-        if hz < PAPER_MIN_HZ:
-            return False, "oscillation too slow"
-        if m.sustained_amplitude > PAPER_MAX_AMPLITUDE:
-            return False, "oscillation too large"
-        if m.sustained_share < PAPER_MIN_SHARE:
-            return False, "oscillation too short"
-        return True, "small sustained oscillation"
-    if hz is not None:
-        return False, "sustained oscillation"
-    if m.E_drift is None:
-        return False, "too short to tell E"
-    size = max(abs(m.E_final), abs(m.E_min))
-    if not abs(m.E_drift) * m.duration / 4 < PAPER_E_LEVEL * size:
-        return False, "E drifts"
-    return True, "no oscillation, E levels"
+    ``pc``? (See the module's text; :func:`paper_points` of one.)"""
+    ok, why = paper_points(WallHitFigures.of([metrics]), [fault], [pc])
+    return ok[0], why[0]
+
+
+def paper_points(figs: WallHitFigures, faults: Sequence[str | None], pcs: Sequence[bool],
+                 ) -> tuple[list[bool], list[str]]:
+    """(matches, why) of each wall-hit point against the paper's figure for its PC."""
+    v, m = figs.values, figs.measured
+    fault = np.array([bool(f) for f in faults], bool)
+    pc = np.array(pcs, bool)
+    off = ~pc
+    hz, sustained = v["sustained_hz"], m["sustained_hz"]
+    e_final, e_min = np.abs(v["E_final"]), np.abs(v["E_min"])
+    size = np.where(e_min > e_final, e_min, e_final)  # max(|E_final|, |E_min|)
+    with np.errstate(invalid="ignore"):
+        levels = np.abs(v["E_drift"]) * v["duration"] / 4 < PAPER_E_LEVEL * size
+    why = np.select(
+        [fault, ~m["first_contact"], v["contact_exits"] != 0,
+         off & ~sustained, off & (hz < PAPER_MIN_HZ),
+         off & (v["sustained_amplitude"] > PAPER_MAX_AMPLITUDE),
+         off & (v["sustained_share"] < PAPER_MIN_SHARE), off,
+         sustained, ~m["E_drift"], ~levels],
+        ["fault", "no contact", "bounces", "no sustained oscillation",
+         "oscillation too slow", "oscillation too large", "oscillation too short",
+         "small sustained oscillation", "sustained oscillation", "too short to tell E",
+         "E drifts"],
+        "no oscillation, E levels").tolist()
+    return [w in _MATCH for w in why], why
+
+
+_MATCH = frozenset(("small sustained oscillation", "no oscillation, E levels"))
 
 
 def figures(metrics: WallHitMetrics) -> dict[str, Any]:
