@@ -100,8 +100,11 @@ def compose_rows(build: Build, points: list[tuple], origin: tuple | None = None,
                 structural.append(axis)
                 break
     parts: dict[tuple, list[int]] = {}
-    for i, p in enumerate(points):
-        parts.setdefault(tuple(p[a] for a in structural), []).append(i)
+    if structural:
+        for i, values in enumerate(zip(*(columns[a] for a in structural))):
+            parts.setdefault(values, []).append(i)
+    else:
+        parts[()] = list(range(len(points)))
     others = [a for a in range(n_axes) if a not in structural]
     out = []
     for values, indices in parts.items():

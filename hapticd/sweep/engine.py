@@ -29,16 +29,16 @@ from hapticd.config import Config
 from hapticd.control.controller import WallHitController
 from hapticd.control.fault import Fault
 from hapticd.control.flags import FAULT
-from hapticd.control.metrics import WallHitMetrics
+from hapticd.control.wall_hit_figures import WallHitFigures, WallHitMetrics, wall_hit_figures
 from hapticd.control.safety import Safety, SafetyFault
 from hapticd.drivers.base import load_driver
 from hapticd.plan import meter_for, period_ns, tick_count
 from hapticd.sweep.batch import OBJECTS, compose_rows, row_dtype
 from hapticd.sweep.grid import point_config
-from hapticd.sweep.jit import (from_record, jit_function, left_out, packing, record_values,
+from hapticd.sweep.jit import (jit_function, left_out, packing, record_values,
                               swapped_methods)
 
-__all__ = ["run_ticks", "PointResult", "run_point", "numba_available", "Engine",
+__all__ = ["run_ticks", "PointResult", "PointsResult", "run_point", "numba_available", "Engine",
            "uncompilable"]
 
 
@@ -68,6 +68,27 @@ class PointResult:
     ticks: int
     fault: str | None  # as hapticd run reports it: "SafetyFault: velocity ..."
     fault_reason: str | None  # the Fault's short kind: velocity, workspace, ...
+
+
+@dataclass
+class PointsResult:
+    """Many points' results, as columns."""
+
+    figures: WallHitFigures
+    ticks: list[int]
+    faults: list[str | None]  # PointResult's fault of each point
+    reasons: list[str | None]  # its fault_reason
+
+    @classmethod
+    def of(cls, results: list[PointResult]) -> PointsResult:
+        return cls(WallHitFigures.of([r.metrics for r in results]), [r.ticks for r in results],
+                   [r.fault for r in results], [r.fault_reason for r in results])
+
+    def put(self, i: int, result: PointResult) -> None:
+        """Point ``i``'s result replaced."""
+        self.figures.put(i, result.metrics)
+        self.ticks[i], self.faults[i], self.reasons[i] = \
+            result.ticks, result.fault, result.fault_reason
 
 
 def numba_available() -> bool:
@@ -133,14 +154,15 @@ class Engine:
         return result
 
     def run_points(self, base: Config, keys: list[str], points: list[tuple],
-                   origin: tuple | None = None) -> list[PointResult]:
+                   origin: tuple | None = None) -> PointsResult:
         """The points of ``base`` with ``keys`` set to each tuple of ``points`` (axis
         values, as :func:`~hapticd.sweep.grid.point_config` takes them), in one compiled
         call per record layout, their rows composed (:mod:`hapticd.sweep.batch`) from
         points built around ``origin`` (default: the first point; the chunks of one map
-        given one origin share those built points)."""
+        given one origin share those built points), their figures computed from their
+        meters' records all at once (:func:`wall_hit_figures`)."""
         if not self.compiled:
-            return [self.run(*point_config(base, keys, v)) for v in points]
+            return PointsResult.of([self.run(*point_config(base, keys, v)) for v in points])
         probes = self._probes_of(base, keys)
         meters = self._meters
 
@@ -149,25 +171,23 @@ class Engine:
             meters.setdefault(row.dtype, meter)
             return row
 
-        results: list[Any] = [None] * len(points)
+        n = len(points)
+        faults: list[str | None] = [None] * n
+        reasons: list[str | None] = [None] * n
+        parts = []
         for indices, rows in compose_rows(build_one, points, origin, probes):
-            faulted = self._call(rows).tolist()
-            meter = meters[rows.dtype]
-            size, (dtype, offset) = rows.dtype.itemsize, rows.dtype.fields["meter"][:2]
-            unpack, put = packing(dtype).unpack_from, packing(dtype).set
-            u8 = rows.view(np.uint8)
-            for j, i in enumerate(indices):
-                put(meter, unpack(u8, j * size + offset))
-                if faulted[j]:
-                    cfg = point_config(base, keys, points[i])[0]
-                    results[i] = self._faulted(cfg, meter, rows[j])
-                else:
-                    results[i] = PointResult(meter.result(), meter.ticks, None, None)
-        for i, r in enumerate(results):
-            if r.fault_reason == _UNEXPLAINED:  # as in run
+            for j in np.flatnonzero(self._call(rows)).tolist():
+                i = indices[j]
+                faults[i], reasons[i] = self._record_faulted(
+                    point_config(base, keys, points[i])[0], meters[rows.dtype], rows, j)
+            parts.append((indices, wall_hit_figures(rows["meter"])))
+        figs = WallHitFigures.scatter(parts, n)
+        result = PointsResult(figs, figs.values["ticks"].tolist(), faults, reasons)
+        for i, reason in enumerate(reasons):
+            if reason == _UNEXPLAINED:  # as in run
                 self.fallbacks += 1
-                results[i] = self._run(*point_config(base, keys, points[i]), False)
-        return results
+                result.put(i, self._run(*point_config(base, keys, points[i]), False))
+        return result
 
     def _probes_of(self, base: Config, keys: list[str]) -> dict[tuple, np.ndarray]:
         """The rows built so far for points of ``base`` and ``keys`` (values -> row):
@@ -210,7 +230,7 @@ class Engine:
         dtypes = tuple(d for d, _ in records)
         self._check(config, objs, dtypes)
         dtype = row_dtype(dtypes)
-        row = np.zeros(1, dtype)
+        row = np.zeros(dtype.itemsize, np.uint8).view(dtype)  # (np.zeros(1, dtype): slower)
         packing(dtype).pack_into(row.view(np.uint8), 0, *records[0][1], *records[1][1],
                                  *records[2][1], *records[3][1], tick_count(config),
                                  period_ns(config.loop.rate_hz), 0, 0)
@@ -221,23 +241,30 @@ class Engine:
         self._loop(rows, faulted)
         return faulted
 
-    def _faulted(self, config: Config, meter: Any, row: np.void) -> PointResult:
-        """The result of a point the compiled loop stopped (its meter read back)."""
+    def _record_faulted(self, config: Config, meter: Any, rows: np.ndarray, j: int,
+                        ) -> tuple[str, str]:
+        """Point ``j`` of ``rows``, which the compiled loop stopped: its faulted tick put in
+        its meter's record as run_loop records it (through ``meter``, a meter of its
+        layout), and what the safety layer says of the reading (fault, reason)."""
+        dtype, offset = rows.dtype.fields["meter"][:2]
+        at = j * rows.dtype.itemsize + offset
+        pack, u8 = packing(dtype), rows.view(np.uint8)
+        pack.set(meter, pack.unpack_from(u8, at))
         ticks = meter.ticks
-        p_ns = int(row["period_ns"])
-        _record_fault(meter, row["controller"], ticks, p_ns)
+        p_ns = int(rows[j]["period_ns"])
+        _record_fault(meter, rows[j]["controller"], ticks, p_ns)
+        pack.pack_into(u8, at, *record_values(meter)[1])
         # the record cannot say why: the safety layer's own words
-        fault, reason = _explain(config, row["counts"], ticks, p_ns)
-        return PointResult(meter.result(), ticks + 1, fault, reason)
+        return _explain(config, rows[j]["counts"], ticks, p_ns)
 
     def _run(self, config: Config, pc: bool, compiled: bool) -> PointResult:
         if compiled:
             rows, meter = self._row(config, pc)
-            faulted = self._call(rows)
-            from_record(meter, rows[0]["meter"])
-            if faulted[0]:
-                return self._faulted(config, meter, rows[0])
-            return PointResult(meter.result(), meter.ticks, None, None)
+            fault = reason = None
+            if self._call(rows)[0]:
+                fault, reason = self._record_faulted(config, meter, rows, 0)
+            figs = wall_hit_figures(rows["meter"])
+            return PointResult(figs.metrics(0), figs.values["ticks"].item(), fault, reason)
         n = tick_count(config)
         p_ns = period_ns(config.loop.rate_hz)
         driver, controller, safety = build(config, pc)

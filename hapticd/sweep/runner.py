@@ -13,7 +13,7 @@ from typing import Any, Callable, Iterator
 
 from hapticd.config import Config
 from hapticd.extras import install_hint
-from hapticd.sweep.classify import classify, figures, paper_figure
+from hapticd.sweep.classify import FIGURES, classify_points, paper_points
 from hapticd.plan import tick_count
 from hapticd.sweep.engine import Engine, numba_available
 from hapticd.sweep.grid import PC_KEY, point_config
@@ -38,23 +38,23 @@ def run_chunk(base: Config, keys: list[str], chunk: list[tuple[int, tuple]],
     engine builds the chunk's rows around (:meth:`Engine.run_points`; the map's first
     point, so that a worker's chunks share what it built)."""
     engine = _engine(compiled)
-    results = engine.run_points(base, keys, [values for _, values in chunk], origin)
-    kind_at = keys.index("protocol.kind") if "protocol.kind" in keys else None
-    pc_at = keys.index(PC_KEY) if PC_KEY in keys else None
-    rows = []
-    for (index, values), r in zip(chunk, results):
-        # the point's config's protocol kind and PC switch (point_config's), from its values
-        kind = base.protocol.kind if kind_at is None else values[kind_at]
-        pc = base.passivity.enabled if pc_at is None else values[pc_at]
-        stable, why = classify(kind, r.metrics, r.fault)
-        paper, paper_why = paper_figure(r.metrics, r.fault, pc) \
-            if kind == "wall_hit" else (False, "not a wall hit")
-        row = {"point": index, **dict(zip(keys, values)), "stable": stable, "why": why,
-               "fault": r.fault_reason or "", "paper": paper, "paper_why": paper_why,
-               **figures(r.metrics)}
-        row["ticks"] = r.ticks
-        rows.append(row)
-    return rows
+    result = engine.run_points(base, keys, [values for _, values in chunk], origin)
+    figs = result.figures
+    # each point's protocol kind and PC switch (point_config's), from its values
+    kinds = [base.protocol.kind] * len(chunk) if "protocol.kind" not in keys else \
+        [values[keys.index("protocol.kind")] for _, values in chunk]
+    pcs = [base.passivity.enabled] * len(chunk) if PC_KEY not in keys else \
+        [values[keys.index(PC_KEY)] for _, values in chunk]
+    stable, why = classify_points(kinds, figs, result.faults)
+    paper, paper_why = paper_points(figs, result.faults, pcs)
+    for i, kind in enumerate(kinds):
+        if kind != "wall_hit":
+            paper[i], paper_why[i] = False, "not a wall hit"
+    names = ["point", *keys, "stable", "why", "fault", "paper", "paper_why", *FIGURES]
+    columns = [[index for index, _ in chunk], *zip(*(values for _, values in chunk)),
+               stable, why, [r or "" for r in result.reasons], paper, paper_why,
+               *(figs.column(name) for name in FIGURES if name != "ticks"), result.ticks]
+    return [dict(zip(names, row)) for row in zip(*columns)]
 
 
 def local_workers() -> int:
