@@ -52,6 +52,7 @@ from hapticd.sweep import runner  # noqa: E402
 from hapticd.sweep.runner import _chunk_size, chunked, local_workers, run_chunk  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
+FIXED_BAR_C_TICKS = round(20e-6 / 18e-9)  # a point's fixed cost, in C ticks (issue 20)
 AXES = ("wall.stiffness=0:40000:41", "wall.damping=0:22:23", "estimator.kind=levant,fdm",
         "passivity.enabled=false,true")
 
@@ -196,10 +197,15 @@ def main() -> None:
             if c is not None else ""
         print(f"compiled tick {tick * 1e9:.1f} ns (10 s points, Levant/FDM × PC off/on)"
               f"{c_tick}")
-        print(f"fixed cost per point {fixed * 1e6:.1f} µs over the map (one-tick points in "
-              f"run_points' chunks, {local_workers()} workers: rows composed, the compiled "
-              f"call, figures, the row; bar: <= 20 µs); a random {min(400, len(points))}"
-              f" points as one chunk: {fixed_sample * 1e6:.1f} µs")
+        # the bar as a ratio: 20 µs was ~1100 of C's ticks on the host the issue measured
+        # (C's tick ~18 ns); this host's speed changes by 2x from hour to hour
+        in_c = f" = {fixed * c[0]:.0f} of C's ticks (bar: <= {FIXED_BAR_C_TICKS})" \
+            if c is not None else ""
+        print(f"fixed cost per point {fixed * 1e6:.1f} µs over the map{in_c} (one-tick "
+              f"points in run_points' chunks, {local_workers()} workers: rows composed, the "
+              f"compiled call, figures from the records, the row; bar: <= 20 µs on the "
+              f"issue's host); a random {min(400, len(points))} points as one chunk: "
+              f"{fixed_sample * 1e6:.1f} µs")
         if not args.skip_compile:
             cold, warm = compile_times()
             print(f"compile, Levant and FDM points, fresh process: {cold:.1f} s with "
