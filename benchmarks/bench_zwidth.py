@@ -202,7 +202,7 @@ def main() -> None:
         in_c = f" = {fixed * c[0]:.0f} of C's ticks (bar: <= {FIXED_BAR_C_TICKS})" \
             if c is not None else ""
         print(f"fixed cost per point {fixed * 1e6:.1f} µs over the map{in_c} (one-tick "
-              f"points in run_points' chunks, {local_workers()} workers: rows composed, the "
+              f"points in run_points' chunks, {local_workers()} worker(s): rows composed, the "
               f"compiled call, figures from the records, the row; bar: <= 20 µs on the "
               f"issue's host); a random {min(400, len(points))} points as one chunk: "
               f"{fixed_sample * 1e6:.1f} µs")
