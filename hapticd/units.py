@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from datetime import datetime, timezone
 
-__all__ = ["si", "si_amplitude", "utc_iso"]
+__all__ = ["si", "si_amplitude", "growth_text", "utc_iso"]
 
 
 def si(value: float | None, unit: str, none: str = "—") -> str:
@@ -24,9 +25,28 @@ def si_amplitude(value: float | None, count: float | None, none: str = "—") ->
     under it is floating-point residue (``4.337e-13 µm``) or x_eq lying between counts."""
     if value is None:
         return none
-    if count and abs(value) < count * (1.0 - 1e-9):
+    if _below_count(value, count):
         return "< 1 count"
     return si(value, "m")
+
+
+def _below_count(value: float | None, count: float | None) -> bool:
+    return bool(count) and value is not None and abs(value) < count * (1.0 - 1e-9)
+
+
+def growth_text(growth: float | None, a1: float | None, a2: float | None,
+                duration: float | None, count: float | None) -> str:
+    """The envelope growth ln(A2/A1) / (duration/2) (1/s) as a person reads it. With A2
+    below one encoder ``count`` (m) its value is floating-point residue's, and only a
+    bound holds, the growth with A2 one count: ``< -8.4 /s (A2 below one count)``; with
+    A1 below one count too, there is no figure: ``— (within one count)``."""
+    if growth is None:
+        return "—"
+    if _below_count(a2, count):
+        if _below_count(a1, count) or a1 is None or not duration:
+            return "— (within one count)"
+        return f"< {math.log(count / abs(a1)) / (duration / 2):+.4g} /s (A2 below one count)"
+    return f"{growth:+.4g} /s"
 
 
 def utc_iso(epoch_ns: int) -> str:

@@ -6,12 +6,13 @@ encoder count prints "< 1 count", not the floating-point residue it is."""
 from __future__ import annotations
 
 import csv
+import math
 
 from conftest import run_cli
 from hapticd.control.metrics import WallHitMeter
 from hapticd.control.record import CONTACT
 from hapticd.logs.reader import read_log
-from hapticd.units import si, si_amplitude
+from hapticd.units import growth_text, si, si_amplitude
 
 
 def test_a_run_stopped_in_its_first_half_has_no_a2_and_no_drift():
@@ -60,6 +61,10 @@ def test_an_amplitude_below_one_count_prints_as_such_and_is_stored_as_measured(t
     assert 0 < stored < 1e-15  # the log keeps the number as measured
     info = run_cli("info", str(log))
     assert info.returncode == 0 and "A2 < 1 count" in info.stdout, info.stdout
+    # the envelope growth from that A2 is residue's too: only its bound is printed
+    growth = next(line for line in res.stdout.splitlines() if line.startswith("envelope"))
+    assert growth.endswith("/s (A2 below one count)") and "< -" in growth, growth
+    assert "/s (A2 below one count)" in info.stdout, info.stdout
 
 
 def test_si_amplitude_is_si_from_one_count_on():
@@ -69,3 +74,13 @@ def test_si_amplitude_is_si_from_one_count_on():
     assert si_amplitude(1e-6 - 1e-20, 1e-6) == "1 µm"  # one count, give or take residue
     assert si_amplitude(823e-6, 1e-6) == "823 µm"
     assert si_amplitude(4e-19, None) == si(4e-19, "m") and si_amplitude(None, 1e-6) == "—"
+
+
+def test_growth_text_gives_a_bound_where_a2_is_below_one_count():
+    # A1 823 counts, A2 residue, 1 s: ln(1 count / A1) / 0.5 s is the most it can be
+    assert growth_text(-70.36, 823e-6, 4e-19, 1.0, 1e-6) == \
+        f"< {math.log(1e-6 / 823e-6) / 0.5:+.4g} /s (A2 below one count)"
+    assert growth_text(0.0, 0.4e-6, 0.3e-6, 1.0, 1e-6) == "— (within one count)"
+    assert growth_text(0.2534, 1.451e-3, 1.647e-3, 1.0, 1e-6) == "+0.2534 /s"
+    assert growth_text(-70.36, 823e-6, 4e-19, 1.0, None) == "-70.36 /s"  # no encoder known
+    assert growth_text(None, None, None, 1.0, 1e-6) == "—"

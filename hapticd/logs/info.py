@@ -8,7 +8,7 @@ import numpy as np
 
 from hapticd.logs.reader import Log
 from hapticd.control.record import CONTACT, CURRENT_SATURATED, FAULT, LATE, VC_SATURATED
-from hapticd.units import si, si_amplitude
+from hapticd.units import growth_text, si, si_amplitude
 
 __all__ = ["log_info", "log_facts"]
 
@@ -40,6 +40,21 @@ def _amplitude(text: str | None, cfg: dict) -> str:
     except (TypeError, ValueError, ZeroDivisionError):  # none, or no encoder figure
         return _f(text, "m")
     return si_amplitude(value, count)
+
+
+def _growth(summ: dict, cfg: dict) -> str:
+    """The summary's envelope growth (:func:`~hapticd.units.growth_text`)."""
+    def number(key: str) -> float | None:
+        try:
+            return float(summ.get(key))
+        except (TypeError, ValueError):  # not measured
+            return None
+    try:
+        count = 1.0 / float(cfg.get("device.counts_per_m"))
+    except (TypeError, ValueError, ZeroDivisionError):
+        count = None
+    return growth_text(number("envelope_growth"), number("amplitude_first"),
+                       number("amplitude_last"), number("duration"), count)
 
 
 def _ns(values: np.ndarray) -> str:
@@ -161,7 +176,7 @@ def log_info(log: Log) -> str:
         if summ.get("amplitude_first") or summ.get("amplitude_last"):
             hz, growth = summ.get("oscillation_hz"), summ.get("envelope_growth")
             row("in contact", f"oscillation {si(float(hz), 'Hz') if hz else 'none'}, envelope "
-                               f"growth {f'{float(growth):+.4g} /s' if growth else '—'}, "
+                               f"growth {_growth(summ, cfg)}, "
                                f"A1 {_amplitude(summ.get('amplitude_first'), cfg)}, "
                                f"A2 {_amplitude(summ.get('amplitude_last'), cfg)}")
         if summ.get("sustained_hz"):

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hapticd.control.metrics import InteractiveMetrics, WallHitMetrics
-from hapticd.units import si, si_amplitude
+from hapticd.units import growth_text, si, si_amplitude
 
 __all__ = ["RunReport", "summary_table", "wall_hit_rows", "format_table", "sustained_text",
            "NO_WALL"]
@@ -49,8 +49,8 @@ def wall_hit_rows(m: WallHitMetrics, count: float | None = None) -> list[tuple[s
         ("v_m alternating, RMS", si(m.vm_alt_rms, "m/s")),
         ("energy the PC injected", si(m.pc_injected, "J")),
         ("oscillation in contact", si(m.oscillation_hz, "Hz", "none")),
-        ("envelope growth", "—" if m.envelope_growth is None else
-         f"{m.envelope_growth:+.4g} /s"),
+        ("envelope growth", growth_text(m.envelope_growth, m.amplitude_first,
+                                        m.amplitude_last, m.duration, count)),
         ("amplitude A1, first half", si_amplitude(m.amplitude_first, count)),
         ("amplitude A2, second half", si_amplitude(m.amplitude_last, count)),
         ("sustained oscillation", sustained_text(m, count)),
