@@ -150,7 +150,7 @@ def sessions(a: argparse.Namespace) -> int:
                 rss[name].append(rss_kb(pid) or 0)
     finally:
         stop_serve(serve, err)
-    n, half = a.sessions, a.sessions // 2
+    n, half = a.sessions, max(a.sessions // 2, 1)  # (one session: after 1 is after half)
     print(f"{n} sessions of {a.session_seconds:g} s at {a.rate:g} Hz, back to back, in "
           f"{time.monotonic() - t0:.0f} s; RSS after each; growth fitted over sessions "
           f"{half + 1}-{n}")

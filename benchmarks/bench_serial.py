@@ -228,7 +228,12 @@ def main() -> None:
     if missing:
         print(f"round trip and sessions: not measured ({missing})")
         return
-    work = Path(tempfile.mkdtemp(prefix="bench-serial-"))
+    with tempfile.TemporaryDirectory(prefix="bench-serial-") as tmp:  # none left behind
+        measure(args, Path(tmp))
+
+
+def measure(args: argparse.Namespace, work: Path) -> None:
+    """The round trips and the sessions, the firmware and the harness built in ``work``."""
     elf, harness = build(work)
     print(f"\nround trip over a pty, host-paced, {args.exchanges} exchanges")
     print(f"  pty echo (baseline)     {quantiles(pty_echo(args.exchanges))}")
