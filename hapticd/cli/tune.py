@@ -7,6 +7,7 @@ refused (the device left safe), 2 for bad input (nothing run).
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -198,9 +199,11 @@ def _floats(text: str | None, what: str) -> tuple | None:
               help="Finalists mapped on the fine plane.")
 @click.option("--require-k", type=click.FloatRange(min=0.0, min_open=True), metavar="N/M",
               help="Only candidates stable at this K_e (at the config's B_e).")
-@click.option("--max-rms-error", type=click.FloatRange(min=0.0, min_open=True),
-              metavar="M/S", help="Only estimators whose RMS velocity error on the "
-                                  "estimator bench's signals is at most this.")
+@click.option("--max-rms-error", default="10x", show_default=True,  # = MAX_RMS_FD
+              metavar="M/S|Nx|none",
+              help="Only estimators whose RMS velocity error on the estimator bench's "
+                   "signals is at most this: m/s (0.05), or N times finite differences' "
+                   "error on the same signals (the config's own gains exempt), or none.")
 @click.option("--duration", type=click.FloatRange(min=0.0, min_open=True), metavar="S",
               help="Length of each run (sets protocol.duration).")
 @click.option("--hit-duration", type=click.FloatRange(min=0.0, max=60.0, min_open=True),
@@ -246,11 +249,27 @@ def tune(config, overrides, protocol, stiffness, damping, coarse, kinds, alphas,
         "dvs": _floats(dvs, "dvs"),
         "variants": tuple(variants.split(",")) if variants else None}.items() if v}
     protocols = ("in_contact", "wall_hit") if protocol == "both" else (protocol,)
+    max_rms_error = rms_option(max_rms_error)
     result = run_search(base, protocols, _range(stiffness, "stiffness"),
                         _range(damping, "damping"), (max(nk, 2), max(nb, 2)), spec, refine,
                         top, require_k, max_rms_error, workers, scheduler, as_json,
                         hit_duration=hit_duration)
     report(base, result, Path(out), no_figure, as_json)
+
+
+def rms_option(text: str) -> tuple[float | None, float | None]:
+    """``--max-rms-error``: (m/s, None), (None, times finite differences') or (None, None)."""
+    t = text.strip().lower()
+    if t == "none":
+        return None, None
+    try:
+        value = float(t[:-1] if t.endswith("x") else t)
+    except ValueError:
+        value = math.nan
+    if not (value > 0.0 and math.isfinite(value)):
+        fail(f"--max-rms-error {text}: expected a speed in m/s > 0 (0.05), a multiple > 0 of "
+             f"finite differences' error (10x), or none")
+    return (None, value) if t.endswith("x") else (value, None)
 
 
 TUNE_COMMANDS = (bringup, tune)

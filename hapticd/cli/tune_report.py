@@ -16,7 +16,8 @@ __all__ = ["run_search", "report"]
 
 def run_search(base, protocols, stiffness, damping, coarse, spec, refine, top, require_k,
                max_rms, workers, scheduler, as_json, hit_duration=2.0):
-    """The search as the options ask (the K_e axis probed when not given)."""
+    """The search as the options ask (the K_e axis probed when not given); ``max_rms``:
+    (m/s or None, times finite differences' or None), as :func:`rms_option` reads it."""
     from hapticd.sweep.search import SearchOptions, default_planes, search
 
     say = lambda text: click.echo(f"hapticd: {text}", err=True)  # noqa: E731
@@ -29,7 +30,8 @@ def run_search(base, protocols, stiffness, damping, coarse, spec, refine, top, r
                 f"wall the config's own gains render stably)")
         options = SearchOptions(coarse=rough, fine=fine, k_line=line, protocols=protocols,
                                 lattice=spec, refine=refine, top=top, require_k=require_k,
-                                max_rms=max_rms, hit_duration=hit_duration, **run)
+                                max_rms=max_rms[0], max_rms_fd=max_rms[1],
+                                hit_duration=hit_duration, **run)
         result = search(base, options, say)
     except ValueError as exc:
         fail(f"{exc}\nnothing was run")

@@ -19,7 +19,12 @@ time. With the defaults (L = 331 on a levant config, P = 1) that is ~13,200 coar
 ~500 refine and ~1,300 fine points; each point is ``protocol.duration`` of compiled loop.
 A candidate the constraints rule out (a ``require_k`` wall not stable at the config's
 B_e; an RMS velocity error above ``max_rms`` on the estimator bench's signals) is ranked
-below every candidate they allow.
+below every candidate they allow. Unless ``max_rms`` is given, the bound is ``max_rms_fd``
+(10) times finite differences' error on the same signals, the config's own candidate
+exempt: the in-contact test does not see an estimator that chatters (on ``new-device``'s
+fitted model, Levant with α 10⁴ at 2 kHz errs by 3.5 m/s RMS, 700× finite differences',
+and widens the in-contact map while its wall hit drains 21 J), and that bound leaves
+every estimator within an order of magnitude of the paper's baseline.
 """
 
 from __future__ import annotations
@@ -37,7 +42,7 @@ from hapticd.sweep.runner import run_points
 
 __all__ = ["Plane", "SearchOptions", "Score", "Evaluator", "TuneResult", "search",
            "plane", "linspace", "k_max", "bench_rms", "probe_k_range", "default_planes",
-           "measure", "hit_config", "HIT_DURATION"]
+           "measure", "hit_config", "HIT_DURATION", "MAX_RMS_FD", "rms_bound", "allowed"]
 
 # a candidate's values (the PC on, as its overlay writes it, whatever the config's
 # passivity.enabled), then the point's protocol and wall
@@ -86,6 +91,9 @@ class SearchOptions:
     top: int = 4
     require_k: float | None = None  # N/m the winner must render at the config's B_e
     max_rms: float | None = None  # m/s on the estimator bench's signals
+    # unless max_rms: this many times finite differences' error on the same signals (None:
+    # no bound); the config's own candidate is exempt from this default
+    max_rms_fd: float | None = 10.0
     workers: int | None = None
     scheduler: Any = None
     chunk: int | None = None
@@ -94,6 +102,7 @@ class SearchOptions:
 
 
 HIT_DURATION = SearchOptions.hit_duration
+MAX_RMS_FD = SearchOptions.max_rms_fd  # tune's default bound, times finite differences'
 
 
 @dataclass
@@ -238,6 +247,48 @@ def bench_rms(config: Config, cands: list[Candidate]) -> dict[tuple, float]:
     return out
 
 
+FDM = Candidate("fdm", (), 0.1, "paper")  # finite differences (gains only count here)
+
+
+def rms_bound(base: Config, options: SearchOptions) -> tuple[float, str] | None:
+    """The largest RMS velocity error allowed on the estimator bench's signals (m/s) and
+    how to say it, or None: ``max_rms``, else ``max_rms_fd`` times finite differences'
+    error on ``base`` (the paper's baseline estimator; an estimator much worse than it
+    chatters: Levant's with α far above what the rate and encoder allow makes the wall
+    force chatter by B_e times its error, which the in-contact test does not see)."""
+    if options.max_rms is not None:
+        return options.max_rms, f"{options.max_rms:g} m/s"
+    if options.max_rms_fd is None:
+        return None
+    fd = bench_rms(base, [FDM])[(FDM.kind, FDM.gains)]
+    if not fd > 0.0:
+        return None
+    return options.max_rms_fd * fd, \
+        f"{options.max_rms_fd:g}× finite differences' ({options.max_rms_fd * fd:.3g} m/s)"
+
+
+def allowed(base: Config, cands: list[Candidate], options: SearchOptions,
+            ) -> list[Candidate]:
+    """The candidates the RMS bound lets in on ``base`` (the first, the config's own,
+    always under the default bound), as the search rules them."""
+    scores = {c: Score(c) for c in cands}
+    bound = rms_bound(base, options)
+    if bound is not None:
+        _rule_rms(base, cands, scores, bound, options, own=cands[0])
+    return [c for c in cands if not scores[c].excluded]
+
+
+def _rule_rms(base: Config, cands: list[Candidate], scores: dict, bound: tuple[float, str],
+              options: SearchOptions, own: Candidate) -> None:
+    rms = bench_rms(base, cands)
+    exempt = options.max_rms is None  # the default bound keeps the config's own gains
+    for c in cands:
+        s = scores[c]
+        s.rms = rms[(c.kind, c.gains)]
+        if s.rms > bound[0] and not (exempt and c == own):
+            s.excluded = f"RMS velocity error {s.rms:.3g} m/s > {bound[1]}"
+
+
 def search(base: Config, options: SearchOptions,
            progress: Callable[[str], None] | None = None) -> TuneResult:
     """Rank the candidates on ``base`` (the device model) as the module says."""
@@ -246,13 +297,10 @@ def search(base: Config, options: SearchOptions,
     points, seconds = {}, {}
     cands = lattice(base, options.lattice)
     scores = {c: Score(c) for c in cands}
-    if options.max_rms is not None:
-        rms = bench_rms(base, cands)
-        for c in cands:
-            s = scores[c]
-            s.rms = rms[(c.kind, c.gains)]
-            if s.rms > options.max_rms:
-                s.excluded = f"RMS velocity error {s.rms:.3g} m/s > {options.max_rms:g}"
+    bound = rms_bound(base, options)
+    if bound is not None:
+        say(f"estimators whose RMS velocity error exceeds {bound[1]} are left out")
+        _rule_rms(base, cands, scores, bound, options, own=cands[0])
     t0 = time.perf_counter()
     say(f"coarse: {len(cands)} candidates × {len(options.coarse)} points × "
         f"{len(options.protocols)} protocol(s)")
@@ -266,13 +314,8 @@ def search(base: Config, options: SearchOptions,
         say(f"refine: {len(fresh)} neighbours of the best {len(best)}")
         for c in fresh:
             scores[c] = Score(c)
-        if options.max_rms is not None:
-            for c, v in zip(fresh, (bench_rms(base, fresh)[(c.kind, c.gains)]
-                                    for c in fresh)):
-                scores[c].rms = v
-                if v > options.max_rms:
-                    scores[c].excluded = f"RMS velocity error {v:.3g} m/s > " \
-                                         f"{options.max_rms:g}"
+        if bound is not None:
+            _rule_rms(base, fresh, scores, bound, options, own=cands[0])
         _coarse(ev, fresh, scores, options)
     points["refine"], seconds["refine"] = ev.points - before, time.perf_counter() - t0
     t0, before = time.perf_counter(), ev.points
