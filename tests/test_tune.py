@@ -14,7 +14,8 @@ from sim_devices import CONTROL, DEVICES, held_device, true_device
 from hapticd.config import bundled_config, config_from_dict, load_config
 from hapticd.runs.bringup import BringupOptions, run_bringup
 from hapticd.sweep.candidates import Candidate, lattice, neighbours, own_candidate
-from hapticd.sweep.search import HIT_DURATION, Evaluator, Plane, SearchOptions, \
+from hapticd.sweep.search import FDM, HIT_DURATION, MAX_RMS_FD, Evaluator, Plane, \
+    SearchOptions, allowed, bench_rms, \
     default_planes, hit_config, measure, search
 
 SMALL = {"kinds": ("levant", "hgo", "fdm_lowpass"), "alphas": (30.0, 300.0, 3000.0),
@@ -90,6 +91,39 @@ def test_constraints_rule_candidates_out():
     r = search(cfg, _options(cfg, require_k=1.0e6, max_rms=1e-9))
     assert all(s.excluded for s in r.ranking)  # nothing renders 1e6 N/m here
     assert "RMS velocity error" in r.ranking[0].excluded or "not stable" in r.ranking[0].excluded
+
+
+CHATTER = {"kinds": ("levant", "fdm"), "alphas": (10000.0,), "ratios": (1.6,),
+           "dvs": (0.1,), "variants": ("ve",)}
+
+
+def test_by_default_an_estimator_that_chatters_is_left_out_but_the_configs_own_is_not():
+    """Levant with α 10⁴ at 2 kHz on 10 µm counts errs by metres per second (its output
+    chatters at α·T): the in-contact map does not see it, the default bound (10× finite
+    differences' error on the bench's signals) does. The config's own gains stay in, even
+    when a bound would rule them out; with no bound, nothing is left out."""
+    cfg = config_from_dict({**DEVICE_A, "estimator": {"kind": "levant", "alpha": 3000.0,
+                                                      "lambda": 87.6}})
+    r = search(cfg, _options(cfg, lattice=CHATTER, refine=0, top=3))
+    assert SearchOptions(Plane((1.0,), (0.0,)), Plane((1.0,), (0.0,)), (1.0,)).max_rms_fd \
+        == MAX_RMS_FD == 10.0
+    fd = bench_rms(cfg, [FDM])[("fdm", ())]
+    by = {s.candidate.label: s for s in r.ranking}
+    chatter = next(s for label, s in by.items() if "α 1e+04" in label)
+    assert chatter.rms > 100 * fd and "finite differences'" in chatter.excluded
+    assert r.own.rms > 10 * fd and not r.own.excluded  # exempt: the config's own
+    assert not by[next(k for k in by if k.startswith("fdm"))].excluded
+    assert allowed(cfg, lattice(cfg, CHATTER), r.options) == \
+        [c for c in lattice(cfg, CHATTER) if c != chatter.candidate]
+    free = search(cfg, _options(cfg, lattice=CHATTER, refine=0, top=3, max_rms_fd=None))
+    assert not any(s.excluded for s in free.ranking)
+
+
+@pytest.mark.parametrize("bad", ["0", "-1", "0x", "abc", "nanx", "inf"])
+def test_a_bad_rms_bound_is_one_line_and_nothing_runs(cli, tmp_path, bad):
+    p = cli("tune", "--max-rms-error", bad, "--out", str(tmp_path / "t"), cwd=tmp_path)
+    assert p.returncode == 2 and f"--max-rms-error {bad}: expected" in p.stderr, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and not (tmp_path / "t").exists()
 
 
 def test_the_cli_writes_an_overlay_that_set_takes(cli, tmp_path):
