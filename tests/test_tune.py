@@ -40,8 +40,8 @@ def test_the_lattice_holds_the_configs_own_gains_first_and_each_candidate_once()
 def _options(cfg, **kw):
     rough, fine, line = default_planes(cfg, ("in_contact",), (500.0, 12000.0, 8),
                                        (0.0, 6.0, 4), (4, 3), line=12)
-    kw.setdefault("lattice", SMALL)
-    return SearchOptions(coarse=rough, fine=fine, k_line=line, refine=1, top=2, **kw)
+    kw = {"lattice": SMALL, "refine": 1, "top": 2, **kw}
+    return SearchOptions(coarse=rough, fine=fine, k_line=line, **kw)
 
 
 DEVICE_A = {"device": {"name": "tune-a", "counts_per_m": 1.0e5},
