@@ -14,7 +14,9 @@ amplifier bandwidth and rate all differ), in this run:
    77) or ``small`` (the tests');
 3. on the *true* device (the config that produced the log, the hand gone): the fine-plane
    area and K_max of the tuned gains, of the paper's gains (the config's own: levant
-   α 12, λ 5, δv 0.1), and of every candidate of the lattice (the exhaustive sweep).
+   α 12, λ 5, δv 0.1), and of every candidate of the lattice (the exhaustive sweep); the
+   best is taken over the candidates tune's default RMS bound lets in on the true device
+   (10× finite differences' error: the same candidate set), the best of all printed too.
 
 Prints, per device: the fitted M, B, F_c, delay; the winner; areas on the true device
 (tuned, paper, exhaustive best and which candidate); tuned/best; K_max predicted and true
@@ -37,7 +39,8 @@ from sim_devices import CONTROL, DEVICES, held_device, true_device  # noqa: E402
 from hapticd.config import config_from_dict, load_config  # noqa: E402
 from hapticd.runs.bringup import BringupOptions, run_bringup  # noqa: E402
 from hapticd.sweep.candidates import lattice, own_candidate  # noqa: E402
-from hapticd.sweep.search import SearchOptions, default_planes, measure, search  # noqa: E402
+from hapticd.sweep.search import (SearchOptions, allowed, default_planes, measure,  # noqa: E402
+                                  search)
 
 LATTICES = {
     "small": {"kinds": ("levant", "hgo"), "alphas": (30.0, 300.0, 3000.0), "ratios": (0.8,),
@@ -75,7 +78,10 @@ def check(name: str, out: Path, small: str) -> bool:
     on_truth = {s.candidate: s for s in measure(truth, list(dict.fromkeys(
         cands + [winner.candidate])), options)}
     t_truth = time.perf_counter() - t0
-    best = max((on_truth[c] for c in cands), key=lambda s: s.area)
+    # the same candidate set as tune's: those its RMS bound lets in (on the true device)
+    searched = allowed(truth, cands, options)
+    best = max((on_truth[c] for c in searched), key=lambda s: s.area)
+    best_any = max((on_truth[c] for c in cands), key=lambda s: s.area)
     paper = on_truth[own_candidate(truth)]
     got = on_truth[winner.candidate]
     step = line[1] - line[0]
@@ -89,8 +95,10 @@ def check(name: str, out: Path, small: str) -> bool:
     print(f"  winner on the model: {winner.candidate.label} (area {winner.area:.4g}, K_max "
           f"{winner.k_max})")
     print(f"  on the true device: tuned {got.area:.4g}, paper's {paper.area:.4g}, "
-          f"exhaustive best {best.area:.4g} ({best.candidate.label}) over {len(cands)} "
-          f"candidates: tuned/best {got.area / best.area:.3f}")
+          f"exhaustive best {best.area:.4g} ({best.candidate.label}) over the {len(searched)} "
+          f"of {len(cands)} candidates the RMS bound lets in: tuned/best "
+          f"{got.area / best.area:.3f}; over all {len(cands)}: {best_any.area:.4g} "
+          f"({best_any.candidate.label})")
     print(f"  K_max predicted {winner.k_max}, true {got.k_max} N/m: "
           f"{'—' if dk is None else f'{dk:+.1f}'} steps of {step:g} N/m")
     print(f"  points: tune {sum(tuned.points.values())} ({tuned.points}), true device "
