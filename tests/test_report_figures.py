@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 
 from conftest import run_cli
 from hapticd.control.metrics import WallHitMeter
@@ -55,7 +56,8 @@ def test_an_amplitude_below_one_count_prints_as_such_and_is_stored_as_measured(t
                 for line in res.stdout.splitlines() if line.startswith("amplitude"))
     assert rows["amplitude A2, second half"] == "< 1 count", res.stdout
     assert rows["amplitude A1, first half"].endswith(" µm")  # a real one, as ever
-    assert "e-" not in res.stdout
+    # no figure in float residue's scientific notation (a path may hold "site-packages")
+    assert not re.search(r"\de-\d", res.stdout), res.stdout
     (log,) = tmp_path.glob("*.mcap")
     stored = float(read_log(log).metadata["hapticd.summary"]["amplitude_last"])
     assert 0 < stored < 1e-15  # the log keeps the number as measured
