@@ -89,6 +89,13 @@ class Driver(ABC):
     #: single point), rather than the oldest buffered one (a Quanser task's buffer).
     #: The loop's clock then counts the lost samples as missed periods.
     drops_late_samples: bool = False
+    #: For a driver that paces the loop: True when each ``read`` sets ``backlog``, how
+    #: many of the device's samples were already waiting behind the one it returned
+    #: (a serial board's STATEs in the port's buffer). The loop's clock then measures a
+    #: tick's lateness in the device's own time, ``backlog`` periods, not on the host's
+    #: clock, which a board's slower clock would drift from.
+    knows_backlog: bool = False
+    backlog: int = 0
 
     @dataclasses.dataclass(frozen=True)
     class Params:

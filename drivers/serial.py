@@ -25,7 +25,9 @@ reference firmware (``firmware/``): the board is I/O, the loop stays here.
   next one, waiting for it (up to ``max_missed`` periods, at least 0.1 s), and ``write``
   sends the CMD the board applies as it comes. The sample instants are then the
   board's crystal's, whatever the USB latency; a late host reads the STATEs buffered,
-  one a tick, as from a DAQ task's buffer.
+  one a tick, as from a DAQ task's buffer; each read counts the STATEs still waiting
+  (``backlog``, ``knows_backlog``), so the real-time clock measures how late the host is
+  in the board's own time, whatever the board's pace against the host's clock.
 * **Faults** (:class:`~hapticd.drivers.base.DriverFault`, the board left at PWM 0 by its
   own safety): no STATE for ``max_missed`` ticks in a row; a BOOT frame (the board
   reset); a STATE without a session, or with the board's watchdog or framing-storm trip
@@ -54,6 +56,7 @@ from hapticd.drivers.serial_port import open_port, port_gone, reset_cause
 __all__ = ["SerialDriver"]
 
 log = logging.getLogger("hapticd.drivers.serial")
+_STATE_BYTES = wire.frame_bytes(wire.STATE_LEN)  # a STATE on the wire (15 bytes)
 
 class SerialDriver(Driver):
     """A board running hapticd's firmware on a serial port (see the module)."""
@@ -127,6 +130,8 @@ class SerialDriver(Driver):
         self._rx_pos = self._rx_len = 0  # bytes of _rx read but not yet decoded
         self._board = p.pacing == "board"
         self.drops_late_samples = not self._board
+        self.knows_backlog = self._board  # board pacing: lateness in the board's time
+        self.backlog = 0
         self._avail = array.array("i", [0])
         self._period_ns = round(1e9 / self.rate_hz)
         self._t0: int | None = None
@@ -215,6 +220,7 @@ class SerialDriver(Driver):
         self._seen = self._dec.states
         self._missed = -1  # the first tick reads the primed sample
         self._primed = self._board  # board pacing: tick 0 reads enable()'s sample
+        self.backlog = 0
         self.stats = dict.fromkeys(self.stats, 0)
         self._reported = False
 
@@ -343,6 +349,11 @@ class SerialDriver(Driver):
             dec = self._dec
             if self._rx_pos < self._rx_len:  # more already here: this read is late
                 self.stats["late_states"] += 1
+            try:  # the board's samples waiting behind this one: the clock's lateness
+                fcntl.ioctl(self._fd, termios.FIONREAD, self._avail)
+            except OSError as exc:
+                raise port_gone(self._who, exc) from exc
+            self.backlog = (self._rx_len - self._rx_pos + self._avail[0]) // _STATE_BYTES
             if dec.boots or dec.status & (wire.ST_WATCHDOG | wire.ST_STORM | wire.ST_SENSOR) \
                     or not dec.status & wire.ST_SESSION:
                 self._check(dec)

@@ -22,8 +22,17 @@
  * the board's periods. For a host-paced loop, timescale=host gives them in wall time
  * instead (M s^2 and B s in AVR time), so a loop at R Hz on the wall clock meets the
  * paddle it expects.
+ * A scripted hand (hand=TRAVEL, m; 0: none), for a bring-up's step 1 with nobody at the
+ * handle: hand_at s of AVR time after the first byte from the host (its HELLO), a spring
+ * (hand_stiffness, N/m) and a damper (critical for the paddle's mass) on a target that
+ * goes from where the handle is then TRAVEL m out (its sign: which way first; + is a
+ * positive duty's way) and back at hand_speed m/s, holds there hand_hold s, and lets
+ * go: the hand then pushes nothing, as a person asked to let go. Lines "hand on
+ * travel=T" and "hand off x=X" (m) mark it. Times and speed in the board's time, as the
+ * paddle's mass (timescale=host: the host's).
  * Keys: pty (a symlink made to the pty), mass, damping, torque, rh, rs, rp, x0, speed,
- * baud (the line's, as the firmware's BAUD), timescale (board | host), garbage, mr_low, mr_span, sensor (mr | spi).
+ * baud (the line's, as the firmware's BAUD), timescale (board | host), garbage, mr_low,
+ * mr_span, sensor (mr | spi), hand, hand_at, hand_speed, hand_stiffness, hand_hold.
  *
  * Signals: SIGUSR1 garbage both ways (garbage= bytes each way, a 0x00 every 6th),
  * SIGUSR2 a board reset, SIGHUP the cable pulled (the pty closed; the board runs on),
@@ -70,7 +79,9 @@ static struct {
   double mass, damping, torque, rh, rs, rp, x0, speed, mr_low, mr_span, baud;
   int garbage, spi, host_time;
   const char *pty;
-} cfg = {0.05, 0.01, 0.03, 0.090, 0.073152, 0.004191, 0.0, 1.0, 30, 964, 1e6, 64, 0, 0, NULL};
+  double hand, hand_at, hand_speed, hand_stiffness, hand_hold;
+} cfg = {0.05, 0.01, 0.03, 0.090, 0.073152, 0.004191, 0.0, 1.0, 30, 964, 1e6, 64, 0, 0, NULL,
+         0.0, 0.5, 0.05, 200.0, 0.3};
 
 static avr_t *avr;
 static avr_irq_t *uart_in, *adc_in, *spi_in;
@@ -86,6 +97,8 @@ static struct timespec wall0;
 static int spi_index;
 static unsigned long n_read, n_raised, n_sent;
 static avr_cycle_count_t line_free; /* when the line can carry the next byte in */
+static double hand_t0 = -1, hand_x0; /* AVR s the hand starts (-1: no byte yet), from where */
+static int hand_state; /* 0 waiting, 1 pushing, 2 let go */
 
 static double avr_s(void) { return (double)avr->cycle / avr->frequency; }
 
@@ -177,12 +190,33 @@ static void drive(void) {
   last_duty = duty8 * dir;
 }
 
+/* The scripted hand's target at AVR time t (s), and whether it still holds the handle. */
+static int hand_target(double t, double *target) {
+  if (cfg.hand == 0 || hand_t0 < 0 || t < hand_t0 || hand_state == 2) return 0;
+  if (hand_state == 0) {
+    hand_state = 1, hand_x0 = x;
+    say("hand on travel=%g", cfg.hand);
+  }
+  double way = fabs(cfg.hand), s = (t - hand_t0) * cfg.hand_speed;
+  if (s >= 2 * way + cfg.hand_hold * cfg.hand_speed) {
+    hand_state = 2;
+    say("hand off x=%.6f", x);
+    return 0;
+  }
+  double out = s < way ? s : s < 2 * way ? 2 * way - s : 0;
+  *target = hand_x0 + (cfg.hand > 0 ? out : -out);
+  return 1;
+}
+
 static void physics(void) {
   drive();
-  double dt = STEP_US * 1e-6;
+  double dt = STEP_US * 1e-6, target = 0;
   double f = duty_frac * cfg.torque * cfg.rs / (cfg.rp * cfg.rh);
+  int held = hand_target(avr_s(), &target);
+  double c = 2 * sqrt(cfg.hand_stiffness * cfg.mass); /* the hand's damping: critical */
   for (int i = 0; i < IO_US / STEP_US; i++) {
-    v += dt * (f - cfg.damping * v) / cfg.mass;
+    double fh = held ? cfg.hand_stiffness * (target - x) - c * v : 0;
+    v += dt * (f + fh - cfg.damping * v) / cfg.mass;
     x += dt * v;
   }
   update_sensor();
@@ -222,6 +256,7 @@ static void pump_io(void) {
   if (r > 0) {
     for (ssize_t i = 0; i < r; i++) in_buf[in_w++ % sizeof in_buf] = buf[i];
     n_read += (unsigned long)r;
+    if (hand_t0 < 0) hand_t0 = avr_s() + cfg.hand_at; /* the host is here: the hand's clock */
   }
   /* bytes reach the AVR at the line's rate (11 bit times each, as simavr's UART
    * counts them), never faster: the host's excess waits here, as on a real wire */
@@ -313,6 +348,11 @@ static void parse(int argc, char **argv) {
     else if (!strcmp(k, "garbage") && d >= 0) cfg.garbage = (int)d;
     else if (!strcmp(k, "mr_low") && d >= 0) cfg.mr_low = d;
     else if (!strcmp(k, "mr_span") && d > 0) cfg.mr_span = d;
+    else if (!strcmp(k, "hand") && fabs(d) <= 1) cfg.hand = d;
+    else if (!strcmp(k, "hand_at") && d >= 0) cfg.hand_at = d;
+    else if (!strcmp(k, "hand_speed") && d > 0) cfg.hand_speed = d;
+    else if (!strcmp(k, "hand_stiffness") && d > 0) cfg.hand_stiffness = d;
+    else if (!strcmp(k, "hand_hold") && d >= 0) cfg.hand_hold = d;
     else if (!strcmp(k, "timescale") && (!strcmp(val, "board") || !strcmp(val, "host")))
       cfg.host_time = !strcmp(val, "host");
     else if (!strcmp(k, "sensor") && (!strcmp(val, "mr") || !strcmp(val, "spi")))
@@ -333,6 +373,7 @@ int main(int argc, char **argv) {
   if (cfg.host_time && cfg.speed > 0) { /* the paddle as the host sees it in wall time */
     cfg.mass *= cfg.speed * cfg.speed;
     cfg.damping *= cfg.speed;
+    cfg.hand_speed /= cfg.speed, cfg.hand_at *= cfg.speed, cfg.hand_hold *= cfg.speed;
   }
   elf_firmware_t fw;
   memset(&fw, 0, sizeof fw);

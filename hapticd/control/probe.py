@@ -11,13 +11,16 @@ device is, each a protocol like the wall hit's (``push(t, x, v)`` gives f_h in N
   doublet moved the handle, for the bring-up to judge.
 * :class:`Centred`: a protocol (the identification chirp, step 3) about where the handle
   is when its phase starts, not about x = 0.
+* :class:`Governed`: the identification chirp centred so, its sweep's amplitude held down
+  while the handle nears a share of the safety limits (a light, lightly damped paddle
+  on the centring spring resonates past the velocity limit at a fixed amplitude).
 
 Plain floats and ``math``, as every per-sample form.
 """
 
 import math
 
-__all__ = ["Still", "SignPulses", "Centred", "Phases", "NOT_REFUSED", "MOVING",
+__all__ = ["Still", "SignPulses", "Centred", "Governed", "Phases", "NOT_REFUSED", "MOVING",
            "NEAR_LIMIT"]
 
 NOT_REFUSED, MOVING, NEAR_LIMIT = 0, 1, 2  # SignPulses.refused
@@ -127,6 +130,70 @@ class Centred:
         if self.x_start != self.x_start:
             self.x_start = x
         return self.protocol.push(t, x - self.x_start, v)
+
+
+class Governed:
+    """A :class:`~hapticd.control.protocol.Chirp` about where the handle is at its first
+    tick (as :class:`Centred`), its sweep's amplitude (the chirp's ``force``) governed
+    by how the handle moves: the handle's speed (the position's difference over a tick,
+    as the safety layer checks it) against ``share`` of ``velocity_limit``, and its
+    excursion against ``share`` of the way from the start to the nearer workspace limit
+    (``low``, ``high``, m). Past either, the amplitude halves, at most once a period of
+    the sweep (the response takes that long to show the cut), at once while past 1.5
+    times either; below half of both it grows back to the full amplitude at
+    1/``recover`` of it a second. ``least``: the lowest share of the full amplitude used.
+    The centring spring and damper are never scaled: they hold the handle in.
+    """
+
+    wall_position = math.inf
+
+    def __init__(self, chirp, velocity_limit: float, low: float, high: float,
+                 share: float = 0.5, recover: float = 2.0):
+        if not 0.0 < share < 1.0 or not velocity_limit > 0.0 or not recover > 0.0:
+            raise ValueError(f"share must be in (0, 1), velocity_limit and recover > 0, "
+                             f"got {share!r}, {velocity_limit!r}, {recover!r}")
+        self.chirp, self.full = chirp, float(chirp.force)
+        self.speed_max = share * float(velocity_limit)
+        self.share, self.low, self.high = float(share), float(low), float(high)
+        self.recover = float(recover)
+        self.reset()
+
+    def reset(self) -> None:
+        self.chirp.force = self.full
+        self.gain = self.least = 1.0
+        self.x_start = self.x_prev = math.nan
+        self.t_prev = self.hold = 0.0
+        self.reach = 0.0  # m: the excursion allowed about x_start
+
+    def push(self, t: float, x: float, v: float) -> float:
+        if self.x_start != self.x_start:  # NaN: the first tick
+            self.x_start = self.x_prev = x
+            self.t_prev = t
+            self.reach = self.share * max(min(x - self.low, self.high - x), 0.0)
+        dt = t - self.t_prev
+        speed = abs(x - self.x_prev) / dt if dt > 0.0 else 0.0
+        self.x_prev, self.t_prev = x, t
+        off = abs(x - self.x_start)
+        level = speed / self.speed_max
+        if self.reach > 0.0:
+            if off / self.reach > level:
+                level = off / self.reach
+        elif off > 0.0:
+            level = math.inf
+        gain = self.gain
+        if level > 1.0:
+            if t >= self.hold or level > 1.5:
+                gain *= 0.5
+                self.hold = t + 1.0 / self.chirp.frequency_at(t)
+                if gain < self.least:
+                    self.least = gain
+        elif level < 0.5 and gain < 1.0:
+            gain += dt / self.recover
+            if gain > 1.0:
+                gain = 1.0
+        self.gain = gain
+        self.chirp.force = self.full * gain
+        return self.chirp.push(t, x - self.x_start, v)
 
 
 class Phases:

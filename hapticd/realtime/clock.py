@@ -256,6 +256,15 @@ class BoardClock(_Policed):
     the control word and the counters are the :class:`RealtimeClock`'s; ``missed`` stays 0
     for such a buffered board.
 
+    ``backlog_of`` (a driver with ``Driver.knows_backlog``, e.g. the serial board): the
+    driver counts, at each read, the board's samples already waiting behind the one it
+    returned (``Driver.backlog``), and a tick's lateness is that many periods of the
+    board's own clock: how late the host is to the board, whatever the board's pace
+    against the host's clock. Measured on the host's clock instead, a board slower than
+    it (an Uno's ceramic resonator is within ±0.5 %, 5 ms a second; a simulated board
+    at a fraction of real time) reads as later and later for the rest of the run, and
+    the overrun policy ends a run the host kept up with.
+
     ``drops_late`` (``Driver.drops_late_samples``: NI's hardware-timed single point): the
     board keeps no backlog, and a late read gets the next sample to come, the ones in
     between lost. Such a read returns about a whole number m of periods after its own
@@ -271,10 +280,11 @@ class BoardClock(_Policed):
     def __init__(self, rate_hz: float, *, late_ns: int | None = None, overrun_ns: int = 0,
                  overrun_ticks: int = 0, control: memoryview | None = None,
                  now: Callable[[], int] = time.monotonic_ns, start_ns: int | None = None,
-                 drops_late: bool = False):
+                 drops_late: bool = False, backlog_of: object = None):
         # start_ns: when the run began (the supervisor's tick 0); None: when ticks() starts
         super().__init__(rate_hz, late_ns, overrun_ns, overrun_ticks, control, now, start_ns)
         self.drops_late = bool(drops_late)
+        self.backlog_of = backlog_of  # a driver that counts its backlog (see the class)
         self._tick = 0
         self._run = 0
         self._skip = 0  # samples the last read skipped (drops_late): the next tick's jump
@@ -288,15 +298,19 @@ class BoardClock(_Policed):
         overrun_ticks = self.overrun_ticks or big
         late_ns = self.late_ns
         drops, half = self.drops_late, period // 2
+        source = self.backlog_of
 
         def paced_read(t_ns: int) -> int:
             counts = read(t_ns)
             k = self._tick
-            offset = now() - k * period
-            base = self._base
-            if base is None or offset < base:
-                self._base = base = offset
-            lateness = offset - base
+            if source is not None:  # in the board's time: its samples already waiting
+                lateness = source.backlog * period
+            else:
+                offset = now() - k * period
+                base = self._base
+                if base is None or offset < base:
+                    self._base = base = offset
+                lateness = offset - base
             if drops and lateness >= half:  # read m samples after its own: m were lost
                 skipped = (lateness + half) // period
                 self._skip = skipped

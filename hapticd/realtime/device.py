@@ -50,7 +50,7 @@ from hapticd.realtime import memtrace
 from hapticd.realtime.clock import RUN, STOP
 from hapticd.realtime.loop import LoopResult, run_loop
 from hapticd.realtime.ring import Ring
-from hapticd.realtime.runtime import loop_report, make_clock, open_device, ring_sink, warm_up
+from hapticd.realtime.runtime import driver_clock, loop_report, open_device, ring_sink, warm_up
 
 __all__ = ["DeviceJob", "SessionJob", "device_main"]
 
@@ -134,8 +134,7 @@ def _session(job: SessionJob, driver, safety: Safety, conn, state: dict) -> None
         controller = make_controller(config, job.pc)
         sink = ring_sink(ring, config.loop.rate_hz, config.realtime.logger_stall)
         board = bool(driver.paces_loop)
-        clock = make_clock(config.realtime, config.loop.rate_hz, ring.control, board=board,
-                           drops_late=driver.drops_late_samples)
+        clock = driver_clock(config, driver, ring.control)
         safety.reset(0)
         conn.send(("armed",))
         msg = conn.recv()

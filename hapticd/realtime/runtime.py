@@ -22,29 +22,40 @@ from hapticd.realtime.loop import BatchSink, LoopResult, run_loop
 from hapticd.realtime.ring import Ring, RingSink
 from hapticd.realtime.setup import make_sleep_until, setup_realtime
 
-__all__ = ["ProbeJob", "make_clock", "loop_report", "warm_up", "open_device", "ring_sink",
+__all__ = ["ProbeJob", "make_clock", "driver_clock", "loop_report", "warm_up", "open_device", "ring_sink",
            "probe_main"]
 
 CONSUMER_CHECK_S = 0.01  # how often the ring sink looks whether the logger still lives
 
 
 def make_clock(rt: RealtimeSection, rate_hz: float, control=None, start_ns: int | None = None,
-               board: bool = False, drops_late: bool = False) -> RealtimeClock | BoardClock:
+               board: bool = False, drops_late: bool = False,
+               backlog_of: object = None) -> RealtimeClock | BoardClock:
     """The real-time clock the ``realtime:`` config section describes; with ``board``
     (the driver paces the loop, ``Driver.paces_loop``) a :class:`BoardClock`, which
     never waits to a host deadline itself (``drops_late``: the driver's
-    ``drops_late_samples``)."""
+    ``drops_late_samples``; ``backlog_of``: the driver, if it ``knows_backlog``)."""
     late_ns = round(rt.late_periods * period_ns(rate_hz))
     overrun_ns = round(rt.overrun_lateness_ms * 1e6)
     if board:
         return BoardClock(rate_hz, late_ns=late_ns, overrun_ns=overrun_ns,
                           overrun_ticks=rt.overrun_late_ticks, control=control,
-                          start_ns=start_ns, drops_late=drops_late)
+                          start_ns=start_ns, drops_late=drops_late, backlog_of=backlog_of)
     return RealtimeClock(
         rate_hz, wait=rt.wait, guard_ns=round(rt.guard_us * 1e3),
         sleep_until=None if rt.wait == "spin" else make_sleep_until(rt.sleep),
         late_ns=late_ns, overrun_ns=overrun_ns, overrun_ticks=rt.overrun_late_ticks,
         control=control, start_ns=start_ns)
+
+
+def driver_clock(config: Config, driver, control=None):
+    """The real-time clock for ``driver`` as the ``realtime:`` section describes: a
+    :class:`BoardClock` for a driver that paces the loop, in the board's time where the
+    driver counts its backlog (``Driver.knows_backlog``); else the host's."""
+    board = bool(driver.paces_loop)
+    return make_clock(config.realtime, config.loop.rate_hz, control, board=board,
+                      drops_late=bool(driver.drops_late_samples),
+                      backlog_of=driver if board and driver.knows_backlog else None)
 
 
 def warm_up(config: Config, pc: bool, n_ticks: int = 2000) -> None:

@@ -8,7 +8,9 @@ of the loop, with the driver, the safety layer and the log of any run:
 2. ``signs``: :class:`~hapticd.control.probe.SignPulses`, at most 10 % of
    ``device.current_limit`` for at most 50 ms each way;
 3. ``identify``: the identification chirp (``protocol.kind: chirp``) at low force, about
-   where the handle rests, then :func:`hapticd.logs.identify.identify` on its samples;
+   where the handle rests, its amplitude held down while the handle nears half the
+   ``safety`` limits (:class:`~hapticd.control.probe.Governed`), then
+   :func:`hapticd.logs.identify.identify` on its samples;
 4. ``result``: the fitted model, a config of the ``sim`` plant as ``hapticd identify``
    writes it, and the report.
 
@@ -30,7 +32,7 @@ import numpy as np
 
 from hapticd.config import Config, ConfigError
 from hapticd.control.controller import WallHitController
-from hapticd.control.probe import Centred, Phases, SignPulses, Still
+from hapticd.control.probe import Governed, Phases, SignPulses, Still
 from hapticd.control.protocol import make_protocol, protocol_problems
 from hapticd.control.safety import Safety
 from hapticd.drivers.base import load_driver
@@ -41,7 +43,7 @@ from hapticd.logs.writer import LogWriter
 from hapticd.plan import RunPlan
 from hapticd.realtime.clock import STOP
 from hapticd.realtime.loop import BatchSink, run_loop
-from hapticd.realtime.runtime import make_clock
+from hapticd.realtime.runtime import driver_clock
 from hapticd.runs.bringup_checks import Finding, encoder_finding, signs_finding
 from hapticd.runs.offline import StoppableClock
 
@@ -51,6 +53,7 @@ STEPS = ("encoder", "signs", "identify", "result")
 MAX_PULSE_SHARE = 0.1  # of device.current_limit
 MAX_PULSE_TIME = 0.05  # s
 PAUSE = 0.25  # s of rest after each step: its samples are judged meanwhile
+CHIRP_SHARE = 0.5  # of the safety limits: the chirp's amplitude keeps the handle within
 
 
 @dataclass(frozen=True)
@@ -120,8 +123,10 @@ def _plan_phases(config: Config, options: BringupOptions):
             # each stage ends on the first tick past its time: a tick more per stage
             out.append((step, pulses, pulses.duration + 8.0 / config.loop.rate_hz))
         else:
-            chirp = make_protocol(config.protocol)
-            out.append((step, Centred(chirp), config.protocol.duration))
+            limits = config.safety
+            chirp = Governed(make_protocol(config.protocol), limits.velocity_limit,
+                             limits.workspace_min, limits.workspace_max, CHIRP_SHARE)
+            out.append((step, chirp, config.protocol.duration))
         out.append(("pause", Still(), PAUSE))
     return out, pulses
 
@@ -211,7 +216,14 @@ def run_bringup(config: Config, options: BringupOptions, out_dir: str | Path,
                    if k in ("estimator", "wall", "passivity", "protocol")}
         target.write_text(fit.fragment(carried), encoding="utf-8")
         result.model_path = target
-        result.findings.append(Finding("identify", True, fit.summary().splitlines()))
+        lines = fit.summary().splitlines()
+        chirp = next(p for step, p, _ in phases if step == "identify")
+        if chirp.least < 1.0:
+            lines.append(f"the chirp's amplitude went down to {chirp.least * 100:.3g} % of "
+                         f"{chirp.full:.3g} N at times: the handle neared half the safety "
+                         f"limits ({config.safety.velocity_limit:g} m/s, the workspace)")
+        result.findings.append(Finding("identify", True, lines,
+                                       figures={"chirp_least_share": chirp.least}))
         if "result" in options.steps:
             result.findings.append(Finding("result", True, [
                 f"the fitted model: {target}",
@@ -294,15 +306,15 @@ class _Reporting(list):
 
 def _clock(config: Config, driver):
     """(clock, stop list): the virtual clock for a simulated device (no resource to lock);
-    for hardware the real-time clock the ``realtime:`` section describes, stopped
-    through its control word. Appending to the list stops the run after this tick."""
+    for hardware the real-time clock the ``realtime:`` section describes, as ``hapticd run
+    --realtime`` makes it (:func:`~hapticd.realtime.runtime.driver_clock`: on a board that
+    paces the loop, lateness in the board's own time), stopped through its control word.
+    Appending to the list stops the run after this tick."""
     if driver.resource() is None:
         stop: list = []
         return StoppableClock(config.loop.rate_hz, stop), stop
     control = memoryview(array("q", [0]))
-    clock = make_clock(config.realtime, config.loop.rate_hz, control=control,
-                       board=getattr(driver, "paces_loop", False))
-    return clock, _ControlStop(control)
+    return driver_clock(config, driver, control), _ControlStop(control)
 
 
 class _ControlStop(list):
