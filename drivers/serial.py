@@ -9,7 +9,7 @@ reference firmware (``firmware/``): the board is I/O, the loop stays here.
   the protocol version and what the board says of itself (sensor kind, counts per
   revolution, PWM resolution; ``counts_per_rev`` and ``board`` if set must match), and
   reads one STATE. ``enable()`` says HELLO again (a new session: the board's latched
-  trips cleared) and takes the position where the handle rests as x = 0.
+  trips cleared) and takes where the handle rests as x = 0 (board pacing: at tick 0).
 * **Scales**: duty = current / ``full_duty_current`` (the motor current at 100 % duty,
   a stall figure: supply voltage over winding resistance) × the board's PWM maximum, with
   ``output_sign``; position = the board's counts × ``sensor_sign`` (``device.counts_per_m``
@@ -25,9 +25,7 @@ reference firmware (``firmware/``): the board is I/O, the loop stays here.
   next one, waiting for it (up to ``max_missed`` periods, at least 0.1 s), and ``write``
   sends the CMD the board applies as it comes. The sample instants are then the
   board's crystal's, whatever the USB latency; a late host reads the STATEs buffered,
-  one a tick, as from a DAQ task's buffer; each read counts the STATEs still waiting
-  (``backlog``, ``knows_backlog``), so the real-time clock measures how late the host is
-  in the board's own time, whatever the board's pace against the host's clock.
+  one a tick, as from a DAQ task's buffer, and counts those still waiting (``backlog``).
 * **Faults** (:class:`~hapticd.drivers.base.DriverFault`, the board left at PWM 0 by its
   own safety): no STATE for ``max_missed`` ticks in a row; a BOOT frame (the board
   reset); a STATE without a session, or with the board's watchdog or framing-storm trip
@@ -131,7 +129,6 @@ class SerialDriver(Driver):
         self._board = p.pacing == "board"
         self.drops_late_samples = not self._board
         self.knows_backlog = self._board  # board pacing: lateness in the board's time
-        self.backlog = 0
         self._avail = array.array("i", [0])
         self._period_ns = round(1e9 / self.rate_hz)
         self._t0: int | None = None
@@ -210,8 +207,8 @@ class SerialDriver(Driver):
         termios.tcflush(self._fd, termios.TCIFLUSH)  # what came while nobody read
         self._rx_pos = self._rx_len = 0
         self._handshake(0.5)
-        # host pacing: the motor enabled, at 0; board pacing: not yet, so that the
-        # board's sample clock starts with the first tick's command, not before it
+        # host pacing: the motor enabled, at 0; board pacing: not yet: tick 0's read
+        # starts the board's sample clock, and its first sample is x = 0
         self._exchange(0 if self._board else wire.CMD_ENABLE, 0, 0.2)
         self._check(self._dec)
         self._origin = self._dec.position
@@ -219,7 +216,7 @@ class SerialDriver(Driver):
         self._t0 = None
         self._seen = self._dec.states
         self._missed = -1  # the first tick reads the primed sample
-        self._primed = self._board  # board pacing: tick 0 reads enable()'s sample
+        self._primed = self._board  # board pacing: tick 0 starts the board's clock
         self.backlog = 0
         self.stats = dict.fromkeys(self.stats, 0)
         self._reported = False
@@ -342,10 +339,11 @@ class SerialDriver(Driver):
 
     def read(self, t_ns: int) -> int:
         if self._board:
-            if self._primed:  # tick 0: the sample enable() took; the clock starts now
-                self._primed = False
-                return 0
+            if self._primed:  # tick 0: the motor enabled at 0 starts the board's clock
+                self._send(self._enc.cmd(wire.CMD_ENABLE, 0))
             self._next_state()
+            if self._primed:  # its first sample is x = 0: tick 1's comes a period later
+                self._primed, self._origin = False, self._dec.position
             dec = self._dec
             if self._rx_pos < self._rx_len:  # more already here: this read is late
                 self.stats["late_states"] += 1

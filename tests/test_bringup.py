@@ -5,6 +5,7 @@ refusal names its fix, ends the run with zero current, and leaves one readable l
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,7 @@ import yaml
 from hapticd.config import config_from_dict, load_config
 from hapticd.logs.reader import read_log
 from hapticd.runs.bringup import BringupOptions, run_bringup
+from hapticd.runs.offline import run_wall_hit
 
 # A device no other test uses, held by a hand (the sim's hand model) that pushes the
 # handle 30 mm towards the wall and back from 0.6 s on.
@@ -162,3 +164,29 @@ def test_over_can_the_signs_and_the_fit_pass_and_step_one_wants_a_person(tmp_pat
     assert r.identification.mass == pytest.approx(0.1, rel=0.03)
     alone = run_bringup(cfg, BringupOptions(steps=("encoder",), encoder_time=1.0), tmp_path)
     assert not alone.ok and "no motion" in alone.findings[0].lines[-1]
+
+
+def test_the_chirp_keeps_a_light_paddle_within_the_velocity_limit_that_it_would_trip(
+        tmp_path):
+    # a Hapkit-like paddle (0.1 kg, 0.5 N·s/m, 3 ticks of delay) on the centring spring:
+    # the chirp at bring-up's fixed amplitude runs it past 1 m/s; governed, it stays within
+    raw = {"device": {"name": "light-paddle", "counts_per_m": 59510.0, "force_per_amp": 3.549,
+                      "current_limit": 1.0},
+           "driver": {"kind": "sim", "mass": 0.1, "damping": 0.5, "delay": 3},
+           "safety": {"workspace_min": -0.03, "workspace_max": 0.03, "velocity_limit": 1.0,
+                      "max_jump": 0.005},
+           "loop": {"rate_hz": 1000.0}}
+    cfg = config_from_dict(raw)
+    force = 0.1 * 1.0 * 3.549  # bring-up's chirp: a tenth of the force limit
+    fixed = cfg.replace(protocol=dataclasses.replace(cfg.protocol, kind="chirp", force=force,
+                                                     duration=8.0))
+    assert "velocity" in run_wall_hit(fixed, False, tmp_path / "fixed").fault
+    r = run_bringup(cfg, BringupOptions(steps=("signs", "identify"), chirp_time=8.0),
+                    tmp_path / "governed", model_path=tmp_path / "m.yaml")
+    assert r.ok, [f.text() for f in r.findings]
+    identify = r.findings[-1]
+    assert identify.figures["chirp_least_share"] < 1.0
+    assert "the chirp's force went down to" in identify.text()
+    counts = np.asarray(read_log(r.log_path)["counts"])
+    assert np.abs(np.diff(counts)).max() / 59510.0 * 1000.0 < 0.75  # m/s, of 1
+    assert r.identification.mass == pytest.approx(0.1, rel=0.05)

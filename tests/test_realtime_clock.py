@@ -331,3 +331,42 @@ def test_the_board_clocks_overrun_policy_ends_the_run_at_the_late_tick():
     assert result.fault.startswith("Overrun: tick 30 read its sample 2.9")
     recs = np.concatenate(records)
     assert recs["flags"][-1] & FAULT and recs["current"][-1] == 0.0 and len(recs) == 31
+
+
+class FakeSlowBoard(FakeBoard):
+    """As FakeBoard, its clock running at ``speed`` of the host's (a simulated board, a
+    slow resonator), counting the samples waiting behind the one read (``backlog``)."""
+
+    knows_backlog = True
+
+    def __init__(self, speed, **kw):
+        super().__init__(**kw)
+        self.speed, self.backlog = speed, 0
+
+    def read(self, t_ns):
+        self.t += 10_000 + self.stalls.get(self.k, 0)
+        took = self.s0 + round(self.k * P / self.speed)  # sample k, on the host's clock
+        self.t = max(self.t, took + self.latency)
+        self.backlog = int((self.t - self.s0) * self.speed // P) - self.k
+        self.k += 1
+        return 0
+
+
+def test_lateness_in_the_boards_time_a_slow_board_is_no_overrun_a_late_host_is():
+    board = FakeSlowBoard(0.3)  # the board's clock 0.3 × the host's
+    host = BoardClock(1e9 / P, overrun_ns=2_000_000, now=board.now)
+    read = host.pace(board.read)
+    with pytest.raises(Overrun):  # on the host's clock: later and later, an overrun
+        for k in host.ticks(100):
+            read(k * P)
+    assert host.ticks_run < 100
+    board = FakeSlowBoard(0.3)
+    board.stalls = {60: 10_000_000}  # the host stalls 10 ms: 3 ms, 30 samples, the board's
+    clock = BoardClock(1e9 / P, overrun_ns=2_000_000, now=board.now, backlog_of=board)
+    read = clock.pace(board.read)
+    lateness = []
+    with pytest.raises(Overrun, match="tick 60 read its sample 2.900 ms after") as late:
+        for k in clock.ticks(100):
+            read(k * P)
+            lateness.append(clock.lateness_ns)
+    assert lateness == [0] * 60 and late.value.tick == 60  # the slow board: never late

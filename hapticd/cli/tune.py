@@ -53,7 +53,8 @@ INTRO = {
               show_default=True, metavar="MM", help="How far a pulse may move the handle.")
 @click.option("--chirp-share", type=click.FloatRange(min=0.0, max=1.0, min_open=True),
               default=0.1, show_default=True, metavar="SHARE",
-              help="Step 3's chirp amplitude, as a share of the device's force limit.")
+              help="Step 3's chirp amplitude, as a share of the device's force limit "
+                   "(halved while the handle nears half the safety limits).")
 @click.option("--chirp-time", type=click.FloatRange(min=1.0, max=600.0), default=8.0,
               show_default=True, metavar="S", help="Step 3's chirp length.")
 @JSON_OPT
@@ -67,7 +68,8 @@ def bringup(config, overrides, steps, log, out, model, encoder_time, min_travel,
     2 signs     a pulse each way (<= 10 % of device.current_limit, <= 50 ms,
                 refused near a workspace limit): do current and encoder
                 agree? If not, the key to change (encoder_sign, output_sign)
-    3 identify  the identification chirp at low force, and the fit of
+    3 identify  the identification chirp at low force, held down while the
+                handle nears half the safety limits, and the fit of
                 hapticd identify (M, B, F_c, delay)
     4 result    the fitted model, a sim config: tune gains on it with
                 hapticd tune MODEL.yaml
@@ -109,7 +111,7 @@ def bringup(config, overrides, steps, log, out, model, encoder_time, min_travel,
             say(finding.text())
     if as_json:
         emit_json({"ok": result.ok, "log": result.log_path, "model": result.model_path,
-                   "fault": result.fault,
+                   "fault": result.fault, "driver_state": result.driver_state,
                    "findings": [{"step": f.step, "ok": f.ok, "lines": f.lines, "fix": f.fix,
                                  "figures": f.figures} for f in result.findings]})
     else:

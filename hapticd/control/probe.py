@@ -11,9 +11,9 @@ device is, each a protocol like the wall hit's (``push(t, x, v)`` gives f_h in N
   doublet moved the handle, for the bring-up to judge.
 * :class:`Centred`: a protocol (the identification chirp, step 3) about where the handle
   is when its phase starts, not about x = 0.
-* :class:`Governed`: the identification chirp centred so, its sweep's amplitude held down
-  while the handle nears a share of the safety limits (a light, lightly damped paddle
-  on the centring spring resonates past the velocity limit at a fixed amplitude).
+* :class:`Governed`: the identification chirp centred so, its force held down while the
+  handle nears a share of the safety limits (a light, lightly damped paddle on the
+  centring spring resonates past the velocity limit at a fixed amplitude).
 
 Plain floats and ``math``, as every per-sample form.
 """
@@ -134,15 +134,19 @@ class Centred:
 
 class Governed:
     """A :class:`~hapticd.control.protocol.Chirp` about where the handle is at its first
-    tick (as :class:`Centred`), its sweep's amplitude (the chirp's ``force``) governed
-    by how the handle moves: the handle's speed (the position's difference over a tick,
-    as the safety layer checks it) against ``share`` of ``velocity_limit``, and its
-    excursion against ``share`` of the way from the start to the nearer workspace limit
-    (``low``, ``high``, m). Past either, the amplitude halves, at most once a period of
-    the sweep (the response takes that long to show the cut), at once while past 1.5
-    times either; below half of both it grows back to the full amplitude at
-    1/``recover`` of it a second. ``least``: the lowest share of the full amplitude used.
-    The centring spring and damper are never scaled: they hold the handle in.
+    tick (as :class:`Centred`), its force ``gain`` × f_h governed by how the handle
+    moves: its speed (the position's difference over a tick, as the safety layer checks
+    it) against ``share`` of ``velocity_limit``, and its excursion against ``share`` of
+    the way from the start to the nearer workspace limit (``low``, ``high``, m). Past
+    either, the gain halves, at most once a period of the sweep (the response takes that
+    long to show the cut), at once while past 1.5 times either; below half of both it
+    grows back to 1 at 1/``recover`` a second. ``least``: the lowest gain used.
+
+    The whole f_h is scaled, the centring spring-damper with the sweep: the static
+    excursion force / stiffness stays as the config's check allowed it, and a spring
+    that the loop's delay makes oscillate on a light, lightly damped handle (its
+    negative damping ≈ stiffness × delay) weakens with the sweep until the handle's own
+    damping wins.
     """
 
     wall_position = math.inf
@@ -152,14 +156,13 @@ class Governed:
         if not 0.0 < share < 1.0 or not velocity_limit > 0.0 or not recover > 0.0:
             raise ValueError(f"share must be in (0, 1), velocity_limit and recover > 0, "
                              f"got {share!r}, {velocity_limit!r}, {recover!r}")
-        self.chirp, self.full = chirp, float(chirp.force)
+        self.chirp, self.full = chirp, float(chirp.force)  # N: the sweep at gain 1
         self.speed_max = share * float(velocity_limit)
         self.share, self.low, self.high = float(share), float(low), float(high)
         self.recover = float(recover)
         self.reset()
 
     def reset(self) -> None:
-        self.chirp.force = self.full
         self.gain = self.least = 1.0
         self.x_start = self.x_prev = math.nan
         self.t_prev = self.hold = 0.0
@@ -192,8 +195,7 @@ class Governed:
             if gain > 1.0:
                 gain = 1.0
         self.gain = gain
-        self.chirp.force = self.full * gain
-        return self.chirp.push(t, x - self.x_start, v)
+        return gain * self.chirp.push(t, x - self.x_start, v)
 
 
 class Phases:

@@ -8,7 +8,7 @@ of the loop, with the driver, the safety layer and the log of any run:
 2. ``signs``: :class:`~hapticd.control.probe.SignPulses`, at most 10 % of
    ``device.current_limit`` for at most 50 ms each way;
 3. ``identify``: the identification chirp (``protocol.kind: chirp``) at low force, about
-   where the handle rests, its amplitude held down while the handle nears half the
+   where the handle rests, its force held down while the handle nears half the
    ``safety`` limits (:class:`~hapticd.control.probe.Governed`), then
    :func:`hapticd.logs.identify.identify` on its samples;
 4. ``result``: the fitted model, a config of the ``sim`` plant as ``hapticd identify``
@@ -87,6 +87,7 @@ class BringupResult:
     identification: object = None
     fault: str | None = None
     chirp_span: tuple[int, int] | None = None  # the chirp's samples in the log
+    driver_state: str = ""  # the driver's after the loop: "open" (zero current, disabled)
 
     @property
     def ok(self) -> bool:
@@ -219,9 +220,10 @@ def run_bringup(config: Config, options: BringupOptions, out_dir: str | Path,
         lines = fit.summary().splitlines()
         chirp = next(p for step, p, _ in phases if step == "identify")
         if chirp.least < 1.0:
-            lines.append(f"the chirp's amplitude went down to {chirp.least * 100:.3g} % of "
-                         f"{chirp.full:.3g} N at times: the handle neared half the safety "
-                         f"limits ({config.safety.velocity_limit:g} m/s, the workspace)")
+            lines.append(f"the chirp's force went down to {chirp.least * 100:.3g} % at "
+                         f"times ({chirp.full:.3g} N sweep): the handle neared half the "
+                         f"safety limits ({config.safety.velocity_limit:g} m/s, the "
+                         f"workspace)")
         result.findings.append(Finding("identify", True, lines,
                                        figures={"chirp_least_share": chirp.least}))
         if "result" in options.steps:
@@ -276,6 +278,7 @@ def _run(config, options, phases, pulses, out_dir, stamp, result, progress) -> N
                 writer.add_event(0, level, kind, message.replace("chirp", "bring-up"))
             driver.enable()
             loop = run_loop(driver, controller, safety, clock, sink, plan.n_ticks)
+            result.driver_state = driver.state  # as the loop left it: open is safe
         end_ns = loop.ticks * plan.period_ns
         if loop.fault:
             result.fault = loop.fault
@@ -285,7 +288,8 @@ def _run(config, options, phases, pulses, out_dir, stamp, result, progress) -> N
         writer.add_event(end_ns, "info", "stop", f"{loop.ticks} ticks in "
                          f"{loop.wall_time:.3f} s wall time")
         writer.add_metadata("hapticd.summary", {"fault": loop.fault or "",
-                                                "stopped": stop[0] if stop else ""})
+                                                "stopped": stop[0] if stop else "",
+                                                "driver_state": result.driver_state})
     finally:
         writer.finish()
     result.findings = list(judge.findings)
