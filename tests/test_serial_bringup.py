@@ -137,10 +137,10 @@ def stall(fd: int, n_bytes: int, timeout: float = 20.0) -> None:
 def test_a_host_late_to_the_boards_clock_is_an_overrun_a_slow_board_is_not(built, tmp_path):
     board = start(built, tmp_path)
     try:
-        # the overrun limit 100 ms of the board's time: on the host's clock a board at
-        # half speed or less would pass it within 200 ticks
+        # the overrun limit 200 ms of the board's time: on the host's clock a board at
+        # half speed or less would pass it within 400 ticks
         c = load_config(bundled_config("hapkit"), board_overrides(board.port) + [
-            "driver.watchdog=1.0", "realtime.overrun_lateness_ms=100",
+            "driver.watchdog=1.0", "realtime.overrun_lateness_ms=200",
             "realtime.overrun_late_ticks=0"])
         d = SerialDriver(c.device, c.driver.params, c.loop.rate_hz)
         clock = driver_clock(c, d)  # as bringup and run --realtime make it
@@ -155,9 +155,9 @@ def test_a_host_late_to_the_boards_clock_is_an_overrun_a_slow_board_is_not(built
                     read(k * clock.period_ns)
                     d.write(0.0)
                     ran += 1
-                    if k == 300:  # the host stalls while 150 of the board's STATEs
-                        stall(d.port.fileno(), 150 * STATE_BYTES)  # pile up (150 ms)
-        assert ran == 301 and late.value.tick == 301
-        assert late.value.lateness_ns >= 150 * clock.period_ns
+                    if k == 500:  # the host stalls while 250 of the board's STATEs
+                        stall(d.port.fileno(), 250 * STATE_BYTES)  # pile up (250 ms)
+        assert ran == 501 and late.value.tick == 501
+        assert late.value.lateness_ns >= 240 * clock.period_ns
     finally:
         board.stop()

@@ -53,7 +53,7 @@ STEPS = ("encoder", "signs", "identify", "result")
 MAX_PULSE_SHARE = 0.1  # of device.current_limit
 MAX_PULSE_TIME = 0.05  # s
 PAUSE = 0.25  # s of rest after each step: its samples are judged meanwhile
-CHIRP_SHARE = 0.5  # of the safety limits: the chirp's amplitude keeps the handle within
+CHIRP_SHARE = 0.5  # of the safety limits: past it the chirp's force is held down
 
 
 @dataclass(frozen=True)
