@@ -29,7 +29,8 @@
  * positive duty's way) and back at hand_speed m/s, holds there hand_hold s, and lets
  * go: the hand then pushes nothing, as a person asked to let go. Lines "hand on
  * travel=T" and "hand off x=X" (m) mark it. Times and speed in the board's time, as the
- * paddle's mass (timescale=host: the host's).
+ * paddle's mass (timescale=host: the host's); defaults hand_at=1 hand_speed=0.05
+ * hand_stiffness=200 hand_hold=0.3.
  * Keys: pty (a symlink made to the pty), mass, damping, torque, rh, rs, rp, x0, speed,
  * baud (the line's, as the firmware's BAUD), timescale (board | host), garbage, mr_low,
  * mr_span, sensor (mr | spi), hand, hand_at, hand_speed, hand_stiffness, hand_hold.
@@ -81,7 +82,7 @@ static struct {
   const char *pty;
   double hand, hand_at, hand_speed, hand_stiffness, hand_hold;
 } cfg = {0.05, 0.01, 0.03, 0.090, 0.073152, 0.004191, 0.0, 1.0, 30, 964, 1e6, 64, 0, 0, NULL,
-         0.0, 0.5, 0.05, 200.0, 0.3};
+         0.0, 1.0, 0.05, 200.0, 0.3};
 
 static avr_t *avr;
 static avr_irq_t *uart_in, *adc_in, *spi_in;
@@ -366,7 +367,13 @@ static void parse(int argc, char **argv) {
 
 int main(int argc, char **argv) {
   if (argc < 2) {
-    fprintf(stderr, "usage: paddle_sim FIRMWARE.elf [key=value ...]\n");
+    fprintf(stderr,
+            "usage: paddle_sim FIRMWARE.elf [key=value ...]\n"
+            "  keys: pty mass damping torque rh rs rp x0 speed baud timescale=board|host\n"
+            "        garbage mr_low mr_span sensor=mr|spi\n"
+            "  a scripted hand for a bring-up's step 1: hand=TRAVEL (m, its sign the way\n"
+            "        first; 0: none) hand_at hand_speed hand_stiffness hand_hold\n"
+            "  (see the top of paddle_sim.c)\n");
     return 2;
   }
   parse(argc, argv);
