@@ -161,3 +161,21 @@ def test_a_host_late_to_the_boards_clock_is_an_overrun_a_slow_board_is_not(built
         assert late.value.lateness_ns >= 240 * clock.period_ns
     finally:
         board.stop()
+
+
+def test_a_realtime_run_follows_a_board_slower_than_real_time(built, tmp_path, cli):
+    # the wall hits paced by the board at half of real time or less: no overrun (on the
+    # host's clock, its 50 ms limit was past by about tick 50)
+    board = start(built, tmp_path)
+    try:
+        p = cli("run", "hapkit", "--realtime", *sets(board_overrides(board.port)), "--out",
+                str(tmp_path / "runs"), cwd=tmp_path)
+        assert p.returncode == 0, p.stdout + p.stderr
+        assert "Overrun" not in p.stdout
+        assert "board: the driver's read waits for each sample" in p.stdout
+        for path in (tmp_path / "runs").glob("hapkit-*.mcap"):
+            log = read_log(path)
+            assert log.metadata["hapticd.summary"]["fault"] == ""
+            assert len(log["tick"]) == 1000
+    finally:
+        board.stop()

@@ -54,6 +54,7 @@ MAX_PULSE_SHARE = 0.1  # of device.current_limit
 MAX_PULSE_TIME = 0.05  # s
 PAUSE = 0.25  # s of rest after each step: its samples are judged meanwhile
 CHIRP_SHARE = 0.5  # of the safety limits: past it the chirp's force is held down
+LOW_CHIRP = 1.0 / 16  # a chirp held down this far: the finding names the centring spring
 
 
 @dataclass(frozen=True)
@@ -224,6 +225,10 @@ def run_bringup(config: Config, options: BringupOptions, out_dir: str | Path,
                          f"times ({chirp.full:.3g} N sweep): the handle neared half the "
                          f"safety limits ({config.safety.velocity_limit:g} m/s, the "
                          f"workspace)")
+            if chirp.least <= LOW_CHIRP:
+                lines.append("if the fit is poor: the loop's delay may make the centring "
+                             "spring oscillate on a lightly damped handle; lower "
+                             "protocol.centring_stiffness and run the step again")
         result.findings.append(Finding("identify", True, lines,
                                        figures={"chirp_least_share": chirp.least}))
         if "result" in options.steps:
