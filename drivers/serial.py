@@ -217,7 +217,6 @@ class SerialDriver(Driver):
         self._seen = self._dec.states
         self._missed = -1  # the first tick reads the primed sample
         self._primed = self._board  # board pacing: tick 0 starts the board's clock
-        self.backlog = 0
         self.stats = dict.fromkeys(self.stats, 0)
         self._reported = False
 
