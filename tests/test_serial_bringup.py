@@ -94,8 +94,9 @@ def test_bringup_tune_and_run_on_the_simulated_hapkit_with_its_own_limits(built,
         assert speed.max() < fit.safety.velocity_limit
 
         tuned = tmp_path / "tuned"
-        t = cli("tune", str(model), "--kinds", "levant", "--alphas", "12,200", "--ratios",
-                "1.5", "--dvs", "0.1", "--variants", "paper", "--coarse", "4,3",
+        t = cli("tune", str(model), "--max-rms-error", "0.05", "--kinds", "levant",
+                "--alphas", "30,200", "--ratios", "1.6", "--dvs", "0.1", "--variants",
+                "paper", "--coarse", "4,3",
                 "--refine", "0", "--top", "1", "--stiffness", "200:2000:4",
                 "--damping", "0:2:3", "--duration", "0.5", "--hit-duration", "1",
                 "--workers", "1", "--no-figure", "--out", str(tuned), cwd=tmp_path)
