@@ -9,10 +9,13 @@ toolchain fails them.
 
 from __future__ import annotations
 
+import array
+import fcntl
 import os
 import shutil
 import signal
 import subprocess
+import termios
 import time
 from pathlib import Path
 
@@ -22,6 +25,18 @@ FIRMWARE = ROOT / "firmware"
 #: At most how fast the simulated board runs against the wall clock (AVR seconds per
 #: second; it runs slower where simavr cannot keep up): room for a loaded host.
 SPEED = float(os.environ.get("HAPTICD_SIM_SPEED", "0.5"))
+
+
+def stall(fd: int, n_bytes: int, timeout: float = 20.0) -> None:
+    """The host stalls: sleep until ``n_bytes`` wait unread on the port ``fd`` (the
+    board's STATEs piling up, whatever its pace)."""
+    waiting = array.array("i", [0])
+    end = time.monotonic() + timeout
+    while waiting[0] < n_bytes:
+        if time.monotonic() > end:
+            raise AssertionError(f"only {waiting[0]} bytes came from the board")
+        time.sleep(0.01)
+        fcntl.ioctl(fd, termios.FIONREAD, waiting)
 
 
 def toolchain_missing() -> str | None:

@@ -22,12 +22,13 @@ from hapticd.config import bundled_config, load_config
 from hapticd.control.metrics import wall_hit_metrics
 from hapticd.drivers.base import DriverError, DriverFault
 from hapticd.drivers.serial import SerialDriver
+from hapticd.drivers.serial_wire import STATE_LEN, frame_bytes
 from hapticd.logs.reader import read_log
 from hapticd.plan import config_settle_position
 from hapticd.runs.offline import run_wall_hit
 
 from conftest import HAPTICD
-from serial_board import SPEED, Board, build, toolchain_missing
+from serial_board import SPEED, Board, build, stall, toolchain_missing
 
 RATE = 1000.0  # Hz in the board's time
 WATCHDOG = 0.05  # s of the board's time: room for this host's stalls
@@ -179,6 +180,32 @@ def test_host_pacing_answers_the_newest_command_with_one_state(board):
     finally:
         d.close()
     assert pwm_events(board)[-1][1] == "off"
+
+
+def test_the_commands_a_late_host_sends_in_a_burst_hold_no_sample_back(board):
+    """Board pacing after a host stall: the host reads the STATEs that piled up one a
+    tick and answers each at once, a burst of commands on the line; the board still
+    samples on each of its periods (the positions a smooth push gives, no sample held
+    back by the stream of bytes and sent periods late, a velocity spike to the host)."""
+    d = driver(board)
+    d.open()
+    d.enable()
+    period = round(1e9 / d.rate_hz)
+    counts = []
+    try:
+        for k in range(120):
+            counts.append(d.read(k * period))
+            d.write(0.2)  # 0.7 N on 0.1 kg: smoothly faster, ~25 counts a tick by tick 60
+            if k == 60:  # 25 of the board's periods (its watchdog: 50)
+                stall(d.port.fileno(), 25 * frame_bytes(STATE_LEN))
+    finally:
+        d.close()
+    steps = np.diff(counts)[55:]
+    assert steps.min() > 10  # still pushed the same way
+    # each tick's step within a few counts of the one before (the MR sensor's counts
+    # and the ADC's conversion time jitter them); a sample held back a few periods
+    # reads as a step of several ticks' travel, then steps of a fraction of one
+    assert np.abs(np.diff(steps)).max() <= 10, steps
 
 
 def test_a_little_garbage_on_the_line_is_counted_and_the_loop_goes_on(board):

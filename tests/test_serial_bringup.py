@@ -8,11 +8,7 @@ the loop's lateness is measured in the board's time, so a board slower than the 
 clock is no overrun, and a host late to the board's own clock still is one.
 """
 
-import array
-import fcntl
 import os
-import termios
-import time
 
 import numpy as np
 import pytest
@@ -24,7 +20,7 @@ from hapticd.logs.reader import read_log
 from hapticd.realtime.clock import Overrun
 from hapticd.realtime.runtime import driver_clock
 
-from serial_board import Board, build, toolchain_missing
+from serial_board import Board, build, stall, toolchain_missing
 
 PADDLE = dict(mass=0.1, damping=0.5)  # the paper's plant behind the Hapkit's ratios
 WATCHDOG = 0.05  # s of the board's time: room for this host's stalls
@@ -123,16 +119,6 @@ def test_with_nobody_at_the_handle_step_one_says_no_motion_and_stops(built, tmp_
         assert board.events("pwm") == []  # not one pulse
     finally:
         board.stop()
-
-
-def stall(fd: int, n_bytes: int, timeout: float = 20.0) -> None:
-    """Sleep until ``n_bytes`` wait unread on ``fd`` (whatever the board's pace)."""
-    waiting = array.array("i", [0])
-    end = time.monotonic() + timeout
-    while waiting[0] < n_bytes:
-        assert time.monotonic() < end, f"only {waiting[0]} bytes came from the board"
-        time.sleep(0.01)
-        fcntl.ioctl(fd, termios.FIONREAD, waiting)
 
 
 def test_a_host_late_to_the_boards_clock_is_an_overrun_a_slow_board_is_not(built, tmp_path):

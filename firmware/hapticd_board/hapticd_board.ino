@@ -192,6 +192,16 @@ void setup() {
   wdt_enable(WDTO_120MS);
 }
 
+/* board-paced: a STATE on each period of the board's clock */
+static void sample_due(void) {
+  if (period_ticks && (status & HB_ST_ENABLED) &&
+      (uint16_t)(now_ticks() - last_sample) >= period_ticks) {
+    last_sample += period_ticks; /* on the board's clock, never drifting */
+    sensor_update();
+    send_state(last_ack);
+  }
+}
+
 void loop() {
   wdt_reset();
   sensor_update();
@@ -200,16 +210,14 @@ void loop() {
     int8_t r = hb_feed(&decoder, (uint8_t)Serial.read(), rx, &len);
     if (r == HB_FRAME) on_frame(len);
     else if (r == HB_BAD) bad_frame();
+    sample_due(); /* a stream of bytes never holds a sample back */
   }
   if (reply_due) {
     reply_due = false;
     send_state(last_ack);
   }
+  sample_due();
   uint16_t t = now_ticks();
-  if (period_ticks && (status & HB_ST_ENABLED) && (uint16_t)(t - last_sample) >= period_ticks) {
-    last_sample += period_ticks; /* on the board's clock, never drifting */
-    send_state(last_ack);
-  }
   if ((status & HB_ST_ENABLED) && (uint16_t)(t - last_cmd) > watchdog_ticks)
     trip(HB_ST_WATCHDOG);
   if ((uint16_t)(t - last_leak) >= HB_STORM_LEAK_MS * 1000U / HB_TICK_US) {
