@@ -8,7 +8,9 @@ of the loop, with the driver, the safety layer and the log of any run:
 2. ``signs``: :class:`~hapticd.control.probe.SignPulses`, at most 10 % of
    ``device.current_limit`` for at most 50 ms each way;
 3. ``identify``: the identification chirp (``protocol.kind: chirp``) at low force, about
-   where the handle rests, then :func:`hapticd.logs.identify.identify` on its samples;
+   where the handle rests, its force held down while the handle nears half the
+   ``safety`` limits (:class:`~hapticd.control.probe.Governed`), then
+   :func:`hapticd.logs.identify.identify` on its samples;
 4. ``result``: the fitted model, a config of the ``sim`` plant as ``hapticd identify``
    writes it, and the report.
 
@@ -30,7 +32,7 @@ import numpy as np
 
 from hapticd.config import Config, ConfigError
 from hapticd.control.controller import WallHitController
-from hapticd.control.probe import Centred, Phases, SignPulses, Still
+from hapticd.control.probe import Governed, Phases, SignPulses, Still
 from hapticd.control.protocol import make_protocol, protocol_problems
 from hapticd.control.safety import Safety
 from hapticd.drivers.base import load_driver
@@ -41,7 +43,7 @@ from hapticd.logs.writer import LogWriter
 from hapticd.plan import RunPlan
 from hapticd.realtime.clock import STOP
 from hapticd.realtime.loop import BatchSink, run_loop
-from hapticd.realtime.runtime import make_clock
+from hapticd.realtime.runtime import driver_clock
 from hapticd.runs.bringup_checks import Finding, encoder_finding, signs_finding
 from hapticd.runs.offline import StoppableClock
 
@@ -51,6 +53,8 @@ STEPS = ("encoder", "signs", "identify", "result")
 MAX_PULSE_SHARE = 0.1  # of device.current_limit
 MAX_PULSE_TIME = 0.05  # s
 PAUSE = 0.25  # s of rest after each step: its samples are judged meanwhile
+CHIRP_SHARE = 0.5  # of the safety limits: past it the chirp's force is held down
+LOW_CHIRP = 1.0 / 16  # a chirp held down this far: the finding names the centring spring
 
 
 @dataclass(frozen=True)
@@ -84,6 +88,7 @@ class BringupResult:
     identification: object = None
     fault: str | None = None
     chirp_span: tuple[int, int] | None = None  # the chirp's samples in the log
+    driver_state: str = ""  # the driver's after the loop: "open" (zero current, disabled)
 
     @property
     def ok(self) -> bool:
@@ -120,8 +125,10 @@ def _plan_phases(config: Config, options: BringupOptions):
             # each stage ends on the first tick past its time: a tick more per stage
             out.append((step, pulses, pulses.duration + 8.0 / config.loop.rate_hz))
         else:
-            chirp = make_protocol(config.protocol)
-            out.append((step, Centred(chirp), config.protocol.duration))
+            limits = config.safety
+            chirp = Governed(make_protocol(config.protocol), limits.velocity_limit,
+                             limits.workspace_min, limits.workspace_max, CHIRP_SHARE)
+            out.append((step, chirp, config.protocol.duration))
         out.append(("pause", Still(), PAUSE))
     return out, pulses
 
@@ -211,7 +218,19 @@ def run_bringup(config: Config, options: BringupOptions, out_dir: str | Path,
                    if k in ("estimator", "wall", "passivity", "protocol")}
         target.write_text(fit.fragment(carried), encoding="utf-8")
         result.model_path = target
-        result.findings.append(Finding("identify", True, fit.summary().splitlines()))
+        lines = fit.summary().splitlines()
+        chirp = next(p for step, p, _ in phases if step == "identify")
+        if chirp.least < 1.0:
+            lines.append(f"the chirp's force went down to {chirp.least * 100:.3g} % at "
+                         f"times ({chirp.full:.3g} N sweep): the handle neared half the "
+                         f"safety limits ({config.safety.velocity_limit:g} m/s, the "
+                         f"workspace)")
+            if chirp.least <= LOW_CHIRP:
+                lines.append("if the fit is poor: the loop's delay may make the centring "
+                             "spring oscillate on a lightly damped handle; lower "
+                             "protocol.centring_stiffness and run the step again")
+        result.findings.append(Finding("identify", True, lines,
+                                       figures={"chirp_least_share": chirp.least}))
         if "result" in options.steps:
             result.findings.append(Finding("result", True, [
                 f"the fitted model: {target}",
@@ -264,6 +283,7 @@ def _run(config, options, phases, pulses, out_dir, stamp, result, progress) -> N
                 writer.add_event(0, level, kind, message.replace("chirp", "bring-up"))
             driver.enable()
             loop = run_loop(driver, controller, safety, clock, sink, plan.n_ticks)
+            result.driver_state = driver.state  # as the loop left it: open is safe
         end_ns = loop.ticks * plan.period_ns
         if loop.fault:
             result.fault = loop.fault
@@ -273,7 +293,8 @@ def _run(config, options, phases, pulses, out_dir, stamp, result, progress) -> N
         writer.add_event(end_ns, "info", "stop", f"{loop.ticks} ticks in "
                          f"{loop.wall_time:.3f} s wall time")
         writer.add_metadata("hapticd.summary", {"fault": loop.fault or "",
-                                                "stopped": stop[0] if stop else ""})
+                                                "stopped": stop[0] if stop else "",
+                                                "driver_state": result.driver_state})
     finally:
         writer.finish()
     result.findings = list(judge.findings)
@@ -294,15 +315,15 @@ class _Reporting(list):
 
 def _clock(config: Config, driver):
     """(clock, stop list): the virtual clock for a simulated device (no resource to lock);
-    for hardware the real-time clock the ``realtime:`` section describes, stopped
-    through its control word. Appending to the list stops the run after this tick."""
+    for hardware the real-time clock the ``realtime:`` section describes, as ``hapticd run
+    --realtime`` makes it (:func:`~hapticd.realtime.runtime.driver_clock`: on a board that
+    paces the loop, lateness in the board's own time), stopped through its control word.
+    Appending to the list stops the run after this tick."""
     if driver.resource() is None:
         stop: list = []
         return StoppableClock(config.loop.rate_hz, stop), stop
     control = memoryview(array("q", [0]))
-    clock = make_clock(config.realtime, config.loop.rate_hz, control=control,
-                       board=getattr(driver, "paces_loop", False))
-    return clock, _ControlStop(control)
+    return driver_clock(config, driver, control), _ControlStop(control)
 
 
 class _ControlStop(list):
