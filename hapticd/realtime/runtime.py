@@ -22,8 +22,8 @@ from hapticd.realtime.loop import BatchSink, LoopResult, run_loop
 from hapticd.realtime.ring import Ring, RingSink
 from hapticd.realtime.setup import make_sleep_until, setup_realtime
 
-__all__ = ["ProbeJob", "make_clock", "driver_clock", "loop_report", "warm_up", "open_device", "ring_sink",
-           "probe_main"]
+__all__ = ["ProbeJob", "make_clock", "driver_clock", "loop_report", "warm_up", "open_device",
+           "ring_sink", "probe_main"]
 
 CONSUMER_CHECK_S = 0.01  # how often the ring sink looks whether the logger still lives
 
