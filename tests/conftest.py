@@ -9,6 +9,7 @@ import tempfile
 from pathlib import Path
 
 import pytest
+from serial_board import build, toolchain_missing
 
 from hapticd.config import load_config
 
@@ -40,3 +41,18 @@ def run_cli(*args: str, cwd: Path | str | None = None, timeout: float = 120,
 @pytest.fixture
 def cli():
     return run_cli
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """The board firmware and its simavr harness (tests/serial_board.py), built once per
+    test module: skipped without the AVR toolchain, failed instead under
+    ``HAPTICD_REQUIRE_FIRMWARE=1`` (CI must run these)."""
+    from serial_board import build, toolchain_missing
+
+    missing = toolchain_missing()
+    if missing:
+        if os.environ.get("HAPTICD_REQUIRE_FIRMWARE") == "1":
+            pytest.fail(f"{missing} (HAPTICD_REQUIRE_FIRMWARE=1: CI must run these)")
+        pytest.skip(missing)
+    return build(tmp_path_factory.mktemp("firmware"))

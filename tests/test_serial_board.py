@@ -9,7 +9,6 @@ the loop follows it at whatever pace simavr keeps. One test runs the host-paced 
 slowly enough for any pace.
 """
 
-import os
 import signal
 import subprocess
 import sys
@@ -28,7 +27,7 @@ from hapticd.plan import config_settle_position
 from hapticd.runs.offline import run_wall_hit
 
 from conftest import HAPTICD
-from serial_board import SPEED, Board, build, stall, toolchain_missing
+from serial_board import SPEED, Board, build, stall
 
 RATE = 1000.0  # Hz in the board's time
 WATCHDOG = 0.05  # s of the board's time: room for this host's stalls
@@ -41,16 +40,6 @@ def overrides(port) -> list[str]:
     return [f"driver.port={port}", "driver.pacing=board", f"driver.watchdog={WATCHDOG}",
             "driver.max_missed=1000", "driver.open_timeout=10", "safety.workspace_min=-1",
             "safety.workspace_max=1", "safety.velocity_limit=20", "safety.max_jump=0.05"]
-
-
-@pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    missing = toolchain_missing()
-    if missing:
-        if os.environ.get("HAPTICD_REQUIRE_FIRMWARE") == "1":
-            pytest.fail(f"{missing} (HAPTICD_REQUIRE_FIRMWARE=1: CI must run these)")
-        pytest.skip(missing)
-    return build(tmp_path_factory.mktemp("firmware"))
 
 
 @pytest.fixture

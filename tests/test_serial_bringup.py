@@ -8,7 +8,6 @@ the loop's lateness is measured in the board's time, so a board slower than the 
 clock is no overrun, and a host late to the board's own clock still is one.
 """
 
-import os
 
 import numpy as np
 import pytest
@@ -20,7 +19,7 @@ from hapticd.logs.reader import read_log
 from hapticd.realtime.clock import Overrun
 from hapticd.realtime.runtime import driver_clock
 
-from serial_board import Board, build, stall, toolchain_missing
+from serial_board import Board, stall
 
 PADDLE = dict(mass=0.1, damping=0.5)  # the paper's plant behind the Hapkit's ratios
 WATCHDOG = 0.05  # s of the board's time: room for this host's stalls
@@ -36,16 +35,6 @@ def board_overrides(port) -> list[str]:
 
 def sets(overrides) -> list[str]:
     return sum((["--set", o] for o in overrides), [])
-
-
-@pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    missing = toolchain_missing()
-    if missing:
-        if os.environ.get("HAPTICD_REQUIRE_FIRMWARE") == "1":
-            pytest.fail(f"{missing} (HAPTICD_REQUIRE_FIRMWARE=1: CI must run these)")
-        pytest.skip(missing)
-    return build(tmp_path_factory.mktemp("firmware"))
 
 
 def start(built, tmp_path, **more) -> Board:
