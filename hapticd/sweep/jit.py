@@ -176,23 +176,24 @@ def swapped_methods(obj: Any) -> list[str]:
     """The methods ``obj`` (or a box it holds) replaced for itself, as ``Type.name``: a
     compiled run would call the class's instead. (Read from the cached layout plan, so
     cheap for every point of a sweep.)"""
-    d = vars(obj)
-    plan = _plan_of(obj)
-    out = [f"{type(obj).__name__}.{name}" for name in plan[4]]
-    for name in plan[3]:
-        out += swapped_methods(d[name])
-    return out
+    return _plan_names(obj, 4)
 
 
 def left_out(obj: Any) -> list[str]:
     """The attributes of ``obj`` (or a box it holds) that its record does not hold
     (strings, configs, None...), as ``Type.name``: a compiled run cannot change them,
     and an object rebuilt from its record alone would lack them."""
+    return _plan_names(obj, 7)
+
+
+def _plan_names(obj: Any, item: int) -> list[str]:
+    """The names in item ``item`` of the plans of ``obj`` and the boxes it holds (its
+    nested ones, item 3), as ``Type.name``."""
     d = vars(obj)
     plan = _plan_of(obj)
-    out = [f"{type(obj).__name__}.{name}" for name in plan[7]]
+    out = [f"{type(obj).__name__}.{name}" for name in plan[item]]
     for name in plan[3]:
-        out += left_out(d[name])
+        out += _plan_names(d[name], item)
     return out
 
 
