@@ -15,6 +15,8 @@ from hapticd.config import load_config
 
 # The console script installed next to this interpreter, as a user would run it.
 HAPTICD = Path(sys.executable).with_name("hapticd")
+# The command that starts it (the module, where no console script is installed).
+EXE = [str(HAPTICD)] if HAPTICD.exists() else [sys.executable, "-m", "hapticd"]
 
 # Device locks (hapticd.drivers.device_lock) of this test session's own, for it and the
 # processes it starts: two test runs on one machine must not lock each other's fake

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import HAPTICD, run_cli
+from conftest import EXE, HAPTICD, run_cli
 from hapticd.logs.reader import read_log
 from hapticd.control.record import FAULT
 
@@ -46,9 +46,8 @@ class Served:
             self.start()
 
     def start(self) -> None:
-        exe = [str(HAPTICD)] if HAPTICD.exists() else ["python", "-m", "hapticd"]
         self.err = open(self.tmp / "serve.err", "w")
-        self.proc = subprocess.Popen([*exe, "serve", *self.args], stdout=subprocess.PIPE,
+        self.proc = subprocess.Popen([*EXE, "serve", *self.args], stdout=subprocess.PIPE,
                                      stderr=self.err, text=True, start_new_session=True,
                                      env=self.env)
         give_up = time.monotonic() + 60
@@ -68,10 +67,16 @@ class Served:
 
     def watch(self, stdin=subprocess.PIPE) -> subprocess.Popen:
         """``hapticd session watch`` on this daemon, its keys read from ``stdin``."""
-        exe = [str(HAPTICD)] if HAPTICD.exists() else ["python", "-m", "hapticd"]
-        return subprocess.Popen([*exe, "session", "watch", "--socket", str(self.sock)],
+        return subprocess.Popen([*EXE, "session", "watch", "--socket", str(self.sock)],
                                 stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True)
+
+    def wait_session(self, *args: str) -> subprocess.Popen:
+        """``hapticd session start --wait ARGS`` on this daemon, as a client left waiting
+        for the session to end (stdin closed: no keys)."""
+        return subprocess.Popen([*EXE, "session", "start", "--wait", *args, "--socket",
+                                 str(self.sock)], stdin=subprocess.DEVNULL,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
     def status(self) -> dict:
         p = self.cli("status", "--json")
@@ -338,8 +343,7 @@ def test_a_killed_supervisor_has_its_children_finish_the_log(served):
 
 def test_a_second_daemon_on_the_same_device_is_refused(served, tmp_path):
     d = served()
-    exe = [str(HAPTICD)] if HAPTICD.exists() else ["python", "-m", "hapticd"]
-    p = subprocess.run([*exe, "serve", *d.args], capture_output=True, text=True, timeout=60)
+    p = subprocess.run([*EXE, "serve", *d.args], capture_output=True, text=True, timeout=60)
     assert p.returncode == 1
     assert f"device 'sim' is already served by hapticd (pid {d.proc.pid}" in p.stderr
     assert d.status()["state"] == "idle"  # the first is untouched

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import HAPTICD, run_cli
+from conftest import EXE, run_cli
 from hapticd.config import load_config
 from hapticd.logs.reader import read_log
 from hapticd.runs.offline import run_wall_hit
@@ -118,9 +118,8 @@ def test_pc_both_checks_each_run_before_it_starts(tmpfs):
 @root_only
 def test_a_disk_filling_up_during_an_offline_run_is_a_fault_and_the_log_reads(tmpfs, tmp_path):
     disk = tmpfs("8m")
-    exe = [str(HAPTICD)] if HAPTICD.exists() else ["python", "-m", "hapticd"]
     # the sim's read stalls 3 s at t = 1 s (tick 10000): the disk fills meanwhile
-    proc = subprocess.Popen([*exe, "run", "--pc", "on", "--out", str(disk), "--duration", "2",
+    proc = subprocess.Popen([*EXE, "run", "--pc", "on", "--out", str(disk), "--duration", "2",
                              "--set", "driver.inject=stall", "--set", "driver.inject_at=1",
                              "--set", "driver.stall_time=3"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -213,8 +212,7 @@ def daemons(tmp_path):
 @root_only
 def test_serve_refuses_to_start_on_a_read_only_or_small_log_directory(tmpfs, tmp_path):
     for where, cause in ((tmpfs("2m", "ro"), "EROFS"), (tmpfs("2m"), "ENOSPC")):
-        exe = [str(HAPTICD)] if HAPTICD.exists() else ["python", "-m", "hapticd"]
-        p = subprocess.run([*exe, "serve", "--socket", str(tmp_path / "x.sock"),
+        p = subprocess.run([*EXE, "serve", "--socket", str(tmp_path / "x.sock"),
                             "--set", f"log.dir={where}"], capture_output=True, text=True,
                            timeout=60)
         assert p.returncode == 1
@@ -227,11 +225,7 @@ def test_serve_refuses_to_start_on_a_read_only_or_small_log_directory(tmpfs, tmp
 def test_a_disk_full_mid_session_faults_it_and_the_next_session_is_refused(tmpfs, daemons):
     disk = tmpfs("32m")  # at 1 kHz: room for a session until stopped (2 min, ~20 MB)
     d = daemons(disk, "realtime.ring_seconds=0.2")
-    exe = [str(HAPTICD)] if HAPTICD.exists() else ["python", "-m", "hapticd"]
-    client = subprocess.Popen([*exe, "session", "start", "--wait", "--duration", "60",
-                               "--set", "protocol.force=0.01", "--socket", str(d.sock)],
-                              stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True)
+    client = d.wait_session("--duration", "60", "--set", "protocol.force=0.01")
     d.wait_state("running")
     path = Path(d.status()["session"]["log"])
     time.sleep(1.0)

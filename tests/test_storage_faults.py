@@ -36,13 +36,12 @@ from pathlib import Path
 
 import pytest
 
-from conftest import HAPTICD, run_cli
+from conftest import EXE, run_cli
 from hapticd.logs.reader import read_log
 from test_daemon import Served, last_session  # noqa: F401
 
 EXT4_IOC_SHUTDOWN = 0x8004587D  # _IOR('X', 125, __u32)
 EXT4_GOING_FLAGS_DEFAULT = 0  # sync what was written, then shut down
-EXE = [str(HAPTICD)] if HAPTICD.exists() else ["python", "-m", "hapticd"]
 
 
 def unavailable(why: str) -> None:
@@ -156,10 +155,7 @@ def test_a_disk_failing_mid_session_faults_it_safe_and_names_the_errno(ext4, tmp
     d.args[d.args.index("--set") + 1] = f"log.dir={ext4.where}"
     d.start()
     try:
-        client = subprocess.Popen([*EXE, "session", "start", "--wait", "--duration", "60",
-                                   "--set", "protocol.force=0.01", "--socket", str(d.sock)],
-                                  stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                  stderr=subprocess.PIPE, text=True)
+        client = d.wait_session("--duration", "60", "--set", "protocol.force=0.01")
         d.wait_state("running")
         path = Path(d.status()["session"]["log"])
         wait_for_log(ext4.where, 50_000)  # chunks on the disk, first contact made
