@@ -191,10 +191,11 @@ def test_the_commands_a_late_host_sends_in_a_burst_hold_no_sample_back(board):
         d.close()
     steps = np.diff(counts)[55:]
     assert steps.min() > 10  # still pushed the same way
-    # each tick's step within a few counts of the one before (the MR sensor's counts
-    # and the ADC's conversion time jitter them); a sample held back a few periods
-    # reads as a step of several ticks' travel, then steps of a fraction of one
-    assert np.abs(np.diff(steps)).max() <= 10, steps
+    # a sample held back a few periods reads as a step of several ticks' travel (the old
+    # firmware: 87-92 counts among steps of 29-34, ~3x the median), then steps of a
+    # fraction of one; the MR sensor's counts and the ADC's conversion time only jitter
+    # each step by some counts (up to 12 of ~35 seen on a loaded VM)
+    assert steps.max() <= 2.0 * np.median(steps), steps
 
 
 def test_a_little_garbage_on_the_line_is_counted_and_the_loop_goes_on(board):
